@@ -1,7 +1,7 @@
 //! Renders the Cornell test scene with simgen and writes it for
 //! `reference/mitsuba_color.py`, which renders it with Mitsuba 3 and compares.
 //!
-//!     cargo run --release -p simgen --example mitsuba_color -- OUT_DIR [SPP] [diffuse|glossy]
+//!     cargo run --release -p simgen --example mitsuba_color -- OUT_DIR [SPP] [diffuse|glossy|textured|sky]
 
 use std::path::PathBuf;
 
@@ -15,7 +15,7 @@ use simgen::output::{
     write_color_exr, write_color_npy, write_color_png, write_depth_exr, write_instance_png,
     write_normals_exr,
 };
-use simgen::testscenes::{cornell, cornell_eye, cornell_glossy};
+use simgen::testscenes::{cornell, cornell_eye, cornell_glossy, cornell_textured, open_sky};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -24,7 +24,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let scene = match args.get(2).map(String::as_str) {
         None | Some("diffuse") => cornell(),
         Some("glossy") => cornell_glossy(),
-        Some(other) => return Err(format!("unknown scene {other:?} (diffuse or glossy)").into()),
+        Some("textured") => cornell_textured(),
+        Some("sky") => open_sky(),
+        Some(other) => {
+            return Err(
+                format!("unknown scene {other:?} (diffuse, glossy, textured or sky)").into(),
+            );
+        }
     };
     let camera = PinholeCamera {
         intrinsics: rgbd::Intrinsics::PRIMESENSE_640X480.resized(80, 60),

@@ -1,13 +1,20 @@
-//! BSDFs in a shading frame around the (camera-facing) normal: Lambertian and a GGX
-//! rough conductor (Trowbridge-Reitz distribution, separable Smith shadowing, Fresnel 1,
-//! tinted by a reflectance: Mitsuba's `roughconductor` with `material = none`). Both are
-//! two-sided: the integrator hands them the normal on the side the ray arrives from.
+//! BSDFs in a shading frame around the (view-facing) normal: Lambertian, a GGX rough
+//! conductor (Trowbridge-Reitz distribution, separable Smith shadowing, Fresnel 1,
+//! tinted: Mitsuba's `roughconductor` with `material = none`) and a GGX rough plastic
+//! (Mitsuba's `roughplastic`, linear mode: a dielectric coating's specular lobe plus a
+//! diffuse base seen through the coating's directional transmittance, with the
+//! internal reflections of the coating folded into `1 / (1 - R_internal)`). All are
+//! two-sided: the integrator hands them the normal on the side the view ray arrives
+//! from.
+//!
+//! Directions: `wo` points to the viewer, `wi` to the light (both unit, world space).
 
+use std::collections::HashMap;
 use std::f64::consts::PI;
 
 use nalgebra::Vector3;
 
-use crate::scene::Material;
+use crate::scene::Bsdf;
 
 /// A sampled direction.
 #[derive(Clone, Copy, Debug)]
@@ -18,6 +25,191 @@ pub struct BsdfSample {
     pub weight: [f64; 3],
     /// Solid-angle density of `wi`.
     pub pdf: f64,
+}
+
+/// A BSDF with its colour resolved at a surface point.
+#[derive(Clone, Copy, Debug)]
+pub enum Lobe<'a> {
+    /// Lambertian of albedo `color`.
+    Diffuse {
+        /// Albedo per channel.
+        color: [f64; 3],
+    },
+    /// GGX rough conductor.
+    Conductor {
+        /// Reflectance per channel.
+        color: [f64; 3],
+        /// GGX roughness.
+        alpha: f64,
+    },
+    /// GGX rough plastic.
+    Plastic {
+        /// Diffuse colour per channel.
+        color: [f64; 3],
+        /// The coating's tables.
+        coat: &'a Coating,
+        /// Probability weight of the specular lobe before the transmittance factor
+        /// (Mitsuba's `specular_sampling_weight`).
+        specular_weight: f64,
+    },
+}
+
+/// Number of directional-table entries (Mitsuba's `MI_ROUGH_TRANSMITTANCE_RES`).
+const TABLE_RES: usize = 64;
+
+/// A rough dielectric coating: roughness, relative IOR, and its precomputed
+/// directional transmittance and internal diffuse reflectance.
+#[derive(Clone, Debug)]
+pub struct Coating {
+    alpha: f64,
+    eta: f64,
+    /// Transmittance into the coating for `cos theta` at `i / (TABLE_RES - 1)`.
+    transmittance: [f64; TABLE_RES],
+    /// Mean cosine-weighted reflectance from inside (Mitsuba's definition:
+    /// `2 mean_i R(mu_i, 1 / eta) mu_i` over the same 64 cosines).
+    internal_reflectance: f64,
+}
+
+/// Coatings shared between materials of the same roughness and IOR.
+#[derive(Default)]
+pub struct CoatingCache {
+    map: HashMap<(u32, u32), Coating>,
+}
+
+impl CoatingCache {
+    /// The coating of (`alpha`, `ior`), computed once.
+    pub fn get(&mut self, alpha: f32, ior: f32) -> &Coating {
+        self.map
+            .entry((alpha.to_bits(), ior.to_bits()))
+            .or_insert_with(|| Coating::new(f64::from(alpha), f64::from(ior)))
+    }
+
+    /// A computed coating (panics when [`CoatingCache::get`] was not called first).
+    pub fn computed(&self, alpha: f32, ior: f32) -> &Coating {
+        &self.map[&(alpha.to_bits(), ior.to_bits())]
+    }
+}
+
+/// Unpolarised Fresnel reflectance of a dielectric interface for a direction making
+/// cosine `cos_i > 0` with the normal on the side of relative IOR 1, the other side
+/// having relative IOR `eta`; 1 under total internal reflection.
+pub fn fresnel_dielectric(cos_i: f64, eta: f64) -> f64 {
+    let sin_t2 = (1.0 - cos_i * cos_i).max(0.0) / (eta * eta);
+    if sin_t2 >= 1.0 {
+        return 1.0;
+    }
+    let cos_t = (1.0 - sin_t2).sqrt();
+    let rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t);
+    let rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t);
+    0.5 * (rs * rs + rp * rp)
+}
+
+/// GGX half vector from two uniform numbers, density `D(h) cos(theta_h)`.
+fn sample_ggx_half(alpha: f64, u: f64, v: f64) -> Vector3<f64> {
+    let tan2 = alpha * alpha * u / (1.0 - u).max(1e-12);
+    let cos_h = 1.0 / (1.0 + tan2).sqrt();
+    let sin_h = (1.0 - cos_h * cos_h).max(0.0).sqrt();
+    let phi = 2.0 * PI * v;
+    Vector3::new(sin_h * phi.cos(), sin_h * phi.sin(), cos_h)
+}
+
+impl Coating {
+    /// Computes the tables by stratified quadrature over GGX half vectors (64 x 64
+    /// strata per direction); the integrals are Mitsuba's `eval_reflectance` and
+    /// `eval_transmittance`.
+    pub fn new(alpha: f64, eta: f64) -> Self {
+        const N: usize = 64;
+        let integrate = |mu: f64, eta: f64, transmit: bool| {
+            let wi = Vector3::new((1.0 - mu * mu).max(0.0).sqrt(), 0.0, mu);
+            let mut sum = 0.0;
+            for a in 0..N {
+                for b in 0..N {
+                    let u = (a as f64 + 0.5) / N as f64;
+                    let v = (b as f64 + 0.5) / N as f64;
+                    let h = sample_ggx_half(alpha, u, v);
+                    let c = wi.dot(&h);
+                    if c <= 0.0 {
+                        continue;
+                    }
+                    let f = fresnel_dielectric(c, eta);
+                    let wo = if transmit {
+                        // Refraction through the microfacet h.
+                        let sin_t2 = (1.0 - c * c) / (eta * eta);
+                        if sin_t2 >= 1.0 {
+                            continue;
+                        }
+                        let cos_t = (1.0 - sin_t2).sqrt();
+                        -wi / eta + h * (c / eta - cos_t)
+                    } else {
+                        h * (2.0 * c) - wi
+                    };
+                    if (transmit && wo.z >= 0.0) || (!transmit && wo.z <= 0.0) {
+                        continue;
+                    }
+                    let g = smith_g1(&wi, alpha) * smith_g1(&wo, alpha);
+                    let energy = if transmit { 1.0 - f } else { f };
+                    sum += energy * g * c / (mu * h.z);
+                }
+            }
+            sum / (N * N) as f64
+        };
+        let mus: Vec<f64> = (0..TABLE_RES)
+            .map(|i| (i as f64 / (TABLE_RES - 1) as f64).max(1e-6))
+            .collect();
+        let mut transmittance = [0.0; TABLE_RES];
+        for (t, mu) in transmittance.iter_mut().zip(&mus) {
+            *t = integrate(*mu, eta, true);
+        }
+        let internal_reflectance = 2.0
+            * mus
+                .iter()
+                .map(|mu| integrate(*mu, 1.0 / eta, false) * mu)
+                .sum::<f64>()
+            / TABLE_RES as f64;
+        Coating {
+            alpha,
+            eta,
+            transmittance,
+            internal_reflectance,
+        }
+    }
+
+    /// Directional transmittance at `cos theta`, linearly interpolated.
+    pub fn transmittance(&self, cos: f64) -> f64 {
+        let x = cos.clamp(0.0, 1.0) * (TABLE_RES - 1) as f64;
+        let i = (x as usize).min(TABLE_RES - 2);
+        let w = x - i as f64;
+        self.transmittance[i] * (1.0 - w) + self.transmittance[i + 1] * w
+    }
+
+    /// The internal diffuse reflectance.
+    pub fn internal_reflectance(&self) -> f64 {
+        self.internal_reflectance
+    }
+}
+
+/// The lobe of a material's BSDF with base colour `color`; `coatings` must hold the
+/// coating of a plastic's (alpha, ior), and `color_mean` is the material's mean base
+/// colour (over its texture) that balances the plastic's two lobes.
+pub fn lobe<'a>(
+    bsdf: &Bsdf,
+    color: [f32; 3],
+    color_mean: f64,
+    coatings: &'a CoatingCache,
+) -> Lobe<'a> {
+    let color = color.map(f64::from);
+    match *bsdf {
+        Bsdf::Diffuse => Lobe::Diffuse { color },
+        Bsdf::RoughConductor { alpha } => Lobe::Conductor {
+            color,
+            alpha: f64::from(alpha),
+        },
+        Bsdf::RoughPlastic { alpha, ior } => Lobe::Plastic {
+            color,
+            coat: coatings.computed(alpha, ior),
+            specular_weight: 1.0 / (1.0 + color_mean),
+        },
+    }
 }
 
 /// An orthonormal frame with `n` as z.
@@ -57,7 +249,7 @@ fn ggx_d(h: &Vector3<f64>, alpha: f64) -> f64 {
     a2 / (PI * d * d)
 }
 
-/// Smith's masking for GGX, one direction.
+/// Smith's masking for GGX, one direction (either hemisphere).
 fn smith_g1(v: &Vector3<f64>, alpha: f64) -> f64 {
     let c2 = v.z * v.z;
     if c2 <= 0.0 {
@@ -67,92 +259,126 @@ fn smith_g1(v: &Vector3<f64>, alpha: f64) -> f64 {
     2.0 / (1.0 + (1.0 + alpha * alpha * tan2).sqrt())
 }
 
-fn conductor_f_pdf(wo: &Vector3<f64>, wi: &Vector3<f64>, alpha: f64) -> (f64, f64) {
+/// The GGX reflection lobe without Fresnel: `D G / (4 cos_o cos_i)`, the density of
+/// `D(h) cos(theta_h)` half-vector sampling, and `wo . h`.
+fn ggx_f_pdf(wo: &Vector3<f64>, wi: &Vector3<f64>, alpha: f64) -> (f64, f64, f64) {
     if wo.z <= 0.0 || wi.z <= 0.0 {
-        return (0.0, 0.0);
+        return (0.0, 0.0, 0.0);
     }
     let h = (wo + wi).normalize();
     let d = ggx_d(&h, alpha);
     let g = smith_g1(wo, alpha) * smith_g1(wi, alpha);
-    let f = d * g / (4.0 * wo.z * wi.z);
-    let pdf = d * h.z / (4.0 * wo.dot(&h).abs());
-    (f, pdf)
+    let c = wo.dot(&h).abs();
+    (d * g / (4.0 * wo.z * wi.z), d * h.z / (4.0 * c), c)
+}
+
+/// `f` (without the cosine) and the sampling density, in local coordinates.
+fn eval_local(lobe: &Lobe, wo: &Vector3<f64>, wi: &Vector3<f64>) -> ([f64; 3], f64) {
+    if wo.z <= 0.0 || wi.z <= 0.0 {
+        return ([0.0; 3], 0.0);
+    }
+    match *lobe {
+        Lobe::Diffuse { color } => (color.map(|a| a / PI), wi.z / PI),
+        Lobe::Conductor { color, alpha } => {
+            let (f, pdf, _) = ggx_f_pdf(wo, wi, alpha);
+            (color.map(|r| r * f), pdf)
+        }
+        Lobe::Plastic {
+            color,
+            coat,
+            specular_weight,
+        } => {
+            let (f, pdf_spec, c) = ggx_f_pdf(wo, wi, coat.alpha);
+            let spec = fresnel_dielectric(c, coat.eta) * f;
+            let (t_o, t_i) = (coat.transmittance(wo.z), coat.transmittance(wi.z));
+            let diffuse =
+                t_o * t_i / (PI * coat.eta * coat.eta * (1.0 - coat.internal_reflectance));
+            let p_spec = plastic_specular_probability(t_o, specular_weight);
+            let pdf = p_spec * pdf_spec + (1.0 - p_spec) * wi.z / PI;
+            (color.map(|d| spec + d * diffuse), pdf)
+        }
+    }
+}
+
+fn plastic_specular_probability(t_o: f64, specular_weight: f64) -> f64 {
+    let s = (1.0 - t_o) * specular_weight;
+    let d = t_o * (1.0 - specular_weight);
+    if s + d > 0.0 { s / (s + d) } else { 0.0 }
 }
 
 /// The BSDF value `f` (without the cosine) and the density [`sample`] would pick `wi`
 /// with; `n` is the unit normal on the side of `wo`.
 pub fn eval(
-    material: &Material,
+    lobe: &Lobe,
     n: &Vector3<f64>,
     wo: &Vector3<f64>,
     wi: &Vector3<f64>,
 ) -> ([f64; 3], f64) {
-    match *material {
-        Material::Diffuse { albedo } => {
-            let c = n.dot(wi);
-            if c <= 0.0 {
-                return ([0.0; 3], 0.0);
-            }
-            (albedo.map(|a| f64::from(a) / PI), c / PI)
+    if let Lobe::Diffuse { color } = *lobe {
+        let c = n.dot(wi);
+        if c <= 0.0 {
+            return ([0.0; 3], 0.0);
         }
-        Material::RoughConductor { reflectance, alpha } => {
-            let frame = Frame::new(n);
-            let (f, pdf) =
-                conductor_f_pdf(&frame.to_local(wo), &frame.to_local(wi), f64::from(alpha));
-            (reflectance.map(|r| f64::from(r) * f), pdf)
-        }
+        return (color.map(|a| a / PI), c / PI);
     }
+    let frame = Frame::new(n);
+    eval_local(lobe, &frame.to_local(wo), &frame.to_local(wi))
 }
 
-/// Samples an incident direction from two uniform numbers (cosine-weighted for
-/// diffuse, `D(h) cos(theta_h)` half vectors for GGX).
-pub fn sample(
-    material: &Material,
-    n: &Vector3<f64>,
-    wo: &Vector3<f64>,
-    u: f32,
-    v: f32,
-) -> Option<BsdfSample> {
+/// Samples an incident direction from three uniform numbers (`u[0]` picks the
+/// plastic's lobe; cosine-weighted for diffuse, `D(h) cos(theta_h)` half vectors for
+/// GGX).
+pub fn sample(lobe: &Lobe, n: &Vector3<f64>, wo: &Vector3<f64>, u: [f32; 3]) -> Option<BsdfSample> {
     let frame = Frame::new(n);
-    let (u, v) = (f64::from(u), f64::from(v));
-    match *material {
-        Material::Diffuse { albedo } => {
-            let (r, phi) = (u.sqrt(), 2.0 * PI * v);
-            let z = (1.0 - u).max(0.0).sqrt();
-            let wi = frame.to_world(&Vector3::new(r * phi.cos(), r * phi.sin(), z));
-            let pdf = z / PI;
-            (pdf > 0.0).then(|| BsdfSample {
-                wi,
-                weight: albedo.map(f64::from),
+    let (pick, a, b) = (f64::from(u[0]), f64::from(u[1]), f64::from(u[2]));
+    let cosine = |a: f64, b: f64| {
+        let (r, phi) = (a.sqrt(), 2.0 * PI * b);
+        Vector3::new(r * phi.cos(), r * phi.sin(), (1.0 - a).max(0.0).sqrt())
+    };
+    let wo_l = frame.to_local(wo);
+    let glossy = |alpha: f64| {
+        let h = sample_ggx_half(alpha, a, b);
+        h * (2.0 * wo_l.dot(&h)) - wo_l
+    };
+    let wi_l = match *lobe {
+        Lobe::Diffuse { color } => {
+            let wi_l = cosine(a, b);
+            let pdf = wi_l.z / PI;
+            return (pdf > 0.0).then(|| BsdfSample {
+                wi: frame.to_world(&wi_l),
+                weight: color,
                 pdf,
-            })
+            });
         }
-        Material::RoughConductor { reflectance, alpha } => {
-            let alpha = f64::from(alpha);
-            let wo_l = frame.to_local(wo);
+        Lobe::Conductor { alpha, .. } => glossy(alpha),
+        Lobe::Plastic {
+            coat,
+            specular_weight,
+            ..
+        } => {
             if wo_l.z <= 0.0 {
                 return None;
             }
-            let tan2 = alpha * alpha * u / (1.0 - u).max(1e-12);
-            let cos_h = 1.0 / (1.0 + tan2).sqrt();
-            let sin_h = (1.0 - cos_h * cos_h).max(0.0).sqrt();
-            let phi = 2.0 * PI * v;
-            let h = Vector3::new(sin_h * phi.cos(), sin_h * phi.sin(), cos_h);
-            let wi_l = h * (2.0 * wo_l.dot(&h)) - wo_l;
-            if wi_l.z <= 0.0 {
-                return None;
+            let p_spec = plastic_specular_probability(coat.transmittance(wo_l.z), specular_weight);
+            if pick < p_spec {
+                glossy(coat.alpha)
+            } else {
+                cosine(a, b)
             }
-            let (f, pdf) = conductor_f_pdf(&wo_l, &wi_l, alpha);
-            if pdf <= 0.0 {
-                return None;
-            }
-            Some(BsdfSample {
-                wi: frame.to_world(&wi_l),
-                weight: reflectance.map(|r| f64::from(r) * f * wi_l.z / pdf),
-                pdf,
-            })
         }
+    };
+    if wo_l.z <= 0.0 || wi_l.z <= 0.0 {
+        return None;
     }
+    let (f, pdf) = eval_local(lobe, &wo_l, &wi_l);
+    if pdf <= 0.0 {
+        return None;
+    }
+    Some(BsdfSample {
+        wi: frame.to_world(&wi_l),
+        weight: f.map(|f| f * wi_l.z / pdf),
+        pdf,
+    })
 }
 
 #[cfg(test)]
@@ -163,16 +389,17 @@ mod tests {
     /// The directional albedo two ways: importance sampling (E[f cos / pdf]) and
     /// uniform hemisphere sampling (E[2 pi f cos]); they must agree, which checks that
     /// sample, eval and pdf are consistent.
-    fn albedo_two_ways(m: &Material, wo: &Vector3<f64>) -> (f64, f64) {
+    fn albedo_two_ways(lobe: &Lobe, wo: &Vector3<f64>) -> (f64, f64) {
         let n = Vector3::z();
         let count = 400_000u32;
         let (mut is, mut uni) = (0.0, 0.0);
         for i in 0..count {
             let mut s = PixelSampler::new(5, i, 0, 0);
+            let pick = s.next_1d();
             let (a, b) = s.next_2d();
-            if let Some(x) = sample(m, &n, wo, a, b) {
+            if let Some(x) = sample(lobe, &n, wo, [pick, a, b]) {
                 is += x.weight[0];
-                let (f, pdf) = eval(m, &n, wo, &x.wi);
+                let (f, pdf) = eval(lobe, &n, wo, &x.wi);
                 assert!(
                     (pdf - x.pdf).abs() <= 1e-9 * pdf.max(1.0),
                     "pdf {pdf} vs {}",
@@ -185,7 +412,7 @@ mod tests {
             let r = (1.0 - z * z).max(0.0).sqrt();
             let phi = 2.0 * PI * f64::from(d);
             let wi = Vector3::new(r * phi.cos(), r * phi.sin(), z);
-            uni += eval(m, &n, wo, &wi).0[0] * z * 2.0 * PI;
+            uni += eval(lobe, &n, wo, &wi).0[0] * z * 2.0 * PI;
         }
         (is / f64::from(count), uni / f64::from(count))
     }
@@ -193,23 +420,68 @@ mod tests {
     #[test]
     fn sampling_and_evaluation_agree() {
         let wo = Vector3::new(0.4, -0.2, 0.89).normalize();
-        for m in [
-            Material::Diffuse { albedo: [0.7; 3] },
-            Material::RoughConductor {
-                reflectance: [0.9; 3],
+        let coat = Coating::new(0.2, 1.5);
+        for lobe in [
+            Lobe::Diffuse { color: [0.7; 3] },
+            Lobe::Conductor {
+                color: [0.9; 3],
                 alpha: 0.3,
             },
-            Material::RoughConductor {
-                reflectance: [1.0; 3],
+            Lobe::Conductor {
+                color: [1.0; 3],
                 alpha: 0.7,
             },
+            Lobe::Plastic {
+                color: [0.6; 3],
+                coat: &coat,
+                specular_weight: 1.0 / 1.6,
+            },
         ] {
-            let (is, uni) = albedo_two_ways(&m, &wo);
+            let (is, uni) = albedo_two_ways(&lobe, &wo);
             assert!(
                 (is - uni).abs() < 0.01 * uni,
-                "{m:?}: importance {is} vs uniform {uni}"
+                "{lobe:?}: importance {is} vs uniform {uni}"
             );
-            assert!(is <= 1.0 + 1e-3, "{m:?}: albedo {is} above 1");
+            assert!(is <= 1.0 + 1e-3, "{lobe:?}: albedo {is} above 1");
         }
+    }
+
+    #[test]
+    fn fresnel_matches_closed_forms() {
+        // Normal incidence: ((eta - 1) / (eta + 1))^2 = 0.04 for eta 1.5.
+        assert!((fresnel_dielectric(1.0, 1.5) - 0.04).abs() < 1e-12);
+        // Grazing incidence reflects everything; beyond the critical angle from inside too.
+        assert!((fresnel_dielectric(1e-9, 1.5) - 1.0).abs() < 1e-6);
+        assert_eq!(fresnel_dielectric(0.5, 1.0 / 1.5), 1.0);
+        // Brewster's angle: p-polarised reflectance vanishes, so F = Rs^2 / 2.
+        let theta_b = 1.5f64.atan();
+        let (ci, ct) = (theta_b.cos(), (theta_b.sin() / 1.5).asin().cos());
+        let rs = (ci - 1.5 * ct) / (ci + 1.5 * ct);
+        assert!((fresnel_dielectric(ci, 1.5) - 0.5 * rs * rs).abs() < 1e-12);
+    }
+
+    #[test]
+    fn coating_tables_are_physical() {
+        // A nearly smooth coating transmits 1 - F at each angle; with roughness, energy
+        // is lost to masking only, so R + T <= 1 everywhere.
+        let smooth = Coating::new(0.001, 1.5);
+        for cos in [1.0, 0.7, 0.4] {
+            let expected = 1.0 - fresnel_dielectric(cos, 1.5);
+            assert!(
+                (smooth.transmittance(cos) - expected).abs() < 2e-3,
+                "cos {cos}"
+            );
+        }
+        let rough = Coating::new(0.4, 1.5);
+        for cos in [1.0, 0.5, 0.1] {
+            assert!(rough.transmittance(cos) > 0.5 && rough.transmittance(cos) < 1.0);
+        }
+        // Internal diffuse reflectance of an n = 1.5 smooth interface is about 0.6
+        // (1 - (1 - 0.0918) / n^2 = 0.596).
+        assert!(
+            (smooth.internal_reflectance() - 0.596).abs() < 0.02,
+            "{}",
+            smooth.internal_reflectance()
+        );
     }
 }

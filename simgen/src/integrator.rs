@@ -9,10 +9,12 @@ use rayon::prelude::*;
 
 use crate::accel::{Ray, RayCaster};
 use crate::bsdf;
+use crate::bsdf::CoatingCache;
 use crate::camera::PinholeCamera;
-use crate::lights::{Lights, corners};
+use crate::lights::Lights;
 use crate::sampler::{PixelSampler, pixel_offset};
-use crate::scene::Scene;
+use crate::scene::{Bsdf, Scene};
+use crate::trace::{SceneCaster, SurfacePoint};
 
 /// Integrator settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -57,12 +59,12 @@ pub struct RenderOutput {
     pub depth: Vec<f32>,
 }
 
-fn v3(a: [f32; 3]) -> Vector3<f64> {
-    Vector3::new(f64::from(a[0]), f64::from(a[1]), f64::from(a[2]))
-}
-
 fn f3(a: Vector3<f64>) -> [f32; 3] {
     [a.x as f32, a.y as f32, a.z as f32]
+}
+
+fn v3(a: [f32; 3]) -> Vector3<f64> {
+    Vector3::new(f64::from(a[0]), f64::from(a[1]), f64::from(a[2]))
 }
 
 fn power_heuristic(a: f64, b: f64) -> f64 {
@@ -70,18 +72,65 @@ fn power_heuristic(a: f64, b: f64) -> f64 {
     if a2 + b2 == 0.0 { 0.0 } else { a2 / (a2 + b2) }
 }
 
+/// A ray origin just off the surface at `p`, on the side of `n`.
 fn offset_origin(p: &Vector3<f64>, n: &Vector3<f64>) -> Vector3<f64> {
     p + n * (1e-4 * (1.0 + p.abs().max()))
 }
 
+/// Radiance from the environment along unit world direction `d`.
+pub fn environment_radiance(scene: &Scene, d: &Vector3<f64>) -> [f32; 3] {
+    let Some(env) = &scene.environment_map else {
+        return scene.environment;
+    };
+    let l = env.env_from_world * d;
+    let u = l.x.atan2(-l.z) / (2.0 * std::f64::consts::PI);
+    let v = l.y.clamp(-1.0, 1.0).acos() / std::f64::consts::PI;
+    let uv = [(u - u.floor()) as f32, v as f32];
+    let t = scene.textures[env.texture as usize].sample(uv);
+    [0, 1, 2].map(|k| scene.environment[k] * t[k])
+}
+
 struct Context<'a> {
     scene: &'a Scene,
-    caster: &'a dyn RayCaster,
+    caster: SceneCaster<'a>,
     lights: Lights,
+    coatings: CoatingCache,
+    /// Mean base colour of each material (over its texture).
+    color_means: Vec<f64>,
     settings: RenderSettings,
 }
 
 impl Context<'_> {
+    fn new<'a>(
+        scene: &'a Scene,
+        caster: &'a dyn RayCaster,
+        settings: &RenderSettings,
+    ) -> Context<'a> {
+        let mut coatings = CoatingCache::default();
+        let mut color_means = Vec::with_capacity(scene.materials.len());
+        for m in &scene.materials {
+            if let Bsdf::RoughPlastic { alpha, ior } = m.bsdf {
+                coatings.get(alpha, ior);
+            }
+            let tex = m
+                .color_map
+                .map_or([1.0; 3], |t| scene.textures[t as usize].mean_rgb());
+            color_means.push((0..3).map(|k| f64::from(m.color[k] * tex[k])).sum::<f64>() / 3.0);
+        }
+        Context {
+            scene,
+            caster: SceneCaster::new(scene, caster),
+            lights: Lights::new(scene),
+            coatings,
+            color_means,
+            settings: RenderSettings {
+                max_depth: settings.max_depth.max(1),
+                spp: settings.spp.max(1),
+                ..*settings
+            },
+        }
+    }
+
     /// Radiance along `ray` (world space, any direction length).
     fn radiance(&self, mut ray: Ray, sampler: &mut PixelSampler) -> [f32; 3] {
         let mut l = [0.0f64; 3];
@@ -89,20 +138,19 @@ impl Context<'_> {
         let mut prev_bsdf_pdf: Option<f64> = None; // None: camera ray
         let mut vertex = 1;
         loop {
+            let dir = v3(ray.direction).normalize();
             let Some(hit) = self.caster.intersect(&ray) else {
-                let env = self.scene.environment;
+                let env = environment_radiance(self.scene, &dir);
                 for k in 0..3 {
                     l[k] += beta[k] * f64::from(env[k]);
                 }
                 break;
             };
             let origin = v3(ray.origin);
-            let dir = v3(ray.direction);
-            let p = origin + dir * f64::from(hit.t);
+            let sp = SurfacePoint::new(self.scene, &ray, &hit);
+            let (p, ng) = (sp.position, sp.geometric_normal);
             let tri = hit.primitive as usize;
-            let [a, b, c] = corners(self.scene, tri);
-            let ng = (b - a).cross(&(c - a)).normalize();
-            let wo = -dir.normalize();
+            let wo = -dir;
             // Emission, weighted against light sampling when a BSDF sample found it.
             if self.lights.emits(hit.primitive) && ng.dot(&wo) > 0.0 {
                 let w = match prev_bsdf_pdf {
@@ -121,8 +169,18 @@ impl Context<'_> {
             if vertex >= self.settings.max_depth {
                 break;
             }
-            let n = if ng.dot(&wo) < 0.0 { -ng } else { ng };
-            let material = &self.scene.materials[self.scene.material_of[tri] as usize];
+            // Two-sided shading: the shading normal turned towards the viewer; rays
+            // leave on the geometric side of the direction they take.
+            let n = if sp.shading_normal.dot(&wo) < 0.0 {
+                -sp.shading_normal
+            } else {
+                sp.shading_normal
+            };
+            let side = |d: &Vector3<f64>| if ng.dot(d) < 0.0 { -ng } else { ng };
+            let m = self.scene.material_of[tri] as usize;
+            let material = &self.scene.materials[m];
+            let color = material.color_at(&self.scene.textures, sp.uv);
+            let lobe = bsdf::lobe(&material.bsdf, color, self.color_means[m], &self.coatings);
             // Next-event estimation.
             let (u0, u1) = sampler.next_2d();
             let u2 = sampler.next_1d();
@@ -132,8 +190,8 @@ impl Context<'_> {
                 let wi = to / dist;
                 let (cos_p, cos_l) = (n.dot(&wi), ls.normal.dot(&-wi));
                 if cos_p > 0.0 && cos_l > 0.0 {
-                    let (f, pdf_bsdf) = bsdf::eval(material, &n, &wo, &wi);
-                    let o = offset_origin(&p, &n);
+                    let (f, pdf_bsdf) = bsdf::eval(&lobe, &n, &wo, &wi);
+                    let o = offset_origin(&p, &side(&wi));
                     let shadow = Ray {
                         origin: f3(o),
                         direction: f3(ls.point - o),
@@ -151,8 +209,9 @@ impl Context<'_> {
                 }
             }
             // BSDF sampling.
+            let pick = sampler.next_1d();
             let (s0, s1) = sampler.next_2d();
-            let Some(bs) = bsdf::sample(material, &n, &wo, s0, s1) else {
+            let Some(bs) = bsdf::sample(&lobe, &n, &wo, [pick, s0, s1]) else {
                 break;
             };
             let (wi, pdf) = (bs.wi, bs.pdf);
@@ -173,7 +232,7 @@ impl Context<'_> {
                 break;
             }
             prev_bsdf_pdf = Some(pdf);
-            ray = Ray::new(f3(offset_origin(&p, &n)), f3(wi));
+            ray = Ray::new(f3(offset_origin(&p, &side(&wi))), f3(wi));
         }
         l.map(|x| if x.is_finite() { x as f32 } else { 0.0 })
     }
@@ -189,16 +248,7 @@ pub fn render(
     camera: &PinholeCamera,
     settings: &RenderSettings,
 ) -> RenderOutput {
-    let ctx = Context {
-        scene,
-        caster,
-        lights: Lights::new(scene),
-        settings: RenderSettings {
-            max_depth: settings.max_depth.max(1),
-            spp: settings.spp.max(1),
-            ..*settings
-        },
-    };
+    let ctx = Context::new(scene, caster, settings);
     let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
     let camera_from_world = camera.world_from_camera.inverse();
     let rows: Vec<Vec<PixelResult>> = (0..h)
@@ -222,17 +272,18 @@ pub fn render(
                     let color = sum.map(|x| (x / f64::from(ctx.settings.spp)) as f32);
                     // Auxiliary buffers from the exact pixel-centre ray.
                     let centre = camera.pixel_ray(u, v);
-                    match caster.intersect(&centre) {
+                    match ctx.caster.intersect(&centre) {
                         None => (color, [0.0; 3], [0.0; 3], 0, 0.0),
                         Some(hit) => {
+                            let sp = SurfacePoint::new(scene, &centre, &hit);
                             let tri = hit.primitive as usize;
-                            let [a, b, c] = corners(scene, tri);
-                            let mut n = (b - a).cross(&(c - a)).normalize();
+                            let mut n = sp.shading_normal;
                             if n.dot(&v3(centre.direction)) > 0.0 {
                                 n = -n;
                             }
                             let n_cam = camera_from_world.rotation() * n;
-                            let albedo = scene.materials[scene.material_of[tri] as usize].albedo();
+                            let albedo = scene.materials[scene.material_of[tri] as usize]
+                                .color_at(&scene.textures, sp.uv);
                             (color, albedo, f3(n_cam), scene.instance_of[tri], hit.t)
                         }
                     }

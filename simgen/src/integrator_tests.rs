@@ -39,7 +39,7 @@ fn white_furnace_closed_room_converges_to_le_over_one_minus_albedo() {
     let mut scene = Scene::default();
     scene.add(
         &scaled(&subdivided_cube(3), 2.0, true),
-        Material::Diffuse { albedo: [0.5; 3] },
+        Material::diffuse([0.5; 3]),
         1,
         [0.2; 3],
     );
@@ -75,9 +75,7 @@ fn a_convex_diffuse_object_under_uniform_light_reflects_albedo_times_light() {
     let mut scene = Scene::default();
     scene.add(
         &uv_sphere(24, 48),
-        Material::Diffuse {
-            albedo: [0.3, 0.5, 0.7],
-        },
+        Material::diffuse([0.3, 0.5, 0.7]),
         7,
         [0.0; 3],
     );
@@ -164,15 +162,8 @@ fn a_diffuse_plane_under_a_square_light_matches_the_closed_form() {
         ],
         triangles: vec![[0, 1, 2], [0, 2, 3]],
     };
-    scene.add(&light, Material::Diffuse { albedo: [0.0; 3] }, 1, [le; 3]);
-    scene.add(
-        &floor,
-        Material::Diffuse {
-            albedo: [albedo; 3],
-        },
-        2,
-        [0.0; 3],
-    );
+    scene.add(&light, Material::diffuse([0.0; 3]), 1, [le; 3]);
+    scene.add(&floor, Material::diffuse([albedo; 3]), 2, [0.0; 3]);
     let caster = build(Backend::Obvhs, &scene.mesh).unwrap();
     // A narrow field of view (fx = 2000 px) so the centre pixels see a few millimetres
     // of floor around the origin, where the closed form is evaluated.
@@ -219,15 +210,13 @@ fn the_same_seed_gives_the_same_image_whatever_the_thread_count() {
     let mut scene = Scene::default();
     scene.add(
         &scaled(&subdivided_cube(2), 2.0, true),
-        Material::Diffuse {
-            albedo: [0.6, 0.4, 0.2],
-        },
+        Material::diffuse([0.6, 0.4, 0.2]),
         1,
         [0.0; 3],
     );
     scene.add(
         &scaled(&uv_sphere(8, 16), 0.3, false),
-        Material::Diffuse { albedo: [0.0; 3] },
+        Material::diffuse([0.0; 3]),
         2,
         [4.0; 3],
     );
@@ -269,4 +258,75 @@ fn the_same_seed_gives_the_same_image_whatever_the_thread_count() {
         "the test scene must not be black"
     );
     assert!(a.color.iter().flatten().all(|x| x.is_finite() && *x >= 0.0));
+}
+
+#[test]
+fn bad_geometry_never_gives_a_nan_pixel() {
+    // A room, then a mesh with a NaN vertex, zero-area triangles, normals that are NaN
+    // or zero, UVs that are infinite, and a textured plastic and a cut-out on it.
+    let mut scene = crate::testscenes::cornell();
+    let tex = scene.add_texture(crate::testscenes::checker_texture(8, 2));
+    let bad = crate::scene::ShadedMesh {
+        mesh: TriangleMesh {
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [0.5, 0.0, 0.0],
+                [0.5, 0.0, 0.5],
+                [f32::NAN, 0.0, 0.0],
+                [0.25, 0.0, 0.25],
+            ],
+            triangles: vec![[0, 1, 2], [0, 1, 3], [0, 0, 1], [4, 4, 4], [0, 2, 4]],
+        },
+        normals: vec![
+            [f32::NAN; 3],
+            [0.0; 3],
+            [0.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, -1.0, 0.0],
+        ],
+        uvs: vec![
+            [f32::INFINITY, 0.0],
+            [0.5, f32::NAN],
+            [1.0, 1.0],
+            [0.0, 0.0],
+            [1e30, -1e30],
+        ],
+    };
+    let id = nalgebra::Matrix4::identity();
+    scene.add_instance(
+        &bad,
+        &id,
+        Material::plastic([0.8; 3], 0.3).with_color_map(tex),
+        9,
+    );
+    scene.add_instance(
+        &bad,
+        &nalgebra::Matrix4::new_translation(&Vector3::new(-0.6, 0.0, 0.0)),
+        Material::diffuse([0.8; 3]).with_alpha_map(tex),
+        10,
+    );
+    assert_eq!(scene.skipped_triangles, 2);
+    scene.validate().unwrap();
+    let caster = build(Backend::Obvhs, &scene.mesh).unwrap();
+    let cam = camera(
+        32,
+        24,
+        look_at(Vector3::new(0.2, -1.5, 0.2), Vector3::new(0.0, 0.0, 0.2)),
+    );
+    let settings = RenderSettings {
+        spp: 4,
+        ..RenderSettings::default()
+    };
+    let out = render(&scene, caster.as_ref(), &cam, &settings);
+    assert!(
+        out.color
+            .iter()
+            .flatten()
+            .all(|x| x.is_finite() && *x >= 0.0)
+    );
+    assert!(out.normal.iter().flatten().all(|x| x.is_finite()));
+    assert!(
+        out.instance.contains(&9),
+        "the bad mesh's valid triangles are visible"
+    );
 }

@@ -32,3 +32,5 @@ pub mod output;
 pub mod sampler;
 pub mod scene;
 pub mod testscenes;
+pub mod texture;
+pub mod trace;

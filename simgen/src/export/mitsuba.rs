@@ -15,7 +15,9 @@ use std::collections::BTreeMap;
 use crate::accel::TriangleMesh;
 use crate::camera::PinholeCamera;
 use crate::integrator::RenderSettings;
-use crate::scene::{Material, Scene};
+use crate::output::write_color_exr;
+use crate::scene::{Bsdf, Scene};
+use crate::texture::Texture;
 
 /// Writes `mesh` as little-endian binary PLY (float x y z; uchar-int faces).
 pub fn write_ply(path: &Path, mesh: &TriangleMesh) -> rgbd::Result<()> {
@@ -91,10 +93,90 @@ pub fn export(dir: &Path, mesh: &TriangleMesh, cameras: &[PinholeCamera]) -> rgb
     rgbd::io::atomic_write_bytes(&dir.join("cameras.json"), json.as_bytes())
 }
 
-/// Writes a full [`Scene`] for Mitsuba: one PLY per (material, emission) group and
-/// `scene.json` with each group's BSDF (exported `twosided`, as simgen's BSDFs are) and area-emitter radiance (one-sided along the face normal, as in
-/// simgen), the constant environment, the cameras and the integrator settings (Mitsuba's
-/// `path` integrator with the same `max_depth` and `rr_depth`).
+/// Writes one triangle group of `scene` as binary PLY with per-corner normals (when
+/// the scene has them) and UVs, each triangle with its own three vertices.
+fn write_group_ply(path: &Path, scene: &Scene, triangles: &[usize]) -> rgbd::Result<()> {
+    let smooth = triangles.iter().any(|&t| {
+        scene.mesh.triangles[t]
+            .iter()
+            .all(|&k| scene.normals[k as usize] != [0.0; 3])
+    });
+    rgbd::io::atomic_write(path, |w| {
+        write!(
+            w,
+            "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
+            triangles.len() * 3
+        )?;
+        if smooth {
+            write!(
+                w,
+                "property float nx\nproperty float ny\nproperty float nz\n"
+            )?;
+        }
+        write!(
+            w,
+            "property float u\nproperty float v\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
+            triangles.len()
+        )?;
+        for &t in triangles {
+            let tri = scene.mesh.triangles[t];
+            let [a, b, c] = scene.mesh.corners(t);
+            let ng = {
+                let e1 = [0, 1, 2].map(|k| f64::from(b[k] - a[k]));
+                let e2 = [0, 1, 2].map(|k| f64::from(c[k] - a[k]));
+                let n = [
+                    e1[1] * e2[2] - e1[2] * e2[1],
+                    e1[2] * e2[0] - e1[0] * e2[2],
+                    e1[0] * e2[1] - e1[1] * e2[0],
+                ];
+                let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-30);
+                n.map(|x| (x / len) as f32)
+            };
+            for k in tri {
+                for c in scene.mesh.positions[k as usize] {
+                    w.write_all(&c.to_le_bytes())?;
+                }
+                if smooth {
+                    let n = scene.normals[k as usize];
+                    let n = if n == [0.0; 3] { ng } else { n };
+                    for c in n {
+                        w.write_all(&c.to_le_bytes())?;
+                    }
+                }
+                for c in scene.uvs[k as usize] {
+                    w.write_all(&c.to_le_bytes())?;
+                }
+            }
+        }
+        for i in 0..triangles.len() as i32 {
+            w.write_all(&[3u8])?;
+            for k in 0..3 {
+                w.write_all(&(3 * i + k).to_le_bytes())?;
+            }
+        }
+        Ok(())
+    })
+}
+
+/// Writes a texture as a linear float EXR (Mitsuba reads it with `raw = true`), each
+/// texel multiplied by `tint`.
+fn write_texture_exr(path: &Path, texture: &Texture, tint: [f32; 3]) -> rgbd::Result<()> {
+    let rgb: Vec<[f32; 3]> = texture
+        .texels
+        .iter()
+        .map(|t| [0, 1, 2].map(|k| t[k] * tint[k]))
+        .collect();
+    write_color_exr(path, texture.width, texture.height, &rgb)
+}
+
+/// Writes a full [`Scene`] for Mitsuba: one PLY per (material, emission) group (with
+/// shading normals and UVs) and `scene.json` with each group's BSDF (exported
+/// `twosided`, as simgen's BSDFs are; textured colours as linear EXR bitmaps with the
+/// constant colour multiplied in) and area-emitter radiance (one-sided along the face
+/// normal, as in simgen), the constant or image environment, the cameras and the
+/// integrator settings (Mitsuba's `path` integrator with the same `max_depth` and
+/// `rr_depth`). Alpha cut-outs are refused: Mitsuba's `mask` is stochastic where
+/// simgen's cut-outs are a deterministic threshold (they are tested analytically).
 pub fn export_scene(
     dir: &Path,
     scene: &Scene,
@@ -102,6 +184,12 @@ pub fn export_scene(
     settings: &RenderSettings,
 ) -> rgbd::Result<()> {
     scene.validate().map_err(|e| rgbd::Error::invalid(dir, e))?;
+    if scene.has_cutouts() {
+        return Err(rgbd::Error::invalid(
+            dir,
+            "alpha cut-outs cannot be exported to Mitsuba (its mask BSDF is stochastic)",
+        ));
+    }
     let mut groups: BTreeMap<(u32, [u32; 3]), Vec<usize>> = BTreeMap::new();
     for t in 0..scene.mesh.triangles.len() {
         let e = scene.emission_of[t].map(f32::to_bits);
@@ -109,20 +197,24 @@ pub fn export_scene(
     }
     let mut meshes = Vec::new();
     for (k, ((material, emission), tris)) in groups.into_iter().enumerate() {
-        let mut m = TriangleMesh::default();
-        for t in tris {
-            let base = m.positions.len() as u32;
-            m.positions.extend(scene.mesh.corners(t));
-            m.triangles.push([base, base + 1, base + 2]);
-        }
         let file = format!("mesh_{k}.ply");
-        write_ply(&dir.join(&file), &m)?;
-        let bsdf = match scene.materials[material as usize] {
-            Material::Diffuse { albedo } => {
-                serde_json::json!({ "type": "diffuse", "albedo": albedo })
+        write_group_ply(&dir.join(&file), scene, &tris)?;
+        let m = &scene.materials[material as usize];
+        let color = match m.color_map {
+            None => serde_json::json!({ "rgb": m.color }),
+            Some(t) => {
+                let tex = format!("texture_{k}.exr");
+                write_texture_exr(&dir.join(&tex), &scene.textures[t as usize], m.color)?;
+                serde_json::json!({ "bitmap": tex })
             }
-            Material::RoughConductor { reflectance, alpha } => {
-                serde_json::json!({ "type": "roughconductor", "reflectance": reflectance, "alpha": alpha })
+        };
+        let bsdf = match m.bsdf {
+            Bsdf::Diffuse => serde_json::json!({ "type": "diffuse", "color": color }),
+            Bsdf::RoughConductor { alpha } => {
+                serde_json::json!({ "type": "roughconductor", "color": color, "alpha": alpha })
+            }
+            Bsdf::RoughPlastic { alpha, ior } => {
+                serde_json::json!({ "type": "roughplastic", "color": color, "alpha": alpha, "ior": ior })
             }
         };
         meshes.push(serde_json::json!({
@@ -131,6 +223,30 @@ pub fn export_scene(
             "emission": emission.map(f32::from_bits),
         }));
     }
+    let environment = match &scene.environment_map {
+        None => serde_json::json!({ "constant": scene.environment }),
+        Some(env) => {
+            write_texture_exr(
+                &dir.join("environment.exr"),
+                &scene.textures[env.texture as usize],
+                scene.environment,
+            )?;
+            // Mitsuba's to_world maps the environment frame to the world.
+            let w = env.env_from_world.transpose();
+            let rows: Vec<Vec<f64>> = (0..4)
+                .map(|r| {
+                    (0..4)
+                        .map(|c| match (r, c) {
+                            (3, 3) => 1.0,
+                            (3, _) | (_, 3) => 0.0,
+                            _ => w[(r, c)],
+                        })
+                        .collect()
+                })
+                .collect();
+            serde_json::json!({ "bitmap": "environment.exr", "to_world": rows })
+        }
+    };
     let sensors = cameras
         .iter()
         .map(sensor)
@@ -138,7 +254,7 @@ pub fn export_scene(
         .map_err(|e| rgbd::Error::invalid(dir, e))?;
     let json = serde_json::json!({
         "meshes": meshes,
-        "environment": scene.environment,
+        "environment": environment,
         "cameras": sensors,
         "max_depth": settings.max_depth,
         "rr_depth": settings.rr_depth,
