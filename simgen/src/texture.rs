@@ -106,6 +106,29 @@ impl Texture {
         Texture::from_srgb8(w, h, rgba.as_raw(), &name).map_err(|e| rgbd::Error::invalid(path, e))
     }
 
+    /// Loads a scalar map (an MTL `map_d`, a glTF mask) into the alpha channel: the
+    /// image's alpha where it has a non-trivial one, else its grey level, both raw
+    /// (not sRGB-decoded); `invert` takes `1 - value` (ShapeNet's alpha maps).
+    pub fn load_scalar(path: &Path, invert: bool) -> rgbd::Result<Self> {
+        let img = image::open(path).map_err(|e| rgbd::Error::invalid(path, e.to_string()))?;
+        let rgba = img.to_rgba8();
+        let (w, h) = rgba.dimensions();
+        let use_alpha = img.color().has_alpha() && rgba.pixels().any(|p| p.0[3] != 255);
+        let texels = rgba
+            .pixels()
+            .map(|p| {
+                let v = f32::from(if use_alpha { p.0[3] } else { p.0[0] }) / 255.0;
+                [1.0, 1.0, 1.0, if invert { 1.0 - v } else { v }]
+            })
+            .collect();
+        Ok(Texture {
+            width: w,
+            height: h,
+            texels,
+            name: path.display().to_string(),
+        })
+    }
+
     /// Mean RGB (Mitsuba's `mean()`, used to balance sampling).
     pub fn mean_rgb(&self) -> [f32; 3] {
         let mut s = [0.0f64; 3];

@@ -1,0 +1,164 @@
+//! Objects for Sim-RGBD scenes and where they come from: the built-in procedural
+//! library of ShapeNet-style objects ([`procedural`]), ShapeNetCore.v2 ([`shapenet`]),
+//! any folder of OBJ+MTL ([`obj`]) and glTF/GLB files ([`gltf_files`]).
+//!
+//! An [`Object`] is in object space with z up, metres, its bounding box centred on the
+//! origin; the scene recipe scales it to a sampled size and places it. Loaders turn
+//! other conventions into this one (ShapeNet and OBJ are y-up, glTF is y-up).
+
+pub mod gltf_files;
+pub mod materials;
+pub mod obj;
+pub mod procedural;
+pub mod shapenet;
+pub mod shapes;
+
+use std::path::{Path, PathBuf};
+
+use crate::scene::{Material, ShadedMesh};
+use crate::texture::Texture;
+
+/// One mesh of an object with its material.
+#[derive(Clone, Debug)]
+pub struct Part {
+    /// Geometry in object space.
+    pub mesh: ShadedMesh,
+    /// Material; texture indices refer to [`Object::textures`].
+    pub material: Material,
+}
+
+/// A renderable object.
+#[derive(Clone, Debug)]
+pub struct Object {
+    /// Category (ShapeNet synset name, or the procedural category).
+    pub category: String,
+    /// Where it came from: a file path or `procedural:<category>#<seed>`.
+    pub source: String,
+    /// Its parts.
+    pub parts: Vec<Part>,
+    /// Textures its materials refer to.
+    pub textures: Vec<Texture>,
+}
+
+impl Object {
+    /// Triangle count.
+    pub fn triangles(&self) -> usize {
+        self.parts.iter().map(|p| p.mesh.mesh.triangles.len()).sum()
+    }
+
+    /// The bounds over all parts.
+    pub fn bounds(&self) -> Option<([f64; 3], [f64; 3])> {
+        let mut out: Option<([f64; 3], [f64; 3])> = None;
+        for p in &self.parts {
+            if let Some((lo, hi)) = shapes::bounds(&p.mesh.mesh) {
+                out = Some(match out {
+                    None => (lo, hi),
+                    Some((a, b)) => (
+                        std::array::from_fn(|k| a[k].min(lo[k])),
+                        std::array::from_fn(|k| b[k].max(hi[k])),
+                    ),
+                });
+            }
+        }
+        out
+    }
+
+    /// Re-centres the bounding box on the origin and scales the longest side to 1;
+    /// errors when the object is empty, not finite, or absurdly sized (longest side
+    /// outside [1e-4, 1e4] in its file's units).
+    pub fn normalize(&mut self) -> Result<(), String> {
+        let (lo, hi) = self
+            .bounds()
+            .ok_or_else(|| format!("{}: no geometry", self.source))?;
+        let extent = (0..3).map(|k| hi[k] - lo[k]).fold(0.0f64, f64::max);
+        if !extent.is_finite() || !(1e-4..=1e4).contains(&extent) {
+            return Err(format!(
+                "{}: absurd size (longest side {extent} units)",
+                self.source
+            ));
+        }
+        let c: [f64; 3] = std::array::from_fn(|k| (lo[k] + hi[k]) / 2.0);
+        let m = shapes::place([0.0; 3], [1.0 / extent; 3])
+            * nalgebra::Matrix4::new_translation(&nalgebra::Vector3::new(-c[0], -c[1], -c[2]));
+        for p in &mut self.parts {
+            let mut out = ShadedMesh::default();
+            shapes::append(&mut out, &p.mesh, &m);
+            p.mesh = out;
+        }
+        Ok(())
+    }
+}
+
+/// Why an object could not be loaded.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {message}")]
+pub struct LoadError {
+    /// The offending file.
+    pub path: PathBuf,
+    /// What went wrong.
+    pub message: String,
+}
+
+impl LoadError {
+    /// An error about `path`.
+    pub fn new(path: &Path, message: impl Into<String>) -> Self {
+        LoadError {
+            path: path.to_path_buf(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Where a scene's objects come from.
+pub trait ObjectLibrary: Send + Sync {
+    /// A short description (`procedural (12 categories)`, `shapenet: 3 synsets, 120 models`).
+    fn describe(&self) -> String;
+    /// The object for draw `index` of scene `scene` (deterministic: the same arguments
+    /// give the same object); `seed` is the dataset seed.
+    fn object(&self, seed: u64, scene: u32, index: u32) -> Result<Object, LoadError>;
+}
+
+/// A library of files chosen from uniformly (OBJ, glTF, ShapeNet models).
+pub struct FileLibrary {
+    name: String,
+    files: Vec<(String, PathBuf)>,
+    load: fn(&Path, &str) -> Result<Object, LoadError>,
+}
+
+impl FileLibrary {
+    /// A library over `(category, file)` entries, each loaded by `load`.
+    pub fn new(
+        name: &str,
+        files: Vec<(String, PathBuf)>,
+        load: fn(&Path, &str) -> Result<Object, LoadError>,
+    ) -> Result<Self, String> {
+        if files.is_empty() {
+            return Err(format!("{name}: no object files found"));
+        }
+        Ok(FileLibrary {
+            name: name.into(),
+            files,
+            load,
+        })
+    }
+
+    /// The files.
+    pub fn files(&self) -> &[(String, PathBuf)] {
+        &self.files
+    }
+}
+
+impl ObjectLibrary for FileLibrary {
+    fn describe(&self) -> String {
+        format!("{} ({} files)", self.name, self.files.len())
+    }
+
+    fn object(&self, seed: u64, scene: u32, index: u32) -> Result<Object, LoadError> {
+        let k = (crate::sampler::hash64(&[seed, 0x6f626a, u64::from(scene), u64::from(index)])
+            % self.files.len() as u64) as usize;
+        let (category, path) = &self.files[k];
+        let mut o = (self.load)(path, category)?;
+        o.normalize().map_err(|m| LoadError::new(path, m))?;
+        Ok(o)
+    }
+}
