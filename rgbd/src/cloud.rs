@@ -35,6 +35,35 @@ impl PointCloud {
         self.positions.is_empty()
     }
 
+    /// Writes the cloud as little-endian binary PLY (`x y z` floats, plus `red green
+    /// blue` bytes when it has colours), atomically.
+    pub fn write_ply(&self, path: &std::path::Path) -> crate::Result<()> {
+        use std::io::Write;
+        crate::io::atomic_write(path, |w| {
+            write!(
+                w,
+                "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
+                self.positions.len()
+            )?;
+            if self.colors.is_some() {
+                write!(
+                    w,
+                    "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+                )?;
+            }
+            writeln!(w, "end_header")?;
+            for (i, p) in self.positions.iter().enumerate() {
+                for c in [p.x, p.y, p.z] {
+                    w.write_all(&c.to_le_bytes())?;
+                }
+                if let Some(colors) = &self.colors {
+                    w.write_all(&colors[i])?;
+                }
+            }
+            Ok(())
+        })
+    }
+
     /// The cloud with every point (and normal) moved by `a_from_b`, where `self` is in
     /// frame `b`; the result is in frame `a`.
     pub fn transformed(&self, a_from_b: &Pose) -> PointCloud {

@@ -10,6 +10,9 @@
 //! Directions: `wo` points to the viewer, `wi` to the light (both unit, world space).
 
 use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
+use rayon::prelude::*;
 use std::f64::consts::PI;
 
 use nalgebra::Vector3;
@@ -70,21 +73,61 @@ pub struct Coating {
     internal_reflectance: f64,
 }
 
-/// Coatings shared between materials of the same roughness and IOR.
+/// Coatings shared between materials of the same roughness and IOR. Tables are
+/// memoised process-wide (they depend only on roughness and IOR), so frames and scenes
+/// that reuse a material do not recompute them.
 #[derive(Default)]
 pub struct CoatingCache {
-    map: HashMap<(u32, u32), Coating>,
+    map: CoatingMap,
+}
+
+/// Coatings by the bits of (alpha, ior).
+type CoatingMap = HashMap<(u32, u32), Arc<Coating>>;
+
+fn memo() -> &'static Mutex<CoatingMap> {
+    static MEMO: OnceLock<Mutex<CoatingMap>> = OnceLock::new();
+    MEMO.get_or_init(Default::default)
 }
 
 impl CoatingCache {
-    /// The coating of (`alpha`, `ior`), computed once.
-    pub fn get(&mut self, alpha: f32, ior: f32) -> &Coating {
-        self.map
-            .entry((alpha.to_bits(), ior.to_bits()))
-            .or_insert_with(|| Coating::new(f64::from(alpha), f64::from(ior)))
+    /// Makes sure the coatings of every `(alpha, ior)` are available, computing missing
+    /// ones in parallel.
+    pub fn prepare(&mut self, keys: &[(f32, f32)]) {
+        let keys: Vec<(u32, u32)> = keys
+            .iter()
+            .map(|(a, i)| (a.to_bits(), i.to_bits()))
+            .collect();
+        let missing: Vec<(u32, u32)> = {
+            let m = memo().lock().expect("coating memo");
+            let mut v: Vec<(u32, u32)> = keys
+                .iter()
+                .filter(|k| !m.contains_key(k))
+                .copied()
+                .collect();
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        let computed: Vec<((u32, u32), Arc<Coating>)> = missing
+            .par_iter()
+            .map(|&(a, i)| {
+                (
+                    (a, i),
+                    Arc::new(Coating::new(
+                        f64::from(f32::from_bits(a)),
+                        f64::from(f32::from_bits(i)),
+                    )),
+                )
+            })
+            .collect();
+        let mut m = memo().lock().expect("coating memo");
+        m.extend(computed);
+        for k in keys {
+            self.map.insert(k, Arc::clone(&m[&k]));
+        }
     }
 
-    /// A computed coating (panics when [`CoatingCache::get`] was not called first).
+    /// A prepared coating (panics when [`CoatingCache::prepare`] did not cover it).
     pub fn computed(&self, alpha: f32, ior: f32) -> &Coating {
         &self.map[&(alpha.to_bits(), ior.to_bits())]
     }
@@ -114,11 +157,11 @@ fn sample_ggx_half(alpha: f64, u: f64, v: f64) -> Vector3<f64> {
 }
 
 impl Coating {
-    /// Computes the tables by stratified quadrature over GGX half vectors (64 x 64
+    /// Computes the tables by stratified quadrature over GGX half vectors (32 x 32
     /// strata per direction); the integrals are Mitsuba's `eval_reflectance` and
     /// `eval_transmittance`.
     pub fn new(alpha: f64, eta: f64) -> Self {
-        const N: usize = 64;
+        const N: usize = 32;
         let integrate = |mu: f64, eta: f64, transmit: bool| {
             let wi = Vector3::new((1.0 - mu * mu).max(0.0).sqrt(), 0.0, mu);
             let mut sum = 0.0;

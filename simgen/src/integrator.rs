@@ -107,11 +107,17 @@ impl Context<'_> {
         settings: &RenderSettings,
     ) -> Context<'a> {
         let mut coatings = CoatingCache::default();
+        let plastics: Vec<(f32, f32)> = scene
+            .materials
+            .iter()
+            .filter_map(|m| match m.bsdf {
+                Bsdf::RoughPlastic { alpha, ior } => Some((alpha, ior)),
+                _ => None,
+            })
+            .collect();
+        coatings.prepare(&plastics);
         let mut color_means = Vec::with_capacity(scene.materials.len());
         for m in &scene.materials {
-            if let Bsdf::RoughPlastic { alpha, ior } = m.bsdf {
-                coatings.get(alpha, ior);
-            }
             let tex = m
                 .color_map
                 .map_or([1.0; 3], |t| scene.textures[t as usize].mean_rgb());

@@ -9,14 +9,14 @@
 //! Conventions are `rgbd`'s: OpenCV camera axes, z-depth in metres, `world_from_camera`
 //! poses, randomness derived from (seed, scene, frame, pixel, sample).
 //!
-//! What is here so far: ray casting behind one trait ([`accel`]); the OpenCV pinhole
-//! camera and exact pixel-centre z-depth ([`camera`], [`depth`]); a scene description
-//! with Lambertian materials, area lights and a constant environment ([`scene`],
-//! [`lights`]); a path tracer with next-event estimation, MIS and Russian roulette over
-//! a deterministic sampler ([`integrator`], [`sampler`]); EXR/PNG/NPY outputs
-//! ([`output`]); the Mitsuba exporter for cross-checks ([`export`]); and test scenes
-//! ([`clutter`], [`testscenes`]). Glossy materials, textures, the Sim-RGBD recipe and
-//! the dataset writer come next.
+//! Map: ray casting behind one trait ([`accel`]); the OpenCV pinhole camera and exact
+//! pixel-centre z-depth ([`camera`], [`depth`]); the scene description with materials,
+//! textures, cut-outs, instances, lights and environments ([`scene`], [`texture`],
+//! [`trace`], [`lights`]); the path tracer ([`integrator`], [`bsdf`], [`sampler`]);
+//! outputs ([`output`]); the Mitsuba exporter and dataset layouts ([`export`]); the
+//! Sim-RGBD generator: objects ([`objects`]), the scene recipe ([`recipe`]), camera
+//! poses ([`poses`]), the run with its layout and manifest ([`generate`],
+//! [`contact_sheet`]); and test scenes ([`clutter`], [`testscenes`]).
 
 #![deny(missing_docs)]
 
@@ -24,11 +24,16 @@ pub mod accel;
 pub mod bsdf;
 pub mod camera;
 pub mod clutter;
+pub mod contact_sheet;
 pub mod depth;
 pub mod export;
+pub mod generate;
 pub mod integrator;
 pub mod lights;
+pub mod objects;
 pub mod output;
+pub mod poses;
+pub mod recipe;
 pub mod sampler;
 pub mod scene;
 pub mod testscenes;

@@ -18,6 +18,13 @@ fn mix(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// A 64-bit hash of a list of words (for deriving seeds of scenes, frames, draws).
+pub fn hash64(words: &[u64]) -> u64 {
+    words.iter().fold(0x243f_6a88_85a3_08d3, |h, w| {
+        mix(h ^ mix(*w ^ 0x9e37_79b9_7f4a_7c15))
+    })
+}
+
 impl PixelSampler {
     /// The sampler of sample `index` of pixel `(u, v)` under `seed`.
     pub fn new(seed: u64, u: u32, v: u32, index: u32) -> Self {

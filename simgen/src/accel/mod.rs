@@ -135,6 +135,44 @@ pub trait RayCaster: Send + Sync {
     }
 }
 
+/// Two casters as one: `base` over a scene's first triangles and a small `overlay`
+/// (per-frame lights) whose primitive `i` is the scene's triangle `overlay_offset + i`.
+/// The closest hit of either wins; rebuilding only the overlay lets frames of one
+/// scene move their lights without rebuilding the scene's BVH.
+pub struct Layered<'a> {
+    /// The scene's static triangles.
+    pub base: &'a dyn RayCaster,
+    /// The per-frame triangles.
+    pub overlay: Box<dyn RayCaster>,
+    /// Index of the overlay's first triangle in the scene.
+    pub overlay_offset: u32,
+}
+
+impl RayCaster for Layered<'_> {
+    fn name(&self) -> &'static str {
+        self.base.name()
+    }
+
+    fn intersect(&self, ray: &Ray) -> Option<Hit> {
+        let first = self.base.intersect(ray);
+        let mut r = *ray;
+        if let Some(h) = &first {
+            r.tmax = h.t;
+        }
+        match self.overlay.intersect(&r) {
+            Some(mut h) if first.is_none_or(|f| h.t < f.t) => {
+                h.primitive += self.overlay_offset;
+                Some(h)
+            }
+            _ => first,
+        }
+    }
+
+    fn occluded(&self, ray: &Ray) -> bool {
+        self.base.occluded(ray) || self.overlay.occluded(ray)
+    }
+}
+
 /// The backends a run can choose.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Backend {

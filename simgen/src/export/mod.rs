@@ -1,3 +1,5 @@
-//! Exporters of simgen scenes to other renderers (the Mitsuba cross-check).
+//! Exporters: simgen scenes to Mitsuba (the renderer cross-check) and generated
+//! datasets to the layouts other registration code reads.
 
+pub mod layouts;
 pub mod mitsuba;

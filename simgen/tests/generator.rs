@@ -1,0 +1,253 @@
+//! The generator's reliability promises, each checked on tiny datasets through the
+//! `simgen` binary: byte-identical reruns, SIGKILL-and-resume, shards, broken objects,
+//! and scenes where no pair can reach the overlap threshold.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn simgen() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_simgen"))
+}
+
+/// A small dataset: 2 scenes x 2 pairs at 64x48, 4 spp, 30 objects, on obvhs (so the
+/// test needs no Embree).
+fn tiny(out: &Path) -> Command {
+    let mut c = simgen();
+    c.args([
+        "--scenes",
+        "2",
+        "--pairs-per-scene",
+        "2",
+        "--objects",
+        "30",
+        "--width",
+        "64",
+        "--height",
+        "48",
+    ])
+    .args(["--spp", "4", "--seed", "5", "--backend", "obvhs", "--out"])
+    .arg(out);
+    c
+}
+
+fn files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(
+                    p.strip_prefix(root).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                );
+            }
+        }
+    }
+    out
+}
+
+fn assert_same(a: &Path, b: &Path) {
+    let (fa, fb) = (files(a), files(b));
+    let names_a: Vec<_> = fa.keys().collect();
+    let names_b: Vec<_> = fb.keys().collect();
+    assert_eq!(names_a, names_b, "the two datasets hold different files");
+    for (k, v) in &fa {
+        assert!(v == &fb[k], "{} differs", k.display());
+    }
+}
+
+fn run_ok(mut c: Command) -> String {
+    let o = c.output().unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "simgen failed:\n{text}");
+    text
+}
+
+#[test]
+fn same_seed_same_bytes_and_shards_merge_into_the_same_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b, s) = (
+        dir.path().join("a"),
+        dir.path().join("b"),
+        dir.path().join("s"),
+    );
+    let text = run_ok(tiny(&a));
+    assert!(text.contains("registry entry"), "{text}");
+    run_ok(tiny(&b));
+    assert_same(&a, &b);
+    let mut s2 = tiny(&s);
+    s2.args(["--shard", "2/2"]);
+    let t = run_ok(s2);
+    assert!(t.contains("not complete"), "{t}");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(s.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["complete"], false);
+    assert_eq!(m["missing_scenes"][0], "scene_0000");
+    let mut s1 = tiny(&s);
+    s1.args(["--shard", "1/2"]);
+    run_ok(s1);
+    assert_same(&a, &s);
+    // The layout is what the toolkit's readers expect: each scene is a simple sequence
+    // whose defined pairs reproduce the manifest's ground truth.
+    let seq = rgbd::formats::simple::open("s0", &a.join("scenes/scene_0000"), &Default::default())
+        .unwrap();
+    assert_eq!(seq.len(), 4);
+    let pairs = seq.defined_pairs.clone().unwrap();
+    assert_eq!(pairs, vec![(0, 1), (2, 3)]);
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["complete"], true);
+    let gt: Vec<f64> =
+        serde_json::from_value(m["scenes"][0]["pairs"][0]["gt_ref_from_src"].clone()).unwrap();
+    let (r, src) = (
+        seq.records[0].world_from_camera.unwrap(),
+        seq.records[1].world_from_camera.unwrap(),
+    );
+    let rel = rgbd::pair::relative_pose(&r, &src).row_major();
+    assert!(
+        gt.iter().zip(rel).all(|(a, b)| (a - b).abs() < 1e-9),
+        "{gt:?} vs {rel:?}"
+    );
+    let overlap = m["scenes"][0]["pairs"][0]["overlap"].as_f64().unwrap();
+    assert!(overlap > 0.3, "kept pairs exceed the threshold: {overlap}");
+    // A different config in the same folder is refused, naming the hashes.
+    let mut other = tiny(&a);
+    other.args(["--min-overlap", "0.35"]);
+    let o = other.output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("another configuration"));
+    // Exporters.
+    let scannet = dir.path().join("scannet");
+    let mut e = simgen();
+    e.args(["export", "--format", "scannet", "--from"])
+        .arg(&a)
+        .arg("--out")
+        .arg(&scannet);
+    run_ok(e);
+    assert!(scannet.join("train/scans/scene_0000/pose/3.txt").exists());
+    assert!(scannet.join("val/scans/scene_0001/depth/0.png").exists());
+    let frag = dir.path().join("3dmatch");
+    let mut e = simgen();
+    e.args(["export", "--format", "threedmatch", "--from"])
+        .arg(&a)
+        .arg("--out")
+        .arg(&frag);
+    run_ok(e);
+    let log = rgbd::formats::log::read_gt_log(&frag.join("scene_0000/gt.log")).unwrap();
+    assert_eq!(log.len(), 2);
+    assert!(frag.join("scene_0000/cloud_bin_3.ply").exists());
+}
+
+#[test]
+fn a_killed_run_resumes_to_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (full, killed) = (dir.path().join("full"), dir.path().join("killed"));
+    run_ok(tiny(&full));
+    // Kill at several points: after the first frame, and after the first scene.
+    let marks = [
+        killed.join("scenes/scene_0000/color/000000.png"),
+        killed.join("scenes/scene_0000/scene.json"),
+    ];
+    for mark in &marks {
+        let mut child = tiny(&killed)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let t0 = Instant::now();
+        while !mark.exists() && t0.elapsed() < Duration::from_secs(120) {
+            if child.try_wait().unwrap().is_some() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let _ = child.kill(); // SIGKILL on Unix
+        child.wait().unwrap();
+        // Whatever was left, nothing incomplete is listed as complete.
+        if let Ok(bytes) = std::fs::read(killed.join("manifest.json")) {
+            let m: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+            if m["complete"] == true {
+                break; // The run finished before the kill landed.
+            }
+        }
+        for entry in std::fs::read_dir(killed.join("scenes"))
+            .into_iter()
+            .flatten()
+        {
+            let d = entry.unwrap().path();
+            assert!(
+                !std::fs::read_dir(&d).unwrap().any(|e| e
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .contains(".tmp"))
+                    || !d.join("scene.json").exists(),
+                "a finished scene holds temporary files"
+            );
+        }
+    }
+    run_ok(tiny(&killed));
+    // Temporary files of the killed runs may remain only if they are ignored; none are.
+    assert_same(&full, &killed);
+}
+
+#[test]
+fn broken_objects_are_skipped_or_fatal_and_impossible_overlaps_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let objs = dir.path().join("objs");
+    std::fs::create_dir_all(objs.join("good")).unwrap();
+    std::fs::create_dir_all(objs.join("bad")).unwrap();
+    for name in ["a", "b", "c"] {
+        std::fs::write(
+            objs.join(format!("good/{name}.obj")),
+            "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 2 5\n",
+        )
+        .unwrap();
+    }
+    std::fs::write(
+        objs.join("bad/broken.obj"),
+        "mtllib missing.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    )
+    .unwrap();
+    let from = format!("obj:{}", objs.display());
+    let out = dir.path().join("skip");
+    let mut c = tiny(&out);
+    c.args(["--objects-from", &from]);
+    let text = run_ok(c);
+    assert!(text.contains("skipped"), "{text}");
+    let rec: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("scenes/scene_0000/scene.json")).unwrap())
+            .unwrap();
+    let skipped = rec["skipped_objects"].as_array().unwrap();
+    assert!(!skipped.is_empty() && skipped[0].as_str().unwrap().contains("broken.obj"));
+    assert_eq!(
+        rec["objects"].as_array().unwrap().len(),
+        30,
+        "skipped objects are replaced, never an empty scene"
+    );
+    let mut c = tiny(&dir.path().join("fatal"));
+    c.args(["--objects-from", &from, "--fail-on-bad-object"]);
+    let o = c.output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("broken.obj"));
+    let mut c = tiny(&dir.path().join("impossible"));
+    c.args(["--min-overlap", "0.999"]);
+    let o = c.output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("no candidate reached overlap"), "{err}");
+    let m = dir.path().join("impossible/manifest.json");
+    assert!(
+        !m.exists(),
+        "a failed run never writes a manifest that looks complete"
+    );
+}
