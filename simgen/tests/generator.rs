@@ -251,3 +251,57 @@ fn broken_objects_are_skipped_or_fatal_and_impossible_overlaps_are_errors() {
         "a failed run never writes a manifest that looks complete"
     );
 }
+
+#[test]
+fn sequence_mode_writes_readable_trajectories_and_registers_the_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("seq_set");
+    let registry = dir.path().join("datasets.toml");
+    std::fs::write(&registry, "# test registry\n").unwrap();
+    let mut c = simgen();
+    c.args([
+        "--scenes",
+        "2",
+        "--mode",
+        "sequence",
+        "--sequence-frames",
+        "6",
+        "--objects",
+        "20",
+    ])
+    .args([
+        "--width",
+        "48",
+        "--height",
+        "36",
+        "--spp",
+        "2",
+        "--backend",
+        "obvhs",
+        "--register",
+        "--datasets",
+    ])
+    .arg(&registry)
+    .arg("--out")
+    .arg(&out);
+    let text = run_ok(c);
+    assert!(text.contains("registered as seq_set"), "{text}");
+    let reg = rgbd::Registry::load(&registry).unwrap();
+    let entry = reg.get("seq_set").unwrap();
+    let train = entry.sequences(Some("train")).unwrap();
+    assert_eq!(train.len(), 1);
+    assert_eq!(train[0].len(), 6);
+    assert!(train[0].defined_pairs.is_none());
+    let frame = train[0].load(5).unwrap();
+    assert!(frame.depth.data.iter().any(|d| *d > 0.0));
+    let traj = rgbd::formats::tum::read_trajectory(&out.join("scenes/scene_0000/groundtruth.txt"))
+        .unwrap();
+    assert_eq!(traj.len(), 6);
+    let gt = train[0].records[3].world_from_camera.unwrap();
+    assert!((traj[3].1.translation() - gt.translation()).norm() < 1e-6);
+    // Consecutive frames move smoothly (0.3 m/s at 30 fps: about 1 cm).
+    let step = rgbd::pair::relative_pose(&traj[0].1, &traj[1].1)
+        .translation()
+        .norm();
+    assert!(step < 0.03, "{step}");
+}

@@ -222,7 +222,7 @@ fn config_of(a: &GenerateArgs) -> GenerateConfig {
     c
 }
 
-/// Renders a 48x36 patch of scene 0 to measure this machine's speed, for --dry-run.
+/// Renders a 48x36 image of scene 0 (after a warm-up) to measure this machine's speed, for --dry-run.
 fn estimate(config: &GenerateConfig, lib: &dyn ObjectLibrary, scenes: u32) -> Result<()> {
     let t0 = Instant::now();
     let setup = simgen::recipe::build_scene(&config.recipe, lib, config.seed, 0)?;
@@ -242,13 +242,19 @@ fn estimate(config: &GenerateConfig, lib: &dyn ObjectLibrary, scenes: u32) -> Re
         intrinsics: config.intrinsics().resized(48, 36),
         world_from_camera: world_from_src,
     };
-    let t1 = Instant::now();
     let settings = simgen::integrator::RenderSettings {
         spp: config.spp,
         max_depth: config.max_depth,
         rr_depth: 5,
         seed: 0,
     };
+    // A first render prepares the per-material tables (once per scene in a real run).
+    let warm = simgen::camera::PinholeCamera {
+        intrinsics: config.intrinsics().resized(8, 6),
+        ..camera
+    };
+    simgen::integrator::render(&scene, caster.as_ref(), &warm, &settings);
+    let t1 = Instant::now();
     simgen::integrator::render(&scene, caster.as_ref(), &camera, &settings);
     let samples_per_s = f64::from(48 * 36 * config.spp) / t1.elapsed().as_secs_f64();
     let frames = f64::from(scenes) * f64::from(config.frames_per_scene());
