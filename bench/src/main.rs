@@ -97,7 +97,7 @@ struct JobArgs {
     /// Analysis splits to tabulate.
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = SplitKind::ALL.to_vec())]
     split: Vec<SplitKind>,
-    /// Built-in methods: identity, oracle, icp, fpfh, keypoints.
+    /// Built-in methods: identity, oracle, icp, fpfh, fpfh-svd, keypoints.
     #[arg(
         long,
         value_delimiter = ',',

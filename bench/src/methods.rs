@@ -1,7 +1,7 @@
 //! The methods the bench can run, built from their names: `identity`, `oracle`,
-//! `icp`, `fpfh`, `keypoints`, and external programs (see [`crate::external`]).
+//! `icp`, `fpfh`, `fpfh-svd`, `keypoints`, and external programs (see [`crate::external`]).
 
-use registration::classic::{FpfhMethod, IcpMethod, KeypointMethod};
+use registration::classic::{FpfhMethod, FpfhSvdMethod, IcpMethod, KeypointMethod};
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
 
 use crate::external::ExternalMethod;
@@ -17,6 +17,8 @@ pub enum MethodSpec {
     Icp,
     /// FPFH + RANSAC + ICP.
     Fpfh,
+    /// FPFH + the F2M pose estimator (mutual top-k, randomised weighted SVD, RANSAC) + ICP.
+    FpfhSvd,
     /// Visual keypoints + depth + RANSAC.
     Keypoints,
     /// An external program.
@@ -38,10 +40,11 @@ impl MethodSpec {
             "oracle" => MethodSpec::Oracle,
             "icp" => MethodSpec::Icp,
             "fpfh" => MethodSpec::Fpfh,
+            "fpfh-svd" => MethodSpec::FpfhSvd,
             "keypoints" => MethodSpec::Keypoints,
             other => {
                 return Err(format!(
-                    "unknown method {other:?} (built in: identity, oracle, icp, fpfh, keypoints; \
+                    "unknown method {other:?} (built in: identity, oracle, icp, fpfh, fpfh-svd, keypoints; \
                      add programs with --external NAME=COMMAND)"
                 ));
             }
@@ -76,6 +79,7 @@ impl MethodSpec {
             MethodSpec::Oracle => "oracle",
             MethodSpec::Icp => "icp",
             MethodSpec::Fpfh => "fpfh",
+            MethodSpec::FpfhSvd => "fpfh-svd",
             MethodSpec::Keypoints => "keypoints",
             MethodSpec::External { name, .. } => name,
         }
@@ -90,6 +94,10 @@ impl MethodSpec {
         let settings = match self {
             MethodSpec::Identity | MethodSpec::Oracle => serde_json::Value::Null,
             MethodSpec::Icp | MethodSpec::Fpfh | MethodSpec::Keypoints => classic(),
+            MethodSpec::FpfhSvd => {
+                let m = FpfhSvdMethod::default();
+                serde_json::json!({ "classic": classic(), "matching": m.matching })
+            }
             MethodSpec::External {
                 command, timeout_s, ..
             } => {
@@ -110,6 +118,7 @@ impl MethodSpec {
             MethodSpec::Oracle => Box::new(Oracle),
             MethodSpec::Icp => Box::new(IcpMethod::default()),
             MethodSpec::Fpfh => Box::new(FpfhMethod::default()),
+            MethodSpec::FpfhSvd => Box::new(FpfhSvdMethod::default()),
             MethodSpec::Keypoints => Box::new(KeypointMethod::default()),
             MethodSpec::External {
                 name,

@@ -7,9 +7,12 @@
 //! trainer (which calls `field`), and the classic baselines ([`classic`]). Every method
 //! reaches `bench` only through `rgbd::RegistrationMethod`.
 //!
-//! Conventions are `rgbd`'s: an estimate is `est_ref_from_src`. The learned model
-//! arrives with its own issue; the classic baselines are here now.
+//! Conventions are `rgbd`'s: an estimate is `est_ref_from_src`. Here now: the classic
+//! baselines ([`classic`]) and the model-independent pose estimator from per-point
+//! descriptors ([`matching`]: mutual top-k matches, randomised weighted SVD, RANSAC),
+//! which `fpfh-svd` runs on FPFH. The learned model arrives with its own issue.
 
 #![deny(missing_docs)]
 
 pub mod classic;
+pub mod matching;

@@ -202,6 +202,94 @@ impl RegistrationMethod for FpfhMethod {
     }
 }
 
+/// FPFH descriptors (L2-normalised) through the learned model's pose estimator
+/// ([`crate::matching`]: top-k mutual matches, randomised weighted SVD, correspondence
+/// RANSAC at the RANSAC distance), then ICP: the F2M pose pipeline on a classic
+/// descriptor, so the two can be told apart by their features alone.
+#[derive(Clone, Debug)]
+pub struct FpfhSvdMethod {
+    /// Settings of the clouds, FPFH and ICP.
+    pub config: ClassicConfig,
+    /// Matching and pose settings.
+    pub matching: crate::matching::MatchConfig,
+}
+
+impl Default for FpfhSvdMethod {
+    fn default() -> Self {
+        let config = ClassicConfig::default();
+        FpfhSvdMethod {
+            matching: crate::matching::MatchConfig {
+                ransac_inlier_m: Some(config.ransac.max_distance_m),
+                ..crate::matching::MatchConfig::test_time()
+            },
+            config,
+        }
+    }
+}
+
+impl RegistrationMethod for FpfhSvdMethod {
+    fn name(&self) -> &str {
+        "fpfh-svd"
+    }
+
+    fn register(&mut self, pair: &FramePair) -> Result<Estimate, MethodError> {
+        use crate::matching::{Descriptors, register};
+        let t0 = Instant::now();
+        let (r, s) = self.config.prepare(pair)?;
+        let normalised = |f: Vec<[f32; FPFH_DIM]>| -> Vec<f32> {
+            f.iter()
+                .flat_map(|h| {
+                    let n = h.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-9);
+                    h.map(|x| x / n)
+                })
+                .collect()
+        };
+        let fr = normalised(compute_fpfh(&r, self.config.fpfh_radius_m, 100));
+        let fs = normalised(compute_fpfh(&s, self.config.fpfh_radius_m, 100));
+        let t1 = Instant::now();
+        let matching = crate::matching::MatchConfig {
+            seed: self.config.pair_seed(pair),
+            ..self.matching
+        };
+        let (vr, vs) = (vec![true; r.points.len()], vec![true; s.points.len()]);
+        let (pose, matches) = register(
+            &s.points,
+            &Descriptors {
+                data: &fs,
+                dim: FPFH_DIM,
+            },
+            &vs,
+            &r.points,
+            &Descriptors {
+                data: &fr,
+                dim: FPFH_DIM,
+            },
+            &vr,
+            &matching,
+        )
+        .ok_or_else(|| MethodError::NotConverged("fewer than 3 matches".into()))?;
+        let t2 = Instant::now();
+        let refined = icp_point_to_plane(&s, &r, &pose.ref_from_src, &self.config.icp);
+        let mut e = Estimate::new(refined.ref_from_src);
+        e.correspondences = Some(
+            matches
+                .iter()
+                .map(|m| Correspondence {
+                    src: s.points[m.src],
+                    reference: r.points[m.reference],
+                    weight: m.weight as f32,
+                })
+                .collect(),
+        );
+        e.timings = vec![
+            ("features".into(), t1 - t0),
+            ("matching+svd".into(), t2 - t1),
+            ("icp".into(), t2.elapsed()),
+        ];
+        Ok(e)
+    }
+}
+
 /// Visual keypoints with depth, RANSAC on the 3-D matches, Kabsch on the inliers.
 #[derive(Clone, Debug, Default)]
 pub struct KeypointMethod {

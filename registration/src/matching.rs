@@ -1,0 +1,553 @@
+//! Pose from per-point descriptors (METHOD.md §3, METHOD-SOURCES.md §3): nearest
+//! neighbours in feature space in both directions, a weight per match, the top k per
+//! side, and a randomised weighted SVD that keeps the hypothesis with the least
+//! weighted residual; optionally refined by correspondence RANSAC. It works with any
+//! L2-normalised descriptors (the learned model's 32-d features, FPFH, ...), outside
+//! any autodiff graph.
+//!
+//! Conventions: `src` points and features are matched to `reference` ones; the pose is
+//! `ref_from_src`, minimising `sum w ||R x_src + t - y_ref||`.
+//!
+//! Two presets: [`MatchConfig::paper`] (F2M-Reg/PointMBF training: w = 1 - ||f - g|| / 2,
+//! k = 256 per side, 10 subsets of 20 %) and [`MatchConfig::test_time`] (UR&R's boosted
+//! alignment at test time: Lowe-ratio weights w = 1 - d1 / d2 over cosine distances,
+//! 100 subsets of 5 %).
+
+use nalgebra::{Matrix3, Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use rgbd::Pose;
+
+/// How a match is weighted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Weighting {
+    /// `w = 1 - ||f - g|| / 2` of the nearest neighbour (METHOD.md §3).
+    Distance,
+    /// Lowe's ratio `w = 1 - d1 / d2` with `d = max(1 - cos, 1e-9)` (UR&R test time).
+    Ratio,
+}
+
+/// How each subset's Procrustes problem weights its points.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Covariance {
+    /// `H = sum w_i (x_i - x̄)(y_i - ȳ)^T`, the textbook weighted Kabsch.
+    Weighted,
+    /// UR&R's `H = sum w_i^2 (x_i - x̄)(y_i - ȳ)^T` (both centred sets are multiplied by
+    /// the normalised weights; METHOD-SOURCES.md §3.2, replicated on request).
+    SquaredWeights,
+}
+
+/// Matching and pose settings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MatchConfig {
+    /// Correspondences kept per direction.
+    pub top_k: usize,
+    /// Weighting rule.
+    pub weighting: Weighting,
+    /// Number of random subsets (hypotheses).
+    pub subsets: usize,
+    /// Subset size as a fraction of all correspondences (drawn with replacement).
+    pub subset_ratio: f64,
+    /// Covariance rule of each subset's SVD.
+    pub covariance: Covariance,
+    /// Correspondence RANSAC after the SVD (inlier distance, metres), if any.
+    pub ransac_inlier_m: Option<f64>,
+    /// RANSAC iterations.
+    pub ransac_iterations: usize,
+    /// Seed of the subsets and RANSAC samples.
+    pub seed: u64,
+}
+
+impl MatchConfig {
+    /// The paper's matching (training and default inference).
+    pub fn paper() -> Self {
+        MatchConfig {
+            top_k: 256,
+            weighting: Weighting::Distance,
+            subsets: 10,
+            subset_ratio: 0.2,
+            covariance: Covariance::SquaredWeights,
+            ransac_inlier_m: None,
+            ransac_iterations: 10_000,
+            seed: 0,
+        }
+    }
+
+    /// UR&R's test-time variant (METHOD-SOURCES.md §3.2): ratio weights, 100 subsets of
+    /// 5 %.
+    pub fn test_time() -> Self {
+        MatchConfig {
+            weighting: Weighting::Ratio,
+            subsets: 100,
+            subset_ratio: 0.05,
+            ..MatchConfig::paper()
+        }
+    }
+}
+
+/// One correspondence: indices into the source and reference sets, and its weight.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Match {
+    /// Source index.
+    pub src: usize,
+    /// Reference index.
+    pub reference: usize,
+    /// Weight in [0, 1].
+    pub weight: f64,
+}
+
+/// Row-major descriptors: `n` rows of `dim` values.
+#[derive(Clone, Copy, Debug)]
+pub struct Descriptors<'a> {
+    /// The values.
+    pub data: &'a [f32],
+    /// Values per descriptor.
+    pub dim: usize,
+}
+
+impl Descriptors<'_> {
+    /// Number of descriptors.
+    pub fn len(&self) -> usize {
+        self.data.len() / self.dim.max(1)
+    }
+
+    /// True when there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn row(&self, i: usize) -> &[f32] {
+        &self.data[i * self.dim..(i + 1) * self.dim]
+    }
+}
+
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// For every query, its best and second-best cosine similarity in `targets` and the
+/// best's index (brute force, parallel over queries). `valid` masks targets out.
+fn nearest_two(
+    queries: &Descriptors,
+    targets: &Descriptors,
+    valid: &[bool],
+) -> Vec<(usize, f32, f32)> {
+    (0..queries.len())
+        .into_par_iter()
+        .map(|i| {
+            let q = queries.row(i);
+            let (mut b1, mut s1, mut s2) = (usize::MAX, f32::NEG_INFINITY, f32::NEG_INFINITY);
+            for (j, ok) in valid.iter().enumerate().take(targets.len()) {
+                if !ok {
+                    continue;
+                }
+                let s = dot(q, targets.row(j));
+                if s > s1 {
+                    s2 = s1;
+                    s1 = s;
+                    b1 = j;
+                } else if s > s2 {
+                    s2 = s;
+                }
+            }
+            (b1, s1, s2)
+        })
+        .collect()
+}
+
+fn weight_of(weighting: Weighting, s1: f32, s2: f32) -> f64 {
+    match weighting {
+        Weighting::Distance => {
+            // ||f - g|| = sqrt(2 - 2 cos) for unit vectors.
+            let d = (2.0 - 2.0 * f64::from(s1)).max(0.0).sqrt();
+            (1.0 - d / 2.0).clamp(0.0, 1.0)
+        }
+        Weighting::Ratio => {
+            let d1 = (1.0 - f64::from(s1)).max(1e-9);
+            let d2 = (1.0 - f64::from(s2)).max(1e-9);
+            if s2.is_finite() {
+                (1.0 - d1 / d2).clamp(0.0, 1.0)
+            } else {
+                1.0
+            }
+        }
+    }
+}
+
+/// The top-k matches per direction (source to reference, then reference to source),
+/// concatenated; duplicates between the directions are kept, as in UR&R. `*_valid`
+/// masks points without depth (they neither query nor answer).
+pub fn mutual_top_k(
+    src: &Descriptors,
+    src_valid: &[bool],
+    reference: &Descriptors,
+    ref_valid: &[bool],
+    config: &MatchConfig,
+) -> Vec<Match> {
+    let one_way = |q: &Descriptors, qv: &[bool], t: &Descriptors, tv: &[bool], flip: bool| {
+        let nn = nearest_two(q, t, tv);
+        let mut m: Vec<Match> = nn
+            .into_iter()
+            .enumerate()
+            .filter(|(i, (j, _, _))| qv[*i] && *j != usize::MAX)
+            .map(|(i, (j, s1, s2))| {
+                let weight = weight_of(config.weighting, s1, s2);
+                if flip {
+                    Match {
+                        src: j,
+                        reference: i,
+                        weight,
+                    }
+                } else {
+                    Match {
+                        src: i,
+                        reference: j,
+                        weight,
+                    }
+                }
+            })
+            .collect();
+        // Highest weight first; ties by index, so the order is deterministic.
+        m.sort_by(|a, b| {
+            b.weight
+                .total_cmp(&a.weight)
+                .then((a.src, a.reference).cmp(&(b.src, b.reference)))
+        });
+        m.truncate(config.top_k);
+        m
+    };
+    let mut out = one_way(src, src_valid, reference, ref_valid, false);
+    out.extend(one_way(reference, ref_valid, src, src_valid, true));
+    out
+}
+
+/// Weighted Procrustes of `(x, y, w)` triples: `R, t` minimising `sum w ||R x + t - y||^2`
+/// (or UR&R's squared-weight variant). `None` when the weights vanish.
+pub fn weighted_procrustes(
+    pairs: &[(Vector3<f64>, Vector3<f64>, f64)],
+    covariance: Covariance,
+) -> Option<Pose> {
+    let total: f64 = pairs.iter().map(|p| p.2).sum();
+    if total <= 0.0 || !total.is_finite() {
+        return None;
+    }
+    let norm = |w: f64| w / (total + 1e-5);
+    let (mut mx, mut my, mut sw) = (Vector3::zeros(), Vector3::zeros(), 0.0);
+    for (x, y, w) in pairs {
+        let w = norm(*w);
+        mx += x * w;
+        my += y * w;
+        sw += w;
+    }
+    mx /= sw;
+    my /= sw;
+    let mut h = Matrix3::zeros();
+    for (x, y, w) in pairs {
+        let w = norm(*w);
+        let k = match covariance {
+            Covariance::Weighted => w,
+            Covariance::SquaredWeights => w * w,
+        };
+        h += (x - mx) * (y - my).transpose() * k;
+    }
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let mut v = v_t.transpose();
+    let mut r = v * u.transpose();
+    if r.determinant() < 0.0 {
+        let mut c = v.column_mut(2);
+        c *= -1.0;
+        r = v * u.transpose();
+    }
+    let t = my - r * mx;
+    Some(Pose::from_rotation_matrix(&r, t))
+}
+
+fn to_v(p: &Point3<f32>) -> Vector3<f64> {
+    Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z))
+}
+
+/// The mean weighted residual of `pose` over `matches` (raw weights): UR&R's score.
+pub fn weighted_residual(
+    pose: &Pose,
+    src: &[Point3<f32>],
+    reference: &[Point3<f32>],
+    matches: &[Match],
+) -> f64 {
+    if matches.is_empty() {
+        return f64::INFINITY;
+    }
+    let (r, t) = (pose.rotation_matrix(), pose.translation());
+    matches
+        .iter()
+        .map(|m| m.weight * (r * to_v(&src[m.src]) + t - to_v(&reference[m.reference])).norm())
+        .sum::<f64>()
+        / matches.len() as f64
+}
+
+/// The result of [`estimate_pose`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseResult {
+    /// `ref_from_src`.
+    pub ref_from_src: Pose,
+    /// Its weighted residual over all matches (before RANSAC refinement).
+    pub residual: f64,
+    /// Inliers of the RANSAC refinement, if it ran.
+    pub ransac_inliers: Option<usize>,
+}
+
+/// Randomised weighted SVD over `matches`: `config.subsets` subsets of
+/// `int(ratio * n)` matches drawn uniformly with replacement, one Procrustes solve
+/// each, keeping the least [`weighted_residual`] (the first wins ties); then, if asked,
+/// correspondence RANSAC seeded with it.
+pub fn estimate_pose(
+    src: &[Point3<f32>],
+    reference: &[Point3<f32>],
+    matches: &[Match],
+    config: &MatchConfig,
+) -> Option<PoseResult> {
+    if matches.len() < 3 {
+        return None;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let m = ((config.subset_ratio * matches.len() as f64) as usize).max(3);
+    let mut best: Option<(Pose, f64)> = None;
+    for _ in 0..config.subsets.max(1) {
+        let subset: Vec<(Vector3<f64>, Vector3<f64>, f64)> = (0..m)
+            .map(|_| {
+                let c = &matches[rng.random_range(0..matches.len())];
+                (to_v(&src[c.src]), to_v(&reference[c.reference]), c.weight)
+            })
+            .collect();
+        let Some(pose) = weighted_procrustes(&subset, config.covariance) else {
+            continue;
+        };
+        let score = weighted_residual(&pose, src, reference, matches);
+        if best.as_ref().is_none_or(|(_, s)| score < *s) {
+            best = Some((pose, score));
+        }
+    }
+    let (pose, residual) = best?;
+    let Some(tau) = config.ransac_inlier_m else {
+        return Some(PoseResult {
+            ref_from_src: pose,
+            residual,
+            ransac_inliers: None,
+        });
+    };
+    let inliers_of = |p: &Pose| -> Vec<usize> {
+        let (r, t) = (p.rotation_matrix(), p.translation());
+        (0..matches.len())
+            .filter(|&i| {
+                (r * to_v(&src[matches[i].src]) + t - to_v(&reference[matches[i].reference])).norm()
+                    < tau
+            })
+            .collect()
+    };
+    let mut best_inliers = inliers_of(&pose);
+    let mut best_pose = pose;
+    for _ in 0..config.ransac_iterations {
+        let sample: Vec<_> = (0..3)
+            .map(|_| {
+                let c = &matches[rng.random_range(0..matches.len())];
+                (to_v(&src[c.src]), to_v(&reference[c.reference]), 1.0)
+            })
+            .collect();
+        let Some(p) = weighted_procrustes(&sample, Covariance::Weighted) else {
+            continue;
+        };
+        let inl = inliers_of(&p);
+        if inl.len() > best_inliers.len() {
+            best_inliers = inl;
+            best_pose = p;
+        }
+    }
+    if best_inliers.len() >= 3 {
+        let fit: Vec<_> = best_inliers
+            .iter()
+            .map(|&i| {
+                (
+                    to_v(&src[matches[i].src]),
+                    to_v(&reference[matches[i].reference]),
+                    1.0,
+                )
+            })
+            .collect();
+        if let Some(p) = weighted_procrustes(&fit, Covariance::Weighted) {
+            best_pose = p;
+        }
+    }
+    Some(PoseResult {
+        ref_from_src: best_pose,
+        residual,
+        ransac_inliers: Some(best_inliers.len()),
+    })
+}
+
+/// Descriptors in, pose out: [`mutual_top_k`] then [`estimate_pose`]. Points without
+/// depth are marked by `valid = false`.
+#[allow(clippy::too_many_arguments)]
+pub fn register(
+    src_points: &[Point3<f32>],
+    src_features: &Descriptors,
+    src_valid: &[bool],
+    ref_points: &[Point3<f32>],
+    ref_features: &Descriptors,
+    ref_valid: &[bool],
+    config: &MatchConfig,
+) -> Option<(PoseResult, Vec<Match>)> {
+    let matches = mutual_top_k(src_features, src_valid, ref_features, ref_valid, config);
+    let pose = estimate_pose(src_points, ref_points, &matches, config)?;
+    Some((pose, matches))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+
+    fn random_unit(rng: &mut ChaCha8Rng, dim: usize) -> Vec<f32> {
+        let v: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let n = dot(&v, &v).sqrt();
+        v.into_iter().map(|x| x / n).collect()
+    }
+
+    #[test]
+    fn weights_follow_the_two_rules() {
+        // Identical descriptors: distance weight 1; cos 0 (orthogonal): ||f-g|| = sqrt 2.
+        assert_eq!(weight_of(Weighting::Distance, 1.0, 0.0), 1.0);
+        assert!(
+            (weight_of(Weighting::Distance, 0.0, -1.0) - (1.0 - 2f64.sqrt() / 2.0)).abs() < 1e-7
+        );
+        // Ratio: d1 = 1 - 0.9 = 0.1, d2 = 1 - 0.5 = 0.5: w = 0.8.
+        assert!((weight_of(Weighting::Ratio, 0.9, 0.5) - 0.8).abs() < 1e-6);
+    }
+
+    #[test]
+    fn procrustes_recovers_exact_transforms_under_both_covariance_rules() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let truth = Pose::from_parts(
+            UnitQuaternion::from_euler_angles(0.3, -0.2, 0.9),
+            Vector3::new(0.4, -1.0, 2.0),
+        );
+        let pairs: Vec<_> = (0..30)
+            .map(|_| {
+                let x = Vector3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                );
+                (
+                    x,
+                    truth.rotation_matrix() * x + truth.translation(),
+                    rng.random_range(0.1..1.0),
+                )
+            })
+            .collect();
+        for cov in [Covariance::Weighted, Covariance::SquaredWeights] {
+            let p = weighted_procrustes(&pairs, cov).unwrap();
+            assert!((p.rotation_matrix() - truth.rotation_matrix()).norm() < 1e-9);
+            assert!((p.translation() - truth.translation()).norm() < 1e-9);
+        }
+        // A reflection-inducing configuration still gives a rotation.
+        let flat: Vec<_> = pairs
+            .iter()
+            .map(|(x, _, w)| (*x, Vector3::new(-x.x, x.y, x.z), *w))
+            .collect();
+        let p = weighted_procrustes(&flat, Covariance::Weighted).unwrap();
+        assert!((p.rotation_matrix().determinant() - 1.0).abs() < 1e-9);
+        assert!(
+            weighted_procrustes(
+                &[(Vector3::x(), Vector3::y(), 0.0); 3],
+                Covariance::Weighted
+            )
+            .is_none()
+        );
+    }
+
+    /// Two views of one random cloud: the reference is the source moved by `truth`;
+    /// descriptors are shared per point (plus noise), with a fraction of outliers.
+    #[test]
+    fn matching_and_randomised_svd_register_synthetic_descriptors() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n = 600;
+        let dim = 32;
+        let truth = Pose::from_parts(
+            UnitQuaternion::from_euler_angles(0.1, 0.25, -0.3),
+            Vector3::new(0.3, 0.1, -0.2),
+        );
+        let src: Vec<Point3<f32>> = (0..n)
+            .map(|_| {
+                Point3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(1.0..3.0),
+                )
+            })
+            .collect();
+        let reference: Vec<Point3<f32>> =
+            src.iter().map(|p| truth.transform_point_f32(p)).collect();
+        let mut fs = Vec::new();
+        let mut fr = Vec::new();
+        for i in 0..n {
+            let f = random_unit(&mut rng, dim);
+            // 30 % of the reference descriptors are unrelated (outliers).
+            let g = if i % 10 < 3 {
+                random_unit(&mut rng, dim)
+            } else {
+                f.clone()
+            };
+            fs.extend(f);
+            fr.extend(g);
+        }
+        let (ds, dr) = (
+            Descriptors { data: &fs, dim },
+            Descriptors { data: &fr, dim },
+        );
+        let valid = vec![true; n];
+        for cfg in [
+            MatchConfig::paper(),
+            MatchConfig::test_time(),
+            MatchConfig {
+                ransac_inlier_m: Some(0.01),
+                ..MatchConfig::paper()
+            },
+        ] {
+            let (pose, matches) =
+                register(&src, &ds, &valid, &reference, &dr, &valid, &cfg).unwrap();
+            assert_eq!(matches.len(), 2 * cfg.top_k);
+            let err = rgbd::geometry::pose_error::rotation_error_deg(&pose.ref_from_src, &truth);
+            assert!(err < 0.5, "{cfg:?}: rotation error {err} deg");
+            assert!((pose.ref_from_src.translation() - truth.translation()).norm() < 0.01);
+        }
+        // Invalid points never appear in matches.
+        let mut v2 = valid.clone();
+        v2[0] = false;
+        let m = mutual_top_k(&ds, &v2, &dr, &valid, &MatchConfig::paper());
+        assert!(m.iter().all(|c| c.src != 0));
+        // Same seed, same answer.
+        let a = register(
+            &src,
+            &ds,
+            &valid,
+            &reference,
+            &dr,
+            &valid,
+            &MatchConfig::paper(),
+        )
+        .unwrap();
+        let b = register(
+            &src,
+            &ds,
+            &valid,
+            &reference,
+            &dr,
+            &valid,
+            &MatchConfig::paper(),
+        )
+        .unwrap();
+        assert_eq!(a.0, b.0);
+    }
+}
