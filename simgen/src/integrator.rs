@@ -14,7 +14,7 @@ use crate::camera::PinholeCamera;
 use crate::lights::Lights;
 use crate::sampler::{PixelSampler, pixel_offset};
 use crate::scene::{Bsdf, Scene};
-use crate::trace::{SceneCaster, SurfacePoint};
+use crate::trace::{SceneCaster, SurfacePoint, SurfaceTables};
 
 /// Integrator settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -93,6 +93,7 @@ pub fn environment_radiance(scene: &Scene, d: &Vector3<f64>) -> [f32; 3] {
 struct Context<'a> {
     scene: &'a Scene,
     caster: SceneCaster<'a>,
+    surfaces: SurfaceTables,
     lights: Lights,
     coatings: CoatingCache,
     /// Mean base colour of each material (over its texture).
@@ -126,6 +127,7 @@ impl Context<'_> {
         Context {
             scene,
             caster: SceneCaster::new(scene, caster),
+            surfaces: SurfaceTables::new(scene),
             lights: Lights::new(scene),
             coatings,
             color_means,
@@ -153,7 +155,7 @@ impl Context<'_> {
                 break;
             };
             let origin = v3(ray.origin);
-            let sp = SurfacePoint::new(self.scene, &ray, &hit);
+            let sp = SurfacePoint::from_hit(self.scene, &self.surfaces, &ray, &hit);
             let (p, ng) = (sp.position, sp.geometric_normal);
             let tri = hit.primitive as usize;
             let wo = -dir;
@@ -281,7 +283,7 @@ pub fn render(
                     match ctx.caster.intersect(&centre) {
                         None => (color, [0.0; 3], [0.0; 3], 0, 0.0),
                         Some(hit) => {
-                            let sp = SurfacePoint::new(scene, &centre, &hit);
+                            let sp = SurfacePoint::from_hit(scene, &ctx.surfaces, &centre, &hit);
                             let tri = hit.primitive as usize;
                             let mut n = sp.shading_normal;
                             if n.dot(&v3(centre.direction)) > 0.0 {

@@ -20,6 +20,8 @@ pub struct LightSample {
 /// The emissive triangles with a cumulative area table.
 pub struct Lights {
     triangles: Vec<u32>,
+    /// Per emitter: first corner, the two edges, the unit normal.
+    geometry: Vec<[Vector3<f64>; 4]>,
     cdf: Vec<f64>,
     total_area: f64,
     /// For every triangle: whether it emits.
@@ -38,6 +40,7 @@ impl Lights {
     /// Collects the emitters of `scene` (zero-area ones are ignored).
     pub fn new(scene: &Scene) -> Self {
         let mut triangles = Vec::new();
+        let mut geometry = Vec::new();
         let mut cdf = Vec::new();
         let mut total = 0.0;
         let mut emits = vec![false; scene.mesh.triangles.len()];
@@ -50,12 +53,14 @@ impl Lights {
             if area > 0.0 {
                 total += area;
                 triangles.push(i as u32);
+                geometry.push([a, b - a, c - a, (b - a).cross(&(c - a)).normalize()]);
                 cdf.push(total);
                 emits[i] = true;
             }
         }
         Lights {
             triangles,
+            geometry,
             cdf,
             total_area: total,
             emits,
@@ -88,11 +93,10 @@ impl Lights {
             .partition_point(|c| *c <= target)
             .min(self.triangles.len() - 1);
         let tri = self.triangles[k] as usize;
-        let [a, b, c] = corners(scene, tri);
+        let [a, e1, e2, normal] = self.geometry[k];
         let su = f64::from(v).sqrt();
-        let (b0, b1) = (1.0 - su, f64::from(w) * su);
-        let point = a * b0 + b * b1 + c * (1.0 - b0 - b1);
-        let normal = (b - a).cross(&(c - a)).normalize();
+        // Barycentrics (1 - su, w su, (1 - w) su) of (a, b, c), with b = a + e1, c = a + e2.
+        let point = a + e1 * (f64::from(w) * su) + e2 * ((1.0 - f64::from(w)) * su);
         Some(LightSample {
             point,
             normal,

@@ -91,32 +91,93 @@ fn v3(p: [f32; 3]) -> Vector3<f64> {
     Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))
 }
 
+/// Per-scene tables that make [`SurfacePoint::from_hit`] cheap: unit geometric normals
+/// per triangle, and whether any vertex has a shading normal or UVs matter.
+pub struct SurfaceTables {
+    normals: Vec<[f32; 3]>,
+    smooth: bool,
+    textured: bool,
+}
+
+impl SurfaceTables {
+    /// Computes the tables of `scene` (in parallel).
+    pub fn new(scene: &Scene) -> Self {
+        use rayon::prelude::*;
+        let normals = (0..scene.mesh.triangles.len())
+            .into_par_iter()
+            .map(|i| {
+                let [a, b, c] = scene.mesh.corners(i).map(v3);
+                let n = (b - a).cross(&(c - a));
+                let len = n.norm();
+                if len > 0.0 {
+                    let n = n / len;
+                    [n.x as f32, n.y as f32, n.z as f32]
+                } else {
+                    [0.0, 0.0, 1.0]
+                }
+            })
+            .collect();
+        SurfaceTables {
+            normals,
+            smooth: scene.normals.iter().any(|n| *n != [0.0; 3]),
+            textured: scene
+                .materials
+                .iter()
+                .any(|m| m.color_map.is_some() || m.alpha_map.is_some()),
+        }
+    }
+}
+
 impl SurfacePoint {
     /// The surface point of `hit` on `ray`.
     pub fn new(scene: &Scene, ray: &Ray, hit: &Hit) -> Self {
+        Self::compute(scene, None, ray, hit)
+    }
+
+    /// [`SurfacePoint::new`] with precomputed tables.
+    #[inline]
+    pub fn from_hit(scene: &Scene, tables: &SurfaceTables, ray: &Ray, hit: &Hit) -> Self {
+        Self::compute(scene, Some(tables), ray, hit)
+    }
+
+    #[inline]
+    fn compute(scene: &Scene, tables: Option<&SurfaceTables>, ray: &Ray, hit: &Hit) -> Self {
         let tri = scene.mesh.triangles[hit.primitive as usize];
-        let [a, b, c] = tri.map(|k| v3(scene.mesh.positions[k as usize]));
-        let ng = (b - a).cross(&(c - a)).normalize();
+        let ng = match tables {
+            Some(t) => v3(t.normals[hit.primitive as usize]),
+            None => {
+                let [a, b, c] = tri.map(|k| v3(scene.mesh.positions[k as usize]));
+                (b - a).cross(&(c - a)).normalize()
+            }
+        };
         let (u, v) = (f64::from(hit.u), f64::from(hit.v));
-        let [na, nb, nc] = tri.map(|k| v3(scene.normals[k as usize]));
-        let shading = if na == Vector3::zeros() || nb == Vector3::zeros() || nc == Vector3::zeros()
-        {
+        let shading = if tables.is_some_and(|t| !t.smooth) {
             ng
         } else {
-            let n = na * (1.0 - u - v) + nb * u + nc * v;
-            let len = n.norm();
-            if len > 1e-9 && n.iter().all(|x| x.is_finite()) {
-                let n = n / len;
-                if n.dot(&ng) < 0.0 { -n } else { n }
-            } else {
+            let [na, nb, nc] = tri.map(|k| v3(scene.normals[k as usize]));
+            if na == Vector3::zeros() || nb == Vector3::zeros() || nc == Vector3::zeros() {
                 ng
+            } else {
+                let n = na * (1.0 - u - v) + nb * u + nc * v;
+                let len = n.norm();
+                if len > 1e-9 && n.iter().all(|x| x.is_finite()) {
+                    let n = n / len;
+                    if n.dot(&ng) < 0.0 { -n } else { n }
+                } else {
+                    ng
+                }
             }
+        };
+        let uv = if tables.is_some_and(|t| !t.textured) {
+            [0.0; 2]
+        } else {
+            interpolate_uv(scene, hit)
         };
         SurfacePoint {
             position: v3(ray.origin) + v3(ray.direction) * f64::from(hit.t),
             geometric_normal: ng,
             shading_normal: shading,
-            uv: interpolate_uv(scene, hit),
+            uv,
         }
     }
 }
