@@ -10,9 +10,12 @@
 //! Conventions are `rgbd`'s: an estimate is `est_ref_from_src`. Here now: the classic
 //! baselines ([`classic`]) and the model-independent pose estimator from per-point
 //! descriptors ([`matching`]: mutual top-k matches, randomised weighted SVD, RANSAC),
-//! which `fpfh-svd` runs on FPFH. The learned model arrives with its own issue.
+//! which `fpfh-svd` runs on FPFH; and the reference losses ([`losses`]: circle and
+//! correspondence loss with analytic gradients). The learned model arrives with its own
+//! issue.
 
 #![deny(missing_docs)]
 
 pub mod classic;
+pub mod losses;
 pub mod matching;
