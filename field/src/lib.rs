@@ -7,5 +7,13 @@
 //! model.
 //!
 //! Conventions are `rgbd`'s; Co-SLAM's OpenGL camera frame is converted at this
-//! crate's boundary. The field arrives with its own issue; until then this crate is
-//! the empty home it fills.
+//! crate's boundary. Tensors are burn 0.22's (LEARNING.md): the Flex CPU backend by
+//! default, the device chosen at run time.
+//!
+//! Here so far: the input encodings ([`encoding`]: tiny-cuda-nn's hash grid, as a
+//! direct reference and as a differentiable tensor module, and the one-blob encoding).
+//! Decoders, rendering, losses, poses, tracking and mapping come next.
+
+#![deny(missing_docs)]
+
+pub mod encoding;
