@@ -566,7 +566,7 @@ pub fn generate_scene(
         progress.inc(u64::from(record.frames));
         return Ok(record);
     }
-    remove_stale_temporaries(&dir);
+    remove_stale_temporaries(&dir, true);
     let t0 = Instant::now();
     let setup = build_scene(&config.recipe, library, config.seed, index)?;
     let base = accel::build(config.backend()?, &setup.scene.mesh)?;
@@ -685,16 +685,35 @@ pub fn generate_scene(
     Ok(record)
 }
 
-/// Removes the temporary files a killed run left in an unfinished scene folder (only
-/// this run writes there: shards own disjoint scenes).
-fn remove_stale_temporaries(dir: &Path) {
+/// Whether a temporary file of `rgbd::io::atomic_write` (`NAME.<pid>.tmp`) belongs to a
+/// process that is gone (unknown when `/proc` is not there: then it is kept).
+fn is_stale_temporary(path: &Path) -> bool {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let Some(stem) = name.strip_suffix(".tmp") else {
+        return false;
+    };
+    let Some(pid) = stem.rsplit('.').next().and_then(|p| p.parse::<u32>().ok()) else {
+        return false;
+    };
+    Path::new("/proc").is_dir()
+        && pid != std::process::id()
+        && !Path::new(&format!("/proc/{pid}")).exists()
+}
+
+/// Removes the temporary files killed runs left under `dir` (recursively when `deep`).
+fn remove_stale_temporaries(dir: &Path, deep: bool) {
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
             let p = e.path();
             if p.is_dir() {
-                stack.push(p);
-            } else if p.extension().is_some_and(|x| x == "tmp") {
+                if deep {
+                    stack.push(p);
+                }
+            } else if is_stale_temporary(&p) {
                 let _ = std::fs::remove_file(&p);
             }
         }
@@ -703,6 +722,8 @@ fn remove_stale_temporaries(dir: &Path) {
 
 /// The top-level `simgen.json`: refuses to mix configs in one folder.
 pub fn claim_output(out: &Path, config: &GenerateConfig) -> Result<(), GenerateError> {
+    remove_stale_temporaries(out, false);
+    remove_stale_temporaries(&out.join("splits"), false);
     let path = out.join("simgen.json");
     let json = serde_json::json!({
         "config_hash": config.hash(),
@@ -809,4 +830,48 @@ pub fn registry_entry(name: &str, out: &Path, config: &GenerateConfig) -> String
         p.seed,
         p.git_revision
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_temporaries_of_dead_processes_are_stale() {
+        let dir = tempfile::tempdir().unwrap();
+        let dead = dir.path().join("a.png.4000000000.tmp");
+        let mine = dir.path().join(format!("b.png.{}.tmp", std::process::id()));
+        let plain = dir.path().join("c.png");
+        for p in [&dead, &mine, &plain] {
+            std::fs::write(p, b"x").unwrap();
+        }
+        if Path::new("/proc").is_dir() {
+            assert!(is_stale_temporary(&dead));
+        }
+        assert!(!is_stale_temporary(&mine));
+        assert!(!is_stale_temporary(&plain));
+        remove_stale_temporaries(dir.path(), false);
+        assert!(mine.exists() && plain.exists());
+    }
+
+    #[test]
+    fn splits_follow_the_proportions_and_configs_hash_stably() {
+        let c = GenerateConfig::default();
+        assert_eq!((0..90).filter(|&i| c.split_of(i) == "train").count(), 60);
+        let small = GenerateConfig {
+            scenes: 2,
+            ..GenerateConfig::default()
+        };
+        assert_eq!((small.split_of(0), small.split_of(1)), ("train", "val"));
+        assert_eq!(c.hash(), GenerateConfig::default().hash());
+        assert_ne!(c.hash(), small.hash());
+        assert!(
+            GenerateConfig {
+                min_overlap: 1.5,
+                ..GenerateConfig::default()
+            }
+            .validate()
+            .is_err()
+        );
+    }
 }
