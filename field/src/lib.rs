@@ -11,9 +11,11 @@
 //! default, the device chosen at run time.
 //!
 //! Here so far: the input encodings ([`encoding`]: tiny-cuda-nn's hash grid, as a
-//! direct reference and as a differentiable tensor module, and the one-blob encoding).
-//! Decoders, rendering, losses, poses, tracking and mapping come next.
+//! direct reference and as a differentiable tensor module, and the one-blob encoding) and
+//! volume rendering ([`render`]: ray samples, SDF-to-weight conversion, compositing).
+//! Decoders, losses, poses, tracking and mapping come next.
 
 #![deny(missing_docs)]
 
 pub mod encoding;
+pub mod render;
