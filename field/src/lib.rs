@@ -12,10 +12,12 @@
 //!
 //! Here so far: the input encodings ([`encoding`]: tiny-cuda-nn's hash grid, as a
 //! direct reference and as a differentiable tensor module, and the one-blob encoding) and
-//! volume rendering ([`render`]: ray samples, SDF-to-weight conversion, compositing).
-//! Decoders, losses, poses, tracking and mapping come next.
+//! volume rendering ([`render`]: ray samples, SDF-to-weight conversion, compositing),
+//! and the bias-free SDF and colour decoders with a differentiable one-blob
+//! ([`decoder`]). Losses, poses, tracking and mapping come next.
 
 #![deny(missing_docs)]
 
+pub mod decoder;
 pub mod encoding;
 pub mod render;
