@@ -14,10 +14,11 @@
 //! direct reference and as a differentiable tensor module, and the one-blob encoding) and
 //! volume rendering ([`render`]: ray samples, SDF-to-weight conversion, compositing),
 //! and the bias-free SDF and colour decoders with a differentiable one-blob
-//! ([`decoder`]). Losses, poses, tracking and mapping come next.
+//! ([`decoder`]), and the losses ([`losses`]). Poses, tracking and mapping come next.
 
 #![deny(missing_docs)]
 
 pub mod decoder;
 pub mod encoding;
+pub mod losses;
 pub mod render;
