@@ -93,15 +93,14 @@ fn room_material(
     hi: f32,
 ) -> Material {
     if rng.random::<f32>() < 0.5 {
-        let t = random_texture(rng, label);
-        let mut t2 = t.clone();
+        let mut t = random_texture(rng, label);
         // Keep room textures in the requested brightness range.
-        for texel in &mut t2.texels {
+        for texel in &mut t.texels {
             for c in texel.iter_mut().take(3) {
                 *c = lo + (hi - lo) * *c;
             }
         }
-        let id = scene.add_texture(t2);
+        let id = scene.add_texture(t);
         let m = Material::diffuse([1.0; 3]).with_color_map(id);
         if rng.random::<f32>() < 0.3 {
             Material {
