@@ -16,28 +16,7 @@ use crate::texture::Texture;
 
 /// Every `.gltf` / `.glb` under `root` (recursively, sorted), category = parent folder.
 pub fn find_files(root: &Path) -> Result<Vec<(String, PathBuf)>, LoadError> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(dir) = stack.pop() {
-        let entries = std::fs::read_dir(&dir).map_err(|e| LoadError::new(&dir, e.to_string()))?;
-        for e in entries {
-            let p = e.map_err(|e| LoadError::new(&dir, e.to_string()))?.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p
-                .extension()
-                .is_some_and(|x| x.eq_ignore_ascii_case("gltf") || x.eq_ignore_ascii_case("glb"))
-            {
-                let category = p
-                    .parent()
-                    .and_then(|d| d.file_name())
-                    .map_or("object".into(), |n| n.to_string_lossy().into_owned());
-                out.push((category, p));
-            }
-        }
-    }
-    out.sort_by(|a, b| a.1.cmp(&b.1));
-    Ok(out)
+    super::find_files(root, &["gltf", "glb"])
 }
 
 fn texture_of(

@@ -109,6 +109,33 @@ impl LoadError {
     }
 }
 
+/// Every file under `root` (recursively, sorted by path) whose extension is one of
+/// `extensions` (case-insensitive), with its parent folder's name as the category.
+pub fn find_files(root: &Path, extensions: &[&str]) -> Result<Vec<(String, PathBuf)>, LoadError> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        let entries = std::fs::read_dir(&dir).map_err(|e| LoadError::new(&dir, e.to_string()))?;
+        for e in entries {
+            let p = e.map_err(|e| LoadError::new(&dir, e.to_string()))?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p
+                .extension()
+                .is_some_and(|x| extensions.iter().any(|want| x.eq_ignore_ascii_case(want)))
+            {
+                let category = p
+                    .parent()
+                    .and_then(|d| d.file_name())
+                    .map_or("object".into(), |n| n.to_string_lossy().into_owned());
+                out.push((category, p));
+            }
+        }
+    }
+    out.sort_by(|a, b| a.1.cmp(&b.1));
+    Ok(out)
+}
+
 /// Where a scene's objects come from.
 pub trait ObjectLibrary: Send + Sync {
     /// A short description (`procedural (12 categories)`, `shapenet: 3 synsets, 120 models`).
