@@ -394,9 +394,17 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
     });
     let entry = registry_entry(&name, &out, &config);
     if a.register {
-        let registry = rgbd::Registry::locate(a.datasets.as_deref())?;
-        let existing = std::fs::read_to_string(&registry)
-            .with_context(|| format!("reading {}", registry.display()))?;
+        // An explicit registry that does not exist yet is created.
+        let registry = match a.datasets.as_deref() {
+            Some(path) if !path.exists() => path.to_path_buf(),
+            explicit => rgbd::Registry::locate(explicit)?,
+        };
+        let existing = if registry.exists() {
+            std::fs::read_to_string(&registry)
+                .with_context(|| format!("reading {}", registry.display()))?
+        } else {
+            String::new()
+        };
         if existing.contains(&format!("[datasets.{name}]")) {
             bail!(
                 "{} already has a dataset {name:?}; pass --name",
