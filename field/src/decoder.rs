@@ -3,10 +3,11 @@
 //! (in truncation units) and 15 geometry features; the colour MLP maps [one-blob 48 |
 //! geometry 15] through 32 hidden units to RGB through a sigmoid.
 
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{relu, sigmoid};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
 
 /// Decoder widths.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -36,9 +37,28 @@ pub struct Decoders {
 }
 
 impl Decoders {
-    /// Decoders for `grid_dim` hash-grid and `blob_dim` one-blob features.
-    pub fn new(grid_dim: usize, blob_dim: usize, config: &DecoderConfig, device: &Device) -> Self {
-        let linear = |i: usize, o: usize| LinearConfig::new(i, o).with_bias(false).init(device);
+    /// Decoders for `grid_dim` hash-grid and `blob_dim` one-blob features, weights drawn
+    /// from `seed` as PyTorch initialises `nn.Linear` (uniform in +-1/sqrt(fan_in)), so the
+    /// same seed gives the same field.
+    pub fn new(
+        grid_dim: usize,
+        blob_dim: usize,
+        config: &DecoderConfig,
+        seed: u64,
+        device: &Device,
+    ) -> Self {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut linear = |i: usize, o: usize| {
+            let mut layer = LinearConfig::new(i, o).with_bias(false).init(device);
+            let bound = 1.0 / (i as f32).sqrt();
+            let w: Vec<f32> = (0..i * o)
+                .map(|_| rng.random_range(-bound..bound))
+                .collect();
+            layer.weight =
+                Param::from_tensor(Tensor::from_data(TensorData::new(w, [i, o]), device));
+            layer
+        };
         Decoders {
             sdf_hidden: linear(grid_dim + blob_dim, config.hidden),
             sdf_out: linear(config.hidden, 1 + config.geo_features),
@@ -65,49 +85,62 @@ impl Decoders {
     }
 }
 
-/// The one-blob encoding of positions `[n, 3]` (in [0, 1]) as `[n, 3 * bins]`, in the
-/// graph (so gradients reach the positions), matching [`crate::encoding::one_blob`].
+/// The one-blob encoding of positions `[n, 3]` (in [0, 1]) as `[n, 3 * bins]`, matching
+/// [`crate::encoding::one_blob`]. Values and derivatives are computed on the host (each
+/// bin depends on one coordinate, through the quartic kernel); the graph only carries
+/// `value + d(value)/dx (x - stop_grad(x))`, so gradients reach the positions exactly.
 pub fn one_blob_tensor(x: Tensor<2>, bins: usize) -> Tensor<2> {
     let device = x.device();
     let [n, dims] = x.dims();
+    let host: Vec<f32> = x.to_data().try_to_vec::<f32>().expect("float positions");
+    let width = dims * bins;
+    let mut value = vec![0f32; n * width];
+    let mut slope = vec![0f32; n * width];
     let nb = bins as f32;
-    // Bin edges k / n for k = 0..=bins, as a [1, bins + 1] row.
-    let edges: Vec<f32> = (0..=bins).map(|k| k as f32 / nb).collect();
-    let edges = Tensor::<1>::from_floats(edges.as_slice(), &device).reshape([1, bins + 1]);
-    let cdf = |v: Tensor<2>| {
-        let v2 = v.clone() * v.clone();
-        let poly = v2.clone().mul_scalar(-2.0 / 3.0).add_scalar(1.0)
-            + (v2.clone() * v2).mul_scalar(1.0 / 5.0);
-        (v * poly)
-            .mul_scalar(15.0 / 16.0)
-            .add_scalar(0.5)
-            .clamp(0.0, 1.0)
+    let cdf = |v: f32| {
+        (15.0 / 16.0 * v * (1.0 - 2.0 / 3.0 * v * v + 0.2 * v.powi(4)) + 0.5).clamp(0.0, 1.0)
     };
-    let mut per_dim = Vec::with_capacity(dims);
-    for d in 0..dims {
-        let xd = x.clone().narrow(1, d, 1); // [n, 1]
-        let mut acc: Option<Tensor<2>> = None;
-        for shift in [-1.0f32, 0.0, 1.0] {
-            // CDF((edge - (x + shift)) * bins) at every edge: [n, bins + 1].
-            let u = (edges.clone() - xd.clone().add_scalar(shift)).mul_scalar(nb);
-            let c = cdf(u);
-            let bin = c.clone().narrow(1, 1, bins) - c.narrow(1, 0, bins);
-            acc = Some(match acc {
-                None => bin,
-                Some(a) => a + bin,
-            });
+    let pdf = |v: f32| {
+        if v.abs() < 1.0 {
+            let a = 1.0 - v * v;
+            15.0 / 16.0 * a * a
+        } else {
+            0.0
         }
-        per_dim.push(acc.expect("three shifts"));
+    };
+    value
+        .par_chunks_mut(width)
+        .zip(slope.par_chunks_mut(width))
+        .enumerate()
+        .for_each(|(i, (value, slope))| {
+            for d in 0..dims {
+                let xd = host[i * dims + d];
+                for k in 0..bins {
+                    let (mut v, mut s) = (0.0, 0.0);
+                    for shift in [-1.0f32, 0.0, 1.0] {
+                        let hi = ((k as f32 + 1.0) / nb - (xd + shift)) * nb;
+                        let lo = (k as f32 / nb - (xd + shift)) * nb;
+                        v += cdf(hi) - cdf(lo);
+                        // d/dx of CDF((e - x) n) = -n pdf(.)
+                        s += nb * (pdf(lo) - pdf(hi));
+                    }
+                    value[d * bins + k] = v;
+                    slope[d * bins + k] = s;
+                }
+            }
+        });
+    let value = Tensor::<2>::from_data(TensorData::new(value, [n, width]), &device);
+    if !x.is_tracked() {
+        return value;
     }
-    let out = Tensor::cat(per_dim, 1);
-    debug_assert_eq!(out.dims(), [n, dims * bins]);
-    out
+    let slope = Tensor::<3>::from_data(TensorData::new(slope, [n, dims, bins]), &device);
+    let dx = (x.clone() - x.detach()).reshape([n, dims, 1]);
+    value + (slope * dx).reshape([n, width])
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::TensorData;
 
     #[test]
     fn one_blob_tensor_matches_the_reference_and_differentiates() {
@@ -147,7 +180,7 @@ mod tests {
     #[test]
     fn decoders_have_the_co_slam_shapes_and_no_biases() {
         let device = Device::flex();
-        let d = Decoders::new(32, 48, &DecoderConfig::default(), &device);
+        let d = Decoders::new(32, 48, &DecoderConfig::default(), 7, &device);
         assert!(d.sdf_hidden.bias.is_none() && d.color_out.bias.is_none());
         assert_eq!(d.num_params(), 80 * 32 + 32 * 16 + 63 * 32 + 32 * 3);
         let (sdf, rgb) = d.forward(

@@ -16,7 +16,9 @@
 //! [`HashGridSpec`] holds the layout and the direct (reference) computation; the
 //! differentiable tensor version is [`HashGrid`].
 
+use burn::module::{Module, Param};
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use rayon::prelude::*;
 
 /// The spatial hash's primes (tiny-cuda-nn).
 const PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
@@ -87,25 +89,15 @@ impl HashGridSpec {
 
     /// Row (within the level) of grid vertex `v` of level `level`.
     pub fn vertex_index(&self, level: usize, v: [u32; 3]) -> usize {
-        let size = self.level_size(level) as u64;
-        let res = u64::from(self.level_resolution(level));
-        let mut stride = 1u64;
-        let mut index = 0u64;
-        for &c in &v {
-            if stride >= size {
-                break;
-            }
-            index += u64::from(c) * stride;
-            stride *= res;
+        self.level(level).index(v)
+    }
+
+    /// The layout of one level, for repeated lookups.
+    fn level(&self, level: usize) -> Level {
+        Level {
+            res: u64::from(self.level_resolution(level)),
+            size: self.level_size(level) as u64,
         }
-        if size < stride {
-            let h = v
-                .iter()
-                .zip(PRIMES)
-                .fold(0u32, |h, (&c, p)| h ^ c.wrapping_mul(p));
-            index = u64::from(h);
-        }
-        (index % size) as usize
     }
 
     /// The 8 (table row, trilinear weight) pairs of point `x` at level `level`.
@@ -144,6 +136,36 @@ impl HashGridSpec {
     }
 }
 
+/// One level's grid resolution and table size.
+#[derive(Clone, Copy)]
+struct Level {
+    res: u64,
+    size: u64,
+}
+
+impl Level {
+    /// Dense index while the level fits its table, else tiny-cuda-nn's spatial hash.
+    fn index(&self, v: [u32; 3]) -> usize {
+        let mut stride = 1u64;
+        let mut index = 0u64;
+        for &c in &v {
+            if stride >= self.size {
+                break;
+            }
+            index += u64::from(c) * stride;
+            stride *= self.res;
+        }
+        if self.size < stride {
+            let h = v
+                .iter()
+                .zip(PRIMES)
+                .fold(0u32, |h, (&c, p)| h ^ c.wrapping_mul(p));
+            index = u64::from(h);
+        }
+        (index % self.size) as usize
+    }
+}
+
 /// The quartic kernel's CDF (tiny-cuda-nn's `quartic_cdf`), `u` in bin units.
 fn quartic_cdf(v: f64) -> f64 {
     (15.0 / 16.0 * v * (1.0 - 2.0 / 3.0 * v * v + 1.0 / 5.0 * v.powi(4)) + 0.5).clamp(0.0, 1.0)
@@ -166,15 +188,17 @@ pub fn one_blob(x: f64, bins: usize) -> Vec<f64> {
         .collect()
 }
 
-/// A hash grid as tensors: the table is a `[rows, features]` parameter, lookups are
-/// `select`s and the trilinear weights are computed in the graph from the positions, so
-/// gradients reach both the table and the positions (hence the poses). Vertex indices
-/// are integer work outside the graph.
+/// A hash grid as tensors: the table is a `[rows, features]` parameter, lookups are one
+/// `select` over all levels and the trilinear weights are computed in the graph from the
+/// positions, so gradients reach both the table and the positions (hence the poses).
+/// Vertex indices and cell origins are integer work on the host, outside the graph.
+#[derive(Module, Debug)]
 pub struct HashGrid {
     /// The layout.
+    #[module(skip)]
     pub spec: HashGridSpec,
     /// `[rows, features]` table.
-    pub table: Tensor<2>,
+    pub table: Param<Tensor<2>>,
 }
 
 impl HashGrid {
@@ -187,55 +211,199 @@ impl HashGrid {
             .map(|_| rng.random_range(-1e-4f32..1e-4))
             .collect();
         let table = Tensor::from_data(TensorData::new(values, [rows, spec.features]), device);
-        HashGrid { spec, table }
+        HashGrid {
+            spec,
+            table: Param::from_tensor(table),
+        }
+    }
+
+    /// Per point and level: the 8 corner rows (corner bit `d` = axis `d`), their
+    /// trilinear weights and, from the host copy `table` (when given), the encoding's
+    /// value and its derivative with respect to the point. Computed in f32 on the host.
+    fn host_lookup(&self, host: &[f32], table: Option<&[f32]>, slopes: bool) -> HostLookup {
+        let n = host.len() / 3;
+        let levels = self.spec.levels;
+        let f = self.spec.features;
+        let (offsets, _) = self.spec.offsets();
+        let layout: Vec<Level> = (0..levels).map(|l| self.spec.level(l)).collect();
+        let scales: Vec<f32> = (0..levels)
+            .map(|l| self.spec.level_scale(l) as f32)
+            .collect();
+        let width = levels * f;
+        let mut out = HostLookup {
+            rows: vec![0i64; n * levels * 8],
+            weights: vec![0f32; n * levels * 8],
+            value: vec![0f32; if table.is_some() { n * width } else { 0 }],
+            jacobian: vec![0f32; if table.is_some() { n * width * 3 } else { 0 }],
+            slopes: vec![0f32; if slopes { n * levels * 8 * 3 } else { 0 }],
+        };
+        let chunk = 512;
+        let value_chunk = if table.is_some() { chunk * width } else { 0 };
+        let mut values: Vec<&mut [f32]> = if table.is_some() {
+            out.value.chunks_mut(value_chunk).collect()
+        } else {
+            Vec::new()
+        };
+        let mut jacobians: Vec<&mut [f32]> = if table.is_some() {
+            out.jacobian.chunks_mut(3 * value_chunk).collect()
+        } else {
+            Vec::new()
+        };
+        let blocks = n.div_ceil(chunk);
+        values.resize_with(blocks, Default::default);
+        jacobians.resize_with(blocks, Default::default);
+        let mut slope_chunks: Vec<&mut [f32]> = if slopes {
+            out.slopes.chunks_mut(chunk * levels * 8 * 3).collect()
+        } else {
+            Vec::new()
+        };
+        slope_chunks.resize_with(blocks, Default::default);
+        out.rows
+            .par_chunks_mut(chunk * levels * 8)
+            .zip(out.weights.par_chunks_mut(chunk * levels * 8))
+            .zip(values.into_par_iter().zip(jacobians.into_par_iter()))
+            .zip(slope_chunks.into_par_iter())
+            .enumerate()
+            .for_each(|(c, (((rows, weights), (value, jacobian)), slope))| {
+                for i in 0..rows.len() / (levels * 8) {
+                    let p = c * chunk + i;
+                    for l in 0..levels {
+                        let mut frac = [0f32; 3];
+                        let mut cell = [0i64; 3];
+                        for d in 0..3 {
+                            let pos = host[3 * p + d] * scales[l] + 0.5;
+                            let fl = pos.floor();
+                            frac[d] = pos - fl;
+                            cell[d] = fl as i64;
+                        }
+                        for corner in 0..8 {
+                            let bit = |d: usize| (corner >> d) & 1 == 1;
+                            let v: [u32; 3] = std::array::from_fn(|d| {
+                                (cell[d] + i64::from(bit(d))).max(0) as u32
+                            });
+                            let row = offsets[l] + layout[l].index(v);
+                            let k = (i * levels + l) * 8 + corner;
+                            rows[k] = row as i64;
+                            let t: [f32; 3] =
+                                std::array::from_fn(
+                                    |d| {
+                                        if bit(d) { frac[d] } else { 1.0 - frac[d] }
+                                    },
+                                );
+                            let w = t[0] * t[1] * t[2];
+                            weights[k] = w;
+                            // d w / d x_d = s_l * (+-1) * product of the other two.
+                            let dw: [f32; 3] = std::array::from_fn(|d| {
+                                let sign = if bit(d) { 1.0 } else { -1.0 };
+                                sign * scales[l] * t[(d + 1) % 3] * t[(d + 2) % 3]
+                            });
+                            if !slope.is_empty() {
+                                slope[3 * k..3 * k + 3].copy_from_slice(&dw);
+                            }
+                            if let Some(table) = table {
+                                for q in 0..f {
+                                    let tv = table[row * f + q];
+                                    let o = i * width + l * f + q;
+                                    value[o] += w * tv;
+                                    for d in 0..3 {
+                                        jacobian[3 * o + d] += dw[d] * tv;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+        out
     }
 
     /// Encodes `x` (`[n, 3]`, normalised to [0, 1]) into `[n, levels * features]`.
+    ///
+    /// The graph holds only what gradients need: the table's gradient flows through one
+    /// `select` blended with constant weights (only when the table is trained), and the
+    /// positions' through the host-computed Jacobian as `J (x - stop_grad(x))` (only when
+    /// the positions are tracked). Values are exact either way; with neither, the result
+    /// is a constant.
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let device = x.device();
         let n = x.dims()[0];
-        let host: Vec<f32> = x.to_data().try_to_vec::<f32>().expect("float positions");
-        let (offsets, _) = self.spec.offsets();
+        let levels = self.spec.levels;
         let f = self.spec.features;
-        let mut parts = Vec::with_capacity(self.spec.levels);
-        for (l, &offset) in offsets.iter().enumerate() {
-            let s = self.spec.level_scale(l);
-            // Rows of the 8 corners, from the host copy (integer work, no gradient).
-            let mut rows = Vec::with_capacity(8 * n);
-            for i in 0..n {
-                let p = [0, 1, 2].map(|d| f64::from(host[3 * i + d]));
-                for (row, _) in self.spec.corners(l, p, offset) {
-                    rows.push(row as i64);
-                }
-            }
-            let idx = Tensor::<1, Int>::from_data(TensorData::new(rows, [8 * n]), &device);
-            let feats = self.table.clone().select(0, idx).reshape([n, 8, f]);
-            // Trilinear weights in the graph: frac = pos - floor(pos) (floor detached).
-            let pos = x.clone().mul_scalar(s).add_scalar(0.5);
-            let frac = pos.clone() - pos.detach().floor();
-            let one_minus = frac.clone().neg().add_scalar(1.0);
-            let column = |t: &Tensor<2>, d: usize| t.clone().narrow(1, d, 1);
-            let mut weights = Vec::with_capacity(8);
-            for corner in 0..8 {
-                let mut w: Option<Tensor<2>> = None;
-                for d in 0..3 {
-                    let term = if (corner >> d) & 1 == 1 {
-                        column(&frac, d)
-                    } else {
-                        column(&one_minus, d)
-                    };
-                    w = Some(match w {
-                        None => term,
-                        Some(w) => w * term,
+        let width = levels * f;
+        let train_table = self.table.val().is_require_grad();
+        let track_x = x.is_tracked();
+        let host: Vec<f32> = x.to_data().try_to_vec::<f32>().expect("float positions");
+        // A frozen table is read on the host (values and Jacobian at once); a trained one
+        // through the graph's select, whose output gives the Jacobian without a second
+        // pass of random reads.
+        let table_host: Option<Vec<f32>> = (!train_table).then(|| {
+            self.table
+                .val()
+                .to_data()
+                .try_to_vec::<f32>()
+                .expect("float table")
+        });
+        let lookup = self.host_lookup(&host, table_host.as_deref(), train_table && track_x);
+        let mut jacobian = lookup.jacobian;
+        let base = if train_table {
+            let idx = Tensor::<1, Int>::from_data(
+                TensorData::new(lookup.rows, [n * levels * 8]),
+                &device,
+            );
+            let w =
+                Tensor::<4>::from_data(TensorData::new(lookup.weights, [n, levels, 8, 1]), &device);
+            let feats = self.table.val().select(0, idx).reshape([n, levels, 8, f]);
+            if track_x {
+                let values: Vec<f32> = feats
+                    .clone()
+                    .detach()
+                    .to_data()
+                    .try_to_vec::<f32>()
+                    .expect("float features");
+                jacobian = vec![0f32; n * width * 3];
+                let slopes = &lookup.slopes;
+                jacobian
+                    .par_chunks_mut(width * 3)
+                    .enumerate()
+                    .for_each(|(i, jac)| {
+                        for l in 0..levels {
+                            for corner in 0..8 {
+                                let k = (i * levels + l) * 8 + corner;
+                                for q in 0..f {
+                                    let v = values[k * f + q];
+                                    for d in 0..3 {
+                                        jac[3 * (l * f + q) + d] += slopes[3 * k + d] * v;
+                                    }
+                                }
+                            }
+                        }
                     });
-                }
-                weights.push(w.expect("three axes"));
             }
-            let w = Tensor::cat(weights, 1).reshape([n, 8, 1]);
-            parts.push((feats * w).sum_dim(1).reshape([n, f]));
+            (feats * w).sum_dim(2).reshape([n, width])
+        } else {
+            Tensor::<2>::from_data(TensorData::new(lookup.value, [n, width]), &device)
+        };
+        if !track_x {
+            return base;
         }
-        Tensor::cat(parts, 1)
+        let jacobian = Tensor::<3>::from_data(TensorData::new(jacobian, [n, width, 3]), &device);
+        let dx = (x.clone() - x.detach()).reshape([n, 1, 3]);
+        base + (jacobian * dx).sum_dim(2).reshape([n, width])
     }
+}
+
+/// The host half of a hash-grid lookup.
+struct HostLookup {
+    /// `[n, levels, 8]` table rows.
+    rows: Vec<i64>,
+    /// `[n, levels, 8]` trilinear weights.
+    weights: Vec<f32>,
+    /// `[n, levels * features]` encoding (empty without a table).
+    value: Vec<f32>,
+    /// `[n, levels * features, 3]` derivative by position (empty without a table).
+    jacobian: Vec<f32>,
+    /// `[n, levels, 8, 3]` derivatives of the weights by position (when asked).
+    slopes: Vec<f32>,
 }
 
 #[cfg(test)]
@@ -345,8 +513,10 @@ mod tests {
         let values: Vec<f32> = (0..rows * 2)
             .map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5)
             .collect();
-        grid.table =
-            Tensor::from_data(TensorData::new(values.clone(), [rows, 2]), &device).require_grad();
+        grid.table = Param::from_tensor(Tensor::from_data(
+            TensorData::new(values.clone(), [rows, 2]),
+            &device,
+        ));
         let pts = [[0.21f32, 0.47, 0.83], [0.66, 0.12, 0.35]];
         let flat: Vec<f32> = pts.iter().flatten().copied().collect();
         let x =
@@ -370,7 +540,7 @@ mod tests {
             .to_data()
             .try_to_vec::<f32>()
             .unwrap();
-        let gt = grid.table.grad(&grads).unwrap();
+        let gt = grid.table.val().grad(&grads).unwrap();
         assert!(
             gt.abs().sum().into_scalar::<f32>() > 0.0,
             "the table receives gradients"
@@ -392,5 +562,44 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_frozen_table_gives_the_same_values_and_position_gradients() {
+        let device = Device::flex().autodiff();
+        let spec = HashGridSpec::co_slam(4.0, 0.1, 12);
+        let mut grid = HashGrid::new(spec.clone(), 3, &device);
+        let (_, rows) = spec.offsets();
+        let values: Vec<f32> = (0..rows * 2)
+            .map(|i| ((i * 104_729) % 997) as f32 / 997.0 - 0.5)
+            .collect();
+        grid.table = Param::from_tensor(Tensor::from_data(
+            TensorData::new(values, [rows, 2]),
+            &device,
+        ));
+        let frozen = grid.clone().no_grad();
+        let flat: Vec<f32> = (0..300).map(|i| ((i * 37) % 101) as f32 / 101.0).collect();
+        let run = |g: &HashGrid| {
+            let x = Tensor::<2>::from_data(TensorData::new(flat.clone(), [100, 3]), &device)
+                .require_grad();
+            let y = g.forward(x.clone());
+            let loss = (y.clone() * y.clone()).sum();
+            let gx = x.grad(&loss.backward()).unwrap();
+            (
+                y.to_data().try_to_vec::<f32>().unwrap(),
+                gx.to_data().try_to_vec::<f32>().unwrap(),
+            )
+        };
+        let (ya, ga) = run(&grid);
+        let (yb, gb) = run(&frozen);
+        let max = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0f32, f32::max)
+        };
+        assert!(max(&ya, &yb) < 1e-6, "values {}", max(&ya, &yb));
+        assert!(max(&ga, &gb) < 1e-4, "gradients {}", max(&ga, &gb));
+        assert!(ga.iter().any(|g| g.abs() > 1e-3), "a real gradient");
     }
 }

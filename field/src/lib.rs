@@ -10,15 +10,24 @@
 //! crate's boundary. Tensors are burn 0.22's (LEARNING.md): the Flex CPU backend by
 //! default, the device chosen at run time.
 //!
-//! Here so far: the input encodings ([`encoding`]: tiny-cuda-nn's hash grid, as a
-//! direct reference and as a differentiable tensor module, and the one-blob encoding) and
-//! volume rendering ([`render`]: ray samples, SDF-to-weight conversion, compositing),
-//! and the bias-free SDF and colour decoders with a differentiable one-blob
-//! ([`decoder`]), and the losses ([`losses`]). Poses, tracking and mapping come next.
+//! Modules, in dependency order: [`encoding`] (tiny-cuda-nn's hash grid, as a direct
+//! reference and as a differentiable tensor module, and the one-blob encoding),
+//! [`decoder`] (the bias-free SDF and colour MLPs), [`render`] (ray samples, SDF-to-weight
+//! conversion, compositing), [`losses`], [`model`] (bounds and the field behind one
+//! query), [`rays`] (keyframe pixels as camera rays), [`pose`] (learnable pose
+//! corrections) and [`optimize`] (tracking, mapping and the entry point
+//! [`optimize_poses`]).
 
 #![deny(missing_docs)]
 
 pub mod decoder;
 pub mod encoding;
 pub mod losses;
+pub mod model;
+pub mod optimize;
+pub mod pose;
+pub mod rays;
 pub mod render;
+
+pub use model::{Bounds, Field, FieldConfig};
+pub use optimize::{OptimizeConfig, OptimizeError, PoseRefinement, Progress, optimize_poses};

@@ -1,0 +1,172 @@
+//! Frame-to-model refinement end to end on the analytic room of `rgbd::synthetic`
+//! (exact depth and a procedural texture): poses perturbed per keyframe must come back
+//! clearly closer to the truth, and the same seed must give the same poses.
+
+use burn::tensor::Device;
+
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+use field::optimize::{KeyframeDiagnostics, OptimizeConfig};
+use field::optimize_poses;
+use nalgebra::{Unit, UnitQuaternion, Vector3};
+use rgbd::geometry::pose_error::{rotation_error_deg, translation_error_m};
+use rgbd::synthetic::room_frame;
+use rgbd::{Intrinsics, Pose, RgbdFrame};
+
+fn keyframes() -> Vec<RgbdFrame> {
+    let k = Intrinsics {
+        fx: 60.0,
+        fy: 60.0,
+        cx: 39.5,
+        cy: 29.5,
+        width: 80,
+        height: 60,
+    };
+    (0..4).map(|i| room_frame(i, &k, 6.0)).collect()
+}
+
+fn small_config() -> OptimizeConfig {
+    let mut c = OptimizeConfig {
+        rays_per_keyframe: 256,
+        tracking_iters: 30,
+        mapping_iters: 30,
+        first_mapping_iters: 100,
+        batch_size: 3,
+        edge_px: 4,
+        smooth_points: 8,
+        ..OptimizeConfig::default()
+    };
+    c.field.log2_table = 14;
+    c.field.voxel_m = 0.08;
+    c.sampling.far_m = 6.0;
+    c
+}
+
+/// Relative pose error (deg, m) of consecutive keyframes.
+fn relative_errors(est: &[Pose], gt: &[Pose]) -> Vec<(f64, f64)> {
+    (1..est.len())
+        .map(|i| {
+            let e = Pose(est[i - 1].inverse().0 * est[i].0);
+            let g = Pose(gt[i - 1].inverse().0 * gt[i].0);
+            (rotation_error_deg(&e, &g), translation_error_m(&e, &g))
+        })
+        .collect()
+}
+
+#[test]
+fn refinement_reduces_relative_pose_errors() {
+    let frames = keyframes();
+    let gt: Vec<Pose> = frames
+        .iter()
+        .map(|f| f.world_from_camera.unwrap())
+        .collect();
+    // Each relative pose perturbed by 2 deg about a fixed-per-keyframe axis and 4 cm.
+    let axes = [
+        Vector3::new(0.3, 1.0, -0.2),
+        Vector3::new(-1.0, 0.2, 0.5),
+        Vector3::new(0.1, -0.4, 1.0),
+    ];
+    let mut init = vec![gt[0]];
+    for i in 1..gt.len() {
+        let rel = gt[i - 1].inverse().0 * gt[i].0;
+        let a = Unit::new_normalize(axes[i - 1]);
+        let noise = Pose::from_parts(
+            UnitQuaternion::from_axis_angle(&a, 2f64.to_radians()),
+            a.into_inner() * 0.04,
+        );
+        init.push(Pose(init[i - 1].0 * rel * noise.0));
+    }
+    let config = small_config();
+    let mut reports = Vec::new();
+    let out = optimize_poses(&frames, &init, &config, &Device::flex(), |p| {
+        reports.push(format!("{p:?}"))
+    })
+    .expect("optimisation runs");
+    assert_eq!(reports.len(), frames.len(), "one report per keyframe");
+    assert_eq!(out.world_from_camera.len(), 4);
+    assert_eq!(out.world_from_camera[0], gt[0], "the anchor stays put");
+    let before = relative_errors(&init, &gt);
+    let after = relative_errors(&out.world_from_camera, &gt);
+    let mean =
+        |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
+    let (rb, ra) = (mean(&before, |e| e.0), mean(&after, |e| e.0));
+    let (tb, ta) = (mean(&before, |e| e.1), mean(&after, |e| e.1));
+    eprintln!("rotation {rb:.3} -> {ra:.3} deg, translation {tb:.4} -> {ta:.4} m");
+    for d in &out.keyframes {
+        eprintln!(
+            "keyframe {}: tracking {:.4} -> {:.4} (iter {}), mapping {:.4}",
+            d.index,
+            d.tracking_loss_first,
+            d.tracking_loss_best,
+            d.tracking_best_iter,
+            d.mapping_loss_last
+        );
+    }
+    assert!(ra < 0.5 * rb, "rotation {rb} -> {ra}");
+    assert!(ta < 0.5 * tb, "translation {tb} -> {ta}");
+    let tracked_better = out
+        .keyframes
+        .iter()
+        .all(|d: &KeyframeDiagnostics| d.tracking_loss_best < d.tracking_loss_first);
+    assert!(tracked_better, "tracking lowers the loss of every keyframe");
+}
+
+#[test]
+fn the_same_seed_gives_the_same_poses() {
+    let frames = &keyframes()[..3];
+    let gt: Vec<Pose> = frames
+        .iter()
+        .map(|f| f.world_from_camera.unwrap())
+        .collect();
+    let init: Vec<Pose> = gt
+        .iter()
+        .map(|p| {
+            Pose(p.0 * Pose::from_parts(UnitQuaternion::identity(), Vector3::new(0.02, 0.0, 0.0)).0)
+        })
+        .collect();
+    let config = OptimizeConfig {
+        rays_per_keyframe: 64,
+        tracking_iters: 5,
+        mapping_iters: 5,
+        first_mapping_iters: 5,
+        ..small_config()
+    };
+    let run = |seed: u64| {
+        let c = OptimizeConfig {
+            seed,
+            ..config.clone()
+        };
+        optimize_poses(frames, &init, &c, &Device::flex(), |_| {})
+            .unwrap()
+            .world_from_camera
+    };
+    let a = run(1);
+    assert_eq!(a, run(1), "same seed, same poses");
+    assert_ne!(a, run(2), "the seed matters");
+}
+
+#[test]
+fn bad_input_is_an_error_not_a_panic() {
+    let frames = keyframes();
+    let gt: Vec<Pose> = frames
+        .iter()
+        .map(|f| f.world_from_camera.unwrap())
+        .collect();
+    let config = small_config();
+    let err = optimize_poses(&frames, &gt[..2], &config, &Device::flex(), |_| {}).unwrap_err();
+    assert!(err.to_string().contains("4 frames but 2"), "{err}");
+    let mut empty = frames.clone();
+    for f in &mut empty {
+        f.depth.data.iter_mut().for_each(|d| *d = 0.0);
+    }
+    let err = optimize_poses(&empty, &gt, &config, &Device::flex(), |_| {}).unwrap_err();
+    assert!(
+        err.to_string().contains("no keyframe has valid depth"),
+        "{err}"
+    );
+    let bad = OptimizeConfig {
+        batch_size: 1,
+        ..config
+    };
+    assert!(optimize_poses(&frames, &gt, &bad, &Device::flex(), |_| {}).is_err());
+}
