@@ -19,3 +19,4 @@
 pub mod classic;
 pub mod losses;
 pub mod matching;
+pub mod pose_refinement;

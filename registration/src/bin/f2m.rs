@@ -1,0 +1,369 @@
+//! The `f2m` command line.
+//!
+//! `f2m optimize-poses --dataset NAME --init gt-noise --out poses.txt` refines the
+//! keyframe poses of one registry sequence by frame-to-model optimisation
+//! (`field::optimize_poses`) and writes them as a TUM trajectory (what evo reads), with a
+//! JSON record of the run beside it and, when the sequence has ground truth, a Markdown
+//! table of relative keyframe pose errors before and after.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+use anyhow::{Context, Result, bail};
+use burn::tensor::Device;
+use clap::{Args, Parser, Subcommand};
+use field::{OptimizeConfig, Progress, optimize_poses};
+use indicatif::{ProgressBar, ProgressStyle};
+use registration::classic::IcpMethod;
+use registration::pose_refinement::{RelativeErrors, chained_registration, perturbed_chain};
+use rgbd::{Pose, Registry, RgbdFrame};
+
+/// The F2M registration model and frame-to-model pose optimisation.
+#[derive(Parser, Debug)]
+#[command(name = "f2m", version, about)]
+struct Cli {
+    /// Dataset registry (default: $F2M_DATASETS, else the nearest datasets.toml).
+    #[arg(long, global = true, value_name = "FILE")]
+    datasets: Option<PathBuf>,
+
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Refine the keyframe poses of a sequence against a neural implicit field.
+    OptimizePoses(OptimizeArgs),
+}
+
+#[derive(Args, Debug)]
+struct OptimizeArgs {
+    /// Registry dataset.
+    #[arg(long)]
+    dataset: String,
+    /// Sequence of the dataset (default: its first).
+    #[arg(long)]
+    sequence: Option<String>,
+    /// Initial poses: `gt-noise` (ground truth with every relative keyframe pose
+    /// perturbed by --noise-deg / --noise-cm, chained), `icp` (consecutive keyframes
+    /// registered by point-to-plane ICP and chained: the frame-to-frame baseline),
+    /// `identity`, or a TUM trajectory FILE (matched to frames by timestamp).
+    #[arg(long, default_value = "gt-noise")]
+    init: String,
+    /// Rotation noise per relative keyframe pose for `--init gt-noise`, degrees.
+    #[arg(long, default_value_t = 3.0)]
+    noise_deg: f64,
+    /// Translation noise per relative keyframe pose for `--init gt-noise`, centimetres.
+    #[arg(long, default_value_t = 5.0)]
+    noise_cm: f64,
+    /// First frame of the subsequence.
+    #[arg(long, default_value_t = 0)]
+    start: usize,
+    /// Frames in the subsequence (METHOD.md §4: 200).
+    #[arg(long, default_value_t = 200)]
+    frames: usize,
+    /// A keyframe every this many frames (METHOD.md §4: 20).
+    #[arg(long, default_value_t = 20)]
+    keyframe_every: usize,
+    /// Refined keyframe poses, TUM format; `FILE.json` and `FILE.md` are written beside it.
+    #[arg(long)]
+    out: PathBuf,
+    /// Seed of the noise and of the optimisation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Rays per keyframe per iteration.
+    #[arg(long)]
+    rays: Option<usize>,
+    /// Tracking iterations per keyframe.
+    #[arg(long)]
+    tracking_iters: Option<usize>,
+    /// Mapping iterations per keyframe.
+    #[arg(long)]
+    mapping_iters: Option<usize>,
+    /// Mapping iterations on the anchor keyframe.
+    #[arg(long)]
+    first_mapping_iters: Option<usize>,
+    /// Keyframes per mapping batch.
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// log2 of the hash-table size per level.
+    #[arg(long)]
+    log2_table: Option<u32>,
+    /// Farthest ray sample, metres.
+    #[arg(long)]
+    far_m: Option<f64>,
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::OptimizePoses(args) => run_optimize(cli.datasets.as_deref(), args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn config_from(args: &OptimizeArgs) -> OptimizeConfig {
+    let mut c = OptimizeConfig {
+        seed: args.seed,
+        ..OptimizeConfig::default()
+    };
+    if let Some(v) = args.rays {
+        c.rays_per_keyframe = v;
+    }
+    if let Some(v) = args.tracking_iters {
+        c.tracking_iters = v;
+    }
+    if let Some(v) = args.mapping_iters {
+        c.mapping_iters = v;
+    }
+    if let Some(v) = args.first_mapping_iters {
+        c.first_mapping_iters = v;
+    }
+    if let Some(v) = args.batch_size {
+        c.batch_size = v;
+    }
+    if let Some(v) = args.log2_table {
+        c.field.log2_table = v;
+    }
+    if let Some(v) = args.far_m {
+        c.sampling.far_m = v;
+    }
+    c
+}
+
+fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
+    if args.keyframe_every == 0 {
+        bail!("--keyframe-every must be at least 1");
+    }
+    let registry = Registry::open(datasets)?;
+    let entry = registry.get(&args.dataset)?;
+    let sequences = entry.sequences(None)?;
+    let sequence = match &args.sequence {
+        Some(name) => sequences
+            .into_iter()
+            .find(|s| &s.name == name)
+            .with_context(|| format!("dataset {} has no sequence {name}", args.dataset))?,
+        None => sequences
+            .into_iter()
+            .next()
+            .with_context(|| format!("dataset {} has no sequence", args.dataset))?,
+    };
+    let end = (args.start + args.frames).min(sequence.len());
+    if args.start >= end {
+        bail!(
+            "sequence {} has {} frames; --start {} leaves none",
+            sequence.name,
+            sequence.len(),
+            args.start
+        );
+    }
+    let indices: Vec<usize> = (args.start..end).step_by(args.keyframe_every).collect();
+    if indices.len() < 2 {
+        bail!("fewer than two keyframes in frames {}..{end}", args.start);
+    }
+    let keyframes: Vec<RgbdFrame> = indices
+        .iter()
+        .map(|&i| sequence.load(i))
+        .collect::<rgbd::Result<_>>()?;
+    let gt: Option<Vec<Pose>> = keyframes.iter().map(|f| f.world_from_camera).collect();
+    let (init, init_label, failures) = initial_poses(args, &keyframes, gt.as_deref())?;
+    for (i, why) in &failures {
+        log::warn!(
+            "frame-to-frame registration failed on keyframe {i} ({}): {why}; identity motion used",
+            keyframes[*i].id
+        );
+    }
+    let config = config_from(args);
+    log::info!(
+        "{}: {} keyframes (frames {}..{end} every {}), init {init_label}, {} rays x {} samples, {} tracking + {} mapping iterations",
+        sequence.name,
+        keyframes.len(),
+        args.start,
+        args.keyframe_every,
+        config.rays_per_keyframe,
+        config.sampling.per_ray(),
+        config.tracking_iters,
+        config.mapping_iters
+    );
+    let bar = ProgressBar::new(keyframes.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} keyframes {msg} (eta {eta})",
+        )
+        .expect("valid template"),
+    );
+    bar.set_message("mapping the anchor");
+    let start = Instant::now();
+    let refined = optimize_poses(&keyframes, &init, &config, &Device::flex(), |p| match p {
+        Progress::FirstMapping { loss } => {
+            bar.inc(1);
+            bar.set_message(format!("anchor mapped, loss {loss:.4}"));
+            bar.suspend(|| log::info!("keyframe 0 (anchor) mapped, loss {loss:.4}"));
+        }
+        Progress::Keyframe {
+            index,
+            total,
+            diagnostics: d,
+        } => {
+            bar.inc(1);
+            let line = format!(
+                "keyframe {index}/{}: tracking loss {:.4} -> {:.4} (best at iteration {}, {:.1} s), mapping loss {:.4} ({:.1} s)",
+                total - 1,
+                d.tracking_loss_first,
+                d.tracking_loss_best,
+                d.tracking_best_iter,
+                d.tracking_s,
+                d.mapping_loss_last,
+                d.mapping_s
+            );
+            bar.suspend(|| log::info!("{line}"));
+        }
+    })?;
+    bar.finish();
+    let wall_s = start.elapsed().as_secs_f64();
+    let stamped: Vec<(f64, Pose)> = keyframes
+        .iter()
+        .zip(&indices)
+        .zip(&refined.world_from_camera)
+        .map(|((f, &i), p)| (f.timestamp.unwrap_or(i as f64), *p))
+        .collect();
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    rgbd::formats::tum::write_trajectory(&args.out, &stamped)?;
+    let mut report = String::new();
+    let table = gt.as_ref().map(|gt| {
+        let before = RelativeErrors::of(&init, gt);
+        let after = RelativeErrors::of(&refined.world_from_camera, gt);
+        (before, after)
+    });
+    let title = if sequence.name == args.dataset {
+        sequence.name.clone()
+    } else {
+        format!("{} ({})", sequence.name, args.dataset)
+    };
+    writeln!(report, "# Frame-to-model pose refinement: {title}\n")?;
+    writeln!(
+        report,
+        "{} keyframes (frames {}..{end}, every {}), initial poses: {init_label}; {} rays per keyframe, {} + {} samples, {} tracking / {} mapping iterations ({} on the anchor), batch {}, seed {}; {wall_s:.0} s on {} threads.\n",
+        keyframes.len(),
+        args.start,
+        args.keyframe_every,
+        config.rays_per_keyframe,
+        config.sampling.uniform,
+        config.sampling.surface,
+        config.tracking_iters,
+        config.mapping_iters,
+        config.first_mapping_iters,
+        config.batch_size,
+        config.seed,
+        rayon::current_num_threads(),
+    )?;
+    if let Some((before, after)) = &table {
+        writeln!(
+            report,
+            "Relative pose errors of consecutive keyframes (mean / median):\n\n| poses | rotation (deg) | translation (cm) |\n|---|---|---|"
+        )?;
+        for (label, e) in [
+            (init_label.as_str(), before),
+            ("frame-to-model (refined)", after),
+        ] {
+            let (rm, rmed) = e.rotation_deg();
+            let (tm, tmed) = e.translation_cm();
+            writeln!(
+                report,
+                "| {label} | {rm:.2} / {rmed:.2} | {tm:.2} / {tmed:.2} |"
+            )?;
+        }
+        print!("{report}");
+    } else {
+        writeln!(report, "The sequence has no ground truth: no errors.")?;
+    }
+    let md = args.out.with_extension("md");
+    rgbd::io::atomic_write_bytes(&md, report.as_bytes())?;
+    let record = serde_json::json!({
+        "dataset": args.dataset,
+        "sequence": sequence.name,
+        "keyframe_indices": indices,
+        "init": init_label,
+        "frame_to_frame_failures": failures,
+        "config": config,
+        "wall_s": wall_s,
+        "refinement": refined,
+        "errors": table.as_ref().map(|(b, a)| serde_json::json!({"initial": b, "refined": a})),
+    });
+    let json = args.out.with_extension("json");
+    rgbd::io::atomic_write_bytes(&json, serde_json::to_string_pretty(&record)?.as_bytes())?;
+    log::info!(
+        "wrote {}, {} and {}",
+        args.out.display(),
+        md.display(),
+        json.display()
+    );
+    Ok(())
+}
+
+type Initial = (Vec<Pose>, String, Vec<(usize, String)>);
+
+fn initial_poses(
+    args: &OptimizeArgs,
+    keyframes: &[RgbdFrame],
+    gt: Option<&[Pose]>,
+) -> Result<Initial> {
+    let first = gt.map(|g| g[0]).unwrap_or_else(Pose::identity);
+    Ok(match args.init.as_str() {
+        "gt-noise" => {
+            let gt = gt.context("--init gt-noise needs ground-truth poses")?;
+            (
+                perturbed_chain(gt, args.noise_deg, args.noise_cm / 100.0, args.seed),
+                format!(
+                    "ground truth + {} deg / {} cm per keyframe, chained",
+                    args.noise_deg, args.noise_cm
+                ),
+                Vec::new(),
+            )
+        }
+        "identity" => (
+            vec![first; keyframes.len()],
+            "identity motion".into(),
+            Vec::new(),
+        ),
+        "icp" => {
+            let mut icp = IcpMethod::default();
+            let (poses, failures) = chained_registration(keyframes, &first, &mut icp);
+            (poses, "frame-to-frame ICP, chained".into(), failures)
+        }
+        file => {
+            let path = Path::new(file);
+            let trajectory = rgbd::formats::tum::read_trajectory(path)?;
+            let poses = keyframes
+                .iter()
+                .map(|f| {
+                    let t = f.timestamp.with_context(|| {
+                        format!("frame {} has no timestamp to match {file}", f.id)
+                    })?;
+                    trajectory
+                        .iter()
+                        .find(|(s, _)| (s - t).abs() < 1e-4)
+                        .map(|(_, p)| *p)
+                        .with_context(|| {
+                            format!("{file}: no pose at timestamp {t} (frame {})", f.id)
+                        })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            (poses, format!("from {file}"), Vec::new())
+        }
+    })
+}

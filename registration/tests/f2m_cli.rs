@@ -1,0 +1,109 @@
+//! `f2m optimize-poses` as a user runs it, on three ICL-NUIM keyframes from
+//! `../shared/data` (through the checkout's registry), with tiny iteration counts.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn f2m(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_f2m"))
+        .args(args)
+        .output()
+        .expect("f2m runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn registry() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../datasets.toml")
+        .display()
+        .to_string()
+}
+
+const SMALL: [&str; 14] = [
+    "--frames",
+    "41",
+    "--keyframe-every",
+    "20",
+    "--rays",
+    "128",
+    "--tracking-iters",
+    "4",
+    "--mapping-iters",
+    "4",
+    "--first-mapping-iters",
+    "8",
+    "--log2-table",
+    "14",
+];
+
+#[test]
+fn optimize_poses_writes_a_tum_trajectory_a_table_and_a_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("poses.txt");
+    let registry = registry();
+    let mut args = vec![
+        "--datasets",
+        registry.as_str(),
+        "optimize-poses",
+        "--dataset",
+        "iclnuim_livingroom1_clean_211",
+        "--init",
+        "icp",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend(SMALL);
+    let o = f2m(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    let trajectory = rgbd::formats::tum::read_trajectory(&out).expect("a TUM trajectory");
+    assert_eq!(trajectory.len(), 3, "keyframes 0, 20, 40");
+    let report = std::fs::read_to_string(out.with_extension("md")).unwrap();
+    assert!(
+        report.contains("| frame-to-frame ICP, chained |"),
+        "{report}"
+    );
+    assert!(report.contains("| frame-to-model (refined) |"), "{report}");
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap())
+            .unwrap();
+    assert_eq!(record["keyframe_indices"], serde_json::json!([0, 20, 40]));
+    assert_eq!(
+        record["refinement"]["keyframes"].as_array().unwrap().len(),
+        2
+    );
+    assert!(record["errors"]["refined"]["rre_deg"].is_array());
+}
+
+#[test]
+fn a_missing_initial_trajectory_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("poses.txt");
+    let registry = registry();
+    let mut args = vec![
+        "--datasets",
+        registry.as_str(),
+        "optimize-poses",
+        "--dataset",
+        "iclnuim_livingroom1_clean_211",
+        "--init",
+        "/nonexistent/trajectory.txt",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend(SMALL);
+    let o = f2m(&args);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("/nonexistent/trajectory.txt"),
+        "{}",
+        text(&o)
+    );
+    assert!(!out.exists(), "no output on failure");
+}
