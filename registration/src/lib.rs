@@ -11,8 +11,9 @@
 //! baselines ([`classic`]) and the model-independent pose estimator from per-point
 //! descriptors ([`matching`]: mutual top-k matches, randomised weighted SVD, RANSAC),
 //! which `fpfh-svd` runs on FPFH; and the reference losses ([`losses`]: circle and
-//! correspondence loss with analytic gradients). The learned model arrives with its own
-//! issue.
+//! correspondence loss with analytic gradients), and [`pose_refinement`] (initial poses,
+//! frame-to-frame baselines and pose errors for `f2m optimize-poses`, which runs
+//! `field::optimize_poses`). The learned model arrives with its own issue.
 
 #![deny(missing_docs)]
 
