@@ -807,9 +807,17 @@ pub fn registry_entry(name: &str, out: &Path, config: &GenerateConfig) -> String
             .collect::<Vec<_>>()
             .join(", ")
     };
+    // The registry rejects a split without scenes (`--split 100,0` has no val scenes).
+    let splits = ["train", "val"]
+        .iter()
+        .map(|s| (s, list(s)))
+        .filter(|(_, l)| !l.is_empty())
+        .map(|(s, l)| format!("{s} = [{l}]"))
+        .collect::<Vec<_>>()
+        .join(", ");
     let root = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
     format!(
-        "[datasets.{name}]\nformat = \"simple\"\nroot = \"{}\"\ndescription = \"Sim-RGBD by simgen: {} scenes, {} {} per scene, {}x{} at {} spp\"\nsplits = {{ train = [{}], val = [{}] }}\n\n[datasets.{name}.provenance]\ngenerator = \"{}\"\nconfig_hash = \"{}\"\nseed = {}\ngit_revision = \"{}\"\n",
+        "[datasets.{name}]\nformat = \"simple\"\nroot = \"{}\"\ndescription = \"Sim-RGBD by simgen: {} scenes, {} {} per scene, {}x{} at {} spp\"\nsplits = {{ {splits} }}\n\n[datasets.{name}.provenance]\ngenerator = \"{}\"\nconfig_hash = \"{}\"\nseed = {}\ngit_revision = \"{}\"\n",
         root.display(),
         config.scenes,
         match config.mode {
@@ -823,8 +831,6 @@ pub fn registry_entry(name: &str, out: &Path, config: &GenerateConfig) -> String
         config.width,
         config.height,
         config.spp,
-        list("train"),
-        list("val"),
         p.generator,
         p.config_hash,
         p.seed,
@@ -852,6 +858,27 @@ mod tests {
         assert!(!is_stale_temporary(&plain));
         remove_stale_temporaries(dir.path(), false);
         assert!(mine.exists() && plain.exists());
+    }
+
+    #[test]
+    fn registry_entries_parse_even_with_an_empty_split() {
+        let dir = tempfile::tempdir().unwrap();
+        for split in [[60, 30], [1, 0]] {
+            let c = GenerateConfig {
+                scenes: 2,
+                split,
+                ..GenerateConfig::default()
+            };
+            let text = registry_entry("sim", dir.path(), &c);
+            let registry =
+                rgbd::Registry::parse(&dir.path().join("datasets.toml"), &text, &|_| None)
+                    .unwrap_or_else(|e| panic!("{split:?}: {e}\n{text}"));
+            let entry = registry.get("sim").unwrap();
+            assert_eq!(
+                entry.scenes(Some("train")).unwrap().len(),
+                2 * split[0] as usize / (split[0] + split[1]) as usize
+            );
+        }
     }
 
     #[test]
