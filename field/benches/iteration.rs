@@ -30,14 +30,7 @@ fn main() {
         .collect();
     let iters: usize = args.first().and_then(|a| a.parse().ok()).unwrap_or(6);
     let log2_table: u32 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(19);
-    let k = Intrinsics {
-        fx: 525.0,
-        fy: 525.0,
-        cx: 319.5,
-        cy: 239.5,
-        width: 640,
-        height: 480,
-    };
+    let k = Intrinsics::PRIMESENSE_640X480;
     let frames: Vec<_> = (0..3).map(|i| room_frame(i, &k, 5.0)).collect();
     let poses: Vec<Pose> = frames
         .iter()

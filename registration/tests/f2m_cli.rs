@@ -43,10 +43,8 @@ const SMALL: [&str; 14] = [
     "14",
 ];
 
-#[test]
-fn optimize_poses_writes_a_tum_trajectory_a_table_and_a_record() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("poses.txt");
+/// `f2m --datasets CHECKOUT optimize-poses` on the ICL sample with `init`, tiny settings.
+fn optimize_icl(init: &str, out: &Path) -> Output {
     let registry = registry();
     let mut args = vec![
         "--datasets",
@@ -55,12 +53,19 @@ fn optimize_poses_writes_a_tum_trajectory_a_table_and_a_record() {
         "--dataset",
         "iclnuim_livingroom1_clean_211",
         "--init",
-        "icp",
+        init,
         "--out",
         out.to_str().unwrap(),
     ];
     args.extend(SMALL);
-    let o = f2m(&args);
+    f2m(&args)
+}
+
+#[test]
+fn optimize_poses_writes_a_tum_trajectory_a_table_and_a_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("poses.txt");
+    let o = optimize_icl("icp", &out);
     assert!(o.status.success(), "{}", text(&o));
     let trajectory = rgbd::formats::tum::read_trajectory(&out).expect("a TUM trajectory");
     assert_eq!(trajectory.len(), 3, "keyframes 0, 20, 40");
@@ -85,20 +90,7 @@ fn optimize_poses_writes_a_tum_trajectory_a_table_and_a_record() {
 fn a_missing_initial_trajectory_is_an_error_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("poses.txt");
-    let registry = registry();
-    let mut args = vec![
-        "--datasets",
-        registry.as_str(),
-        "optimize-poses",
-        "--dataset",
-        "iclnuim_livingroom1_clean_211",
-        "--init",
-        "/nonexistent/trajectory.txt",
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    args.extend(SMALL);
-    let o = f2m(&args);
+    let o = optimize_icl("/nonexistent/trajectory.txt", &out);
     assert!(!o.status.success());
     assert!(
         text(&o).contains("/nonexistent/trajectory.txt"),
