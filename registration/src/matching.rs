@@ -13,7 +13,7 @@
 //! alignment at test time: Lowe-ratio weights w = 1 - d1 / d2 over cosine distances,
 //! 100 subsets of 5 %).
 
-use nalgebra::{Matrix3, Point3, Vector3};
+use nalgebra::{DMatrix, Matrix3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -122,37 +122,49 @@ impl Descriptors<'_> {
     }
 }
 
+#[cfg(test)]
 #[inline]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// For every query, its best and second-best cosine similarity in `targets` and the
-/// best's index (brute force, parallel over queries). `valid` masks targets out.
+/// best's index (exhaustive: blocks of 256 queries against all valid targets as one
+/// matrix product each, parallel over blocks). `valid` masks targets out.
 fn nearest_two(
     queries: &Descriptors,
     targets: &Descriptors,
     valid: &[bool],
 ) -> Vec<(usize, f32, f32)> {
-    (0..queries.len())
+    let dim = queries.dim;
+    let kept: Vec<usize> = (0..targets.len()).filter(|&j| valid[j]).collect();
+    // Row j of `t` is kept target j.
+    let t = DMatrix::<f32>::from_fn(kept.len(), dim, |r, c| targets.row(kept[r])[c]);
+    const BLOCK: usize = 256;
+    let blocks: Vec<usize> = (0..queries.len()).step_by(BLOCK).collect();
+    blocks
         .into_par_iter()
-        .map(|i| {
-            let q = queries.row(i);
-            let (mut b1, mut s1, mut s2) = (usize::MAX, f32::NEG_INFINITY, f32::NEG_INFINITY);
-            for (j, ok) in valid.iter().enumerate().take(targets.len()) {
-                if !ok {
-                    continue;
-                }
-                let s = dot(q, targets.row(j));
-                if s > s1 {
-                    s2 = s1;
-                    s1 = s;
-                    b1 = j;
-                } else if s > s2 {
-                    s2 = s;
-                }
-            }
-            (b1, s1, s2)
+        .flat_map_iter(|start| {
+            let end = (start + BLOCK).min(queries.len());
+            // Column i of `q` is query start + i; column i of `s` its similarities.
+            let q = DMatrix::<f32>::from_fn(dim, end - start, |r, c| queries.row(start + c)[r]);
+            let s = &t * &q;
+            (0..end - start)
+                .map(|i| {
+                    let (mut b1, mut s1, mut s2) =
+                        (usize::MAX, f32::NEG_INFINITY, f32::NEG_INFINITY);
+                    for (&v, &j) in s.column(i).iter().zip(&kept) {
+                        if v > s1 {
+                            s2 = s1;
+                            s1 = v;
+                            b1 = j;
+                        } else if v > s2 {
+                            s2 = v;
+                        }
+                    }
+                    (b1, s1, s2)
+                })
+                .collect::<Vec<_>>()
         })
         .collect()
 }
@@ -549,5 +561,38 @@ mod tests {
         )
         .unwrap();
         assert_eq!(a.0, b.0);
+    }
+}
+
+#[cfg(test)]
+mod nearest_tests {
+    use super::*;
+
+    #[test]
+    fn blocked_nearest_two_equals_brute_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let dim = 8;
+        let mut unit = |n: usize| -> Vec<f32> {
+            (0..n)
+                .flat_map(|_| {
+                    let v: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+                    let l = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    v.into_iter().map(move |x| x / l)
+                })
+                .collect()
+        };
+        let (qd, td) = (unit(600), unit(300));
+        let q = Descriptors { data: &qd, dim };
+        let t = Descriptors { data: &td, dim };
+        let valid: Vec<bool> = (0..300).map(|j| j % 7 != 3).collect();
+        for (i, (b, s1, s2)) in nearest_two(&q, &t, &valid).into_iter().enumerate() {
+            let mut sims: Vec<(f32, usize)> = (0..300)
+                .filter(|&j| valid[j])
+                .map(|j| (dot(q.row(i), t.row(j)), j))
+                .collect();
+            sims.sort_by(|a, b| b.0.total_cmp(&a.0));
+            assert_eq!(b, sims[0].1, "query {i}");
+            assert!((s1 - sims[0].0).abs() < 1e-5 && (s2 - sims[1].0).abs() < 1e-5);
+        }
     }
 }
