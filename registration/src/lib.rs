@@ -18,6 +18,10 @@
 #![deny(missing_docs)]
 
 pub mod classic;
+pub mod learned;
 pub mod losses;
 pub mod matching;
+pub mod model;
 pub mod pose_refinement;
+pub mod process;
+pub mod train;

@@ -1,5 +1,10 @@
 //! The `f2m` command line.
 //!
+//! `f2m train --stage warmup --dataset NAME --out CKPT_DIR` trains the registration
+//! model on a Sim-RGBD dataset with ground-truth correspondences (resumable: rerun the
+//! same command); `f2m register --checkpoint CKPT_DIR --dataset NAME --ref ID --src ID`
+//! registers two frames with a checkpoint and prints `ref_from_src`.
+//!
 //! `f2m optimize-poses --dataset NAME --init gt-noise --out poses.txt` refines the
 //! keyframe poses of one registry sequence by frame-to-model optimisation
 //! (`field::optimize_poses`) and writes them as a TUM trajectory (what evo reads), with a
@@ -37,8 +42,91 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Train the registration model (resumable: rerun the same command to continue).
+    Train(TrainArgs),
+    /// Register two frames with a trained checkpoint.
+    Register(RegisterArgs),
     /// Refine the keyframe poses of a sequence against a neural implicit field.
     OptimizePoses(OptimizeArgs),
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum StageArg {
+    /// Supervised warm-up on synthetic pairs with ground-truth poses.
+    Warmup,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum ModelArg {
+    /// The paper's widths (64 image / 128 point channels, 2.5 cm voxels).
+    Paper,
+    /// Quarter widths on 5 cm voxels: for CPU training.
+    Compact,
+}
+
+#[derive(Args, Debug)]
+struct TrainArgs {
+    /// Training stage.
+    #[arg(long, value_enum, default_value = "warmup")]
+    stage: StageArg,
+    /// Registry dataset with train and validation splits of defined pairs (Sim-RGBD).
+    #[arg(long)]
+    dataset: String,
+    /// Checkpoint directory (created; an existing one with the same settings resumes).
+    #[arg(long, value_name = "CKPT_DIR")]
+    out: PathBuf,
+    /// Model size.
+    #[arg(long, value_enum, default_value = "paper")]
+    model: ModelArg,
+    /// Epochs (paper: 20 on Sim-RGBD).
+    #[arg(long, default_value_t = 20)]
+    epochs: usize,
+    /// Pairs per step.
+    #[arg(long, default_value_t = 4)]
+    batch_size: usize,
+    /// Initial learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Learning-rate factor per epoch.
+    #[arg(long, default_value_t = 0.1)]
+    lr_decay: f64,
+    /// Training split.
+    #[arg(long, default_value = "train")]
+    train_split: String,
+    /// Validation split.
+    #[arg(long, default_value = "val")]
+    val_split: String,
+    /// Use only the first N training pairs.
+    #[arg(long)]
+    train_pairs: Option<usize>,
+    /// Validate on the first N validation pairs.
+    #[arg(long)]
+    val_pairs: Option<usize>,
+    /// Seed of the weights, the pair order and every sample.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+#[derive(Args, Debug)]
+struct RegisterArgs {
+    /// Checkpoint directory written by `f2m train`.
+    #[arg(long, value_name = "CKPT_DIR")]
+    checkpoint: PathBuf,
+    /// Registry dataset the frames come from.
+    #[arg(long)]
+    dataset: String,
+    /// Sequence of the dataset (default: its first).
+    #[arg(long)]
+    sequence: Option<String>,
+    /// Reference frame id.
+    #[arg(long = "ref", value_name = "FRAME")]
+    reference: String,
+    /// Source frame id.
+    #[arg(long, value_name = "FRAME")]
+    src: String,
+    /// Write `ref.ply` and `src_in_ref.ply` (the source moved by the estimate) here.
+    #[arg(long, value_name = "DIR")]
+    ply: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -100,9 +188,12 @@ struct OptimizeArgs {
 }
 
 fn main() -> ExitCode {
+    registration::process::keep_freed_memory();
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::Train(args) => run_train(cli.datasets.as_deref(), args),
+        Command::Register(args) => run_register(cli.datasets.as_deref(), args),
         Command::OptimizePoses(args) => run_optimize(cli.datasets.as_deref(), args),
     };
     match result {
@@ -366,4 +457,182 @@ fn initial_poses(
             (poses, format!("from {file}"), Vec::new())
         }
     })
+}
+
+fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
+    use registration::model::ModelConfig;
+    use registration::train::{Event, TrainConfig, train};
+    let registry = Registry::open(datasets)?;
+    let entry = registry.get(&args.dataset)?;
+    let StageArg::Warmup = args.stage;
+    let mut config = TrainConfig::warmup(&args.dataset);
+    config.model = match args.model {
+        ModelArg::Paper => ModelConfig::paper(),
+        ModelArg::Compact => ModelConfig::compact(),
+    };
+    config.model.seed = args.seed;
+    config.seed = args.seed;
+    config.epochs = args.epochs;
+    config.batch_size = args.batch_size;
+    config.lr = args.lr;
+    config.lr_decay_per_epoch = args.lr_decay;
+    config.train_split = args.train_split.clone();
+    config.val_split = args.val_split.clone();
+    config.train_pairs = args.train_pairs;
+    config.val_pairs = args.val_pairs;
+    let provenance = serde_json::json!({
+        "dataset": args.dataset,
+        "dataset_root": entry.root,
+        "registry": registry.path,
+        "git_revision": git_revision(),
+        "toolkit": env!("CARGO_PKG_VERSION"),
+        "command": std::env::args().collect::<Vec<_>>(),
+    });
+    let bar = ProgressBar::hidden();
+    let started = Instant::now();
+    let records = train(
+        entry,
+        &config,
+        &args.out,
+        &Device::flex().autodiff(),
+        provenance,
+        &|event| {
+            match event {
+            Event::Loaded {
+                train,
+                val,
+                steps_per_epoch,
+                resumed_epochs,
+            } => {
+                log::info!(
+                    "{train} training and {val} validation pairs; {steps_per_epoch} steps per epoch; {} of {} epochs done",
+                    resumed_epochs,
+                    config.epochs
+                );
+                bar.set_length(((config.epochs - resumed_epochs) * steps_per_epoch) as u64);
+                bar.set_style(
+                    ProgressStyle::with_template(
+                        "{elapsed_precise} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})",
+                    )
+                    .expect("valid template"),
+                );
+                bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+            }
+            Event::Step {
+                epoch, step, loss, ..
+            } => {
+                bar.inc(1);
+                bar.set_message(format!(
+                    "epoch {} step {step}: loss {:.4} (circle {:.4}, corr {:.4})",
+                    epoch + 1,
+                    loss.total,
+                    loss.circle,
+                    loss.corr
+                ));
+            }
+            Event::Epoch(r) => bar.suspend(|| {
+                log::info!(
+                    "epoch {}: lr {:e}, train loss {:.4}, val loss {:.4}, val rotation acc@5 {:.1} % ({} pairs, {} failures), {:.0} s",
+                    r.epoch,
+                    r.lr,
+                    r.train_loss,
+                    r.val_loss,
+                    r.val_rotation_acc5,
+                    r.val_pairs,
+                    r.val_failures,
+                    r.seconds
+                )
+            }),
+        }
+        },
+    )?;
+    bar.finish_and_clear();
+    log::info!(
+        "{} epochs in {:.0} s; checkpoint {} (epochs.csv, steps.csv, last/)",
+        records.len(),
+        started.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Result<()> {
+    use registration::learned::LearnedMethod;
+    let registry = Registry::open(datasets)?;
+    let entry = registry.get(&args.dataset)?;
+    let sequences = entry.sequences(None)?;
+    let sequence = match &args.sequence {
+        Some(name) => sequences
+            .into_iter()
+            .find(|s| &s.name == name)
+            .with_context(|| format!("dataset {} has no sequence {name}", args.dataset))?,
+        None => sequences
+            .into_iter()
+            .next()
+            .with_context(|| format!("dataset {} has no sequence", args.dataset))?,
+    };
+    let load = |id: &str| -> Result<RgbdFrame> {
+        let i = sequence
+            .index_of(id)
+            .with_context(|| format!("sequence {} has no frame {id}", sequence.name))?;
+        Ok(rgbd::preprocess::preprocess_urr(&sequence.load(i)?))
+    };
+    let pair = rgbd::FramePair::new(load(&args.reference)?, load(&args.src)?);
+    let method = LearnedMethod::load("f2m", &args.checkpoint, &Device::flex())?;
+    let (pose, correspondences, timings) = method
+        .estimate(&pair)
+        .map_err(|e| anyhow::anyhow!("registration failed: {e}"))?;
+    let m = pose.ref_from_src.matrix();
+    println!("ref_from_src (row-major 4x4; maps source-camera points into the reference camera):");
+    for r in 0..4 {
+        println!(
+            "{:.6} {:.6} {:.6} {:.6}",
+            m[(r, 0)],
+            m[(r, 1)],
+            m[(r, 2)],
+            m[(r, 3)]
+        );
+    }
+    let t: Vec<String> = timings
+        .iter()
+        .map(|(n, d)| format!("{n} {:.3} s", d.as_secs_f64()))
+        .collect();
+    log::info!(
+        "{} correspondences, weighted residual {:.4} m; {}",
+        correspondences.len(),
+        pose.residual,
+        t.join(", ")
+    );
+    if let Some(gt) = pair.gt_ref_from_src {
+        log::info!(
+            "against the ground truth: rotation error {:.2} deg, translation error {:.1} cm",
+            rgbd::geometry::pose_error::rotation_error_deg(&pose.ref_from_src, &gt),
+            100.0 * rgbd::geometry::pose_error::translation_error_m(&pose.ref_from_src, &gt)
+        );
+    }
+    if let Some(dir) = &args.ply {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        pair.ref_frame
+            .point_cloud()
+            .write_ply(&dir.join("ref.ply"))?;
+        let mut src = pair.src_frame.point_cloud();
+        for p in &mut src.positions {
+            *p = pose.ref_from_src.transform_point_f32(p);
+        }
+        src.normals = None;
+        src.write_ply(&dir.join("src_in_ref.ply"))?;
+        log::info!("wrote {}/ref.ply and src_in_ref.ply", dir.display());
+    }
+    Ok(())
+}
+
+fn git_revision() -> Option<String> {
+    let out = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
 }

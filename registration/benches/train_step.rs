@@ -1,0 +1,144 @@
+//! One warm-up training step (batch of pairs, 128x128, the full model: geometry, forward,
+//! losses, backward, Adam) and one inference per pair, on frames of the analytic room
+//! (`rgbd::synthetic`, no data needed). Prints medians over the timed iterations.
+//!
+//! `cargo bench -p registration --bench train_step -- [paper|compact] [ITERS] [BATCH]`
+
+use std::time::Instant;
+
+use burn::optim::decay::WeightDecayConfig;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use registration::learned::features_and_pose;
+use registration::model::input::ModelInput;
+use registration::model::{ModelConfig, RegistrationModel};
+use registration::train::objective::{ObjectiveConfig, PairTargets, objective};
+use rgbd::preprocess::preprocess_urr;
+use rgbd::{FramePair, Intrinsics};
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    registration::process::keep_freed_memory();
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
+    let model_config = match args.first().map(String::as_str) {
+        Some("compact") => ModelConfig::compact(),
+        _ => ModelConfig::paper(),
+    };
+    let iters: usize = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(4);
+    let batch: usize = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(4);
+    let intr = Intrinsics::PRIMESENSE_640X480;
+    let pairs: Vec<FramePair> = (0..batch)
+        .map(|i| {
+            let r = preprocess_urr(&rgbd::synthetic::room_frame(2 * i, &intr, 3.0));
+            let s = preprocess_urr(&rgbd::synthetic::room_frame(2 * i + 1, &intr, 3.0));
+            FramePair::new(r, s)
+        })
+        .collect();
+    let frames: Vec<&rgbd::RgbdFrame> = pairs
+        .iter()
+        .flat_map(|p| [&p.src_frame, &p.ref_frame])
+        .collect();
+    let device = Device::flex().autodiff();
+    let mut model = RegistrationModel::new(&model_config, &device);
+    let objective_config = ObjectiveConfig::default();
+    let mut optimizer: ModuleOptimizer = AdamConfig::new()
+        .with_weight_decay(Some(WeightDecayConfig::new(1e-6)))
+        .init();
+    use burn::module::Module;
+    println!(
+        "model: {} parameters ({} image / {} point channels), batch {batch} pairs of 128x128",
+        model.num_params(),
+        model_config.image_channels,
+        model_config.point_channels
+    );
+    let (mut geo, mut fwd, mut bwd, mut total) = (vec![], vec![], vec![], vec![]);
+    for it in 0..iters + 1 {
+        let t0 = Instant::now();
+        let input = ModelInput::new(&frames, &model_config).expect("input");
+        let targets: Vec<PairTargets> = pairs
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                PairTargets::new(
+                    &input,
+                    2 * k,
+                    2 * k + 1,
+                    &p.gt_ref_from_src.unwrap(),
+                    &objective_config,
+                    k as u64,
+                )
+            })
+            .collect();
+        let t1 = Instant::now();
+        let features = model.forward(&input);
+        let (surrogate, loss) = objective(&features, input.side, &targets, &objective_config);
+        let t2 = Instant::now();
+        let grads = GradientsParams::from_grads(surrogate.backward(), &model);
+        model = optimizer.step(1e-4, model, grads);
+        let t3 = Instant::now();
+        let s = |a: Instant, b: Instant| (b - a).as_secs_f64();
+        println!(
+            "step {it}: geometry {:.3} s, forward + losses {:.3} s, backward + Adam {:.3} s, total {:.3} s (loss {:.4})",
+            s(t0, t1),
+            s(t1, t2),
+            s(t2, t3),
+            s(t0, t3),
+            loss.total
+        );
+        if it > 0 {
+            geo.push(s(t0, t1));
+            fwd.push(s(t1, t2));
+            bwd.push(s(t2, t3));
+            total.push(s(t0, t3));
+        }
+        if it == 0 {
+            let n: Vec<usize> = input.layers.iter().map(|l| l.points.len()).collect();
+            let k: Vec<usize> = input.conv.iter().map(|c| c.neighbours.k).collect();
+            println!("  points per layer {n:?}, neighbour slots {k:?}");
+        }
+    }
+    println!(
+        "training step median of {iters}: {:.3} s (geometry {:.3}, forward + losses {:.3}, backward + Adam {:.3})",
+        median(&mut total),
+        median(&mut geo),
+        median(&mut fwd),
+        median(&mut bwd)
+    );
+    // Inference per pair.
+    let plain = model.valid();
+    let mut test = model_config;
+    test.k_v2g = 32;
+    let (mut g, mut f, mut m) = (vec![], vec![], vec![]);
+    for p in pairs.iter().take(iters.max(1)) {
+        let t0 = Instant::now();
+        let input = ModelInput::new(&[&p.src_frame, &p.ref_frame], &test).expect("input");
+        let t1 = Instant::now();
+        let features = plain.forward(&input);
+        let _ = features.to_data();
+        let t2 = Instant::now();
+        let _ = features_and_pose(
+            &input,
+            &features,
+            &registration::matching::MatchConfig::paper(),
+        );
+        let t3 = Instant::now();
+        g.push((t1 - t0).as_secs_f64());
+        f.push((t2 - t1).as_secs_f64());
+        m.push((t3 - t2).as_secs_f64());
+    }
+    let (g, f, m) = (median(&mut g), median(&mut f), median(&mut m));
+    println!(
+        "inference per pair: {:.3} s (geometry {g:.3}, network {f:.3}, matching {m:.3})",
+        g + f + m
+    );
+}

@@ -1,0 +1,282 @@
+//! The two-branch registration model of PointMBF / F2M-Reg (METHOD.md §2,
+//! METHOD-SOURCES.md §4): a ResNet-18 U-Net on the image and a 3-layer KPFCN on the
+//! back-projected points, fused after every encoder stage and once in the decoder, and
+//! a head that concatenates each pixel's image feature with the feature of its nearest
+//! point and maps the pair to an L2-normalised descriptor.
+//!
+//! Conventions: the input is a batch of views (UR&R's 128x128 frames, see [`input`]);
+//! the output is one descriptor per pixel, `[views * 128², feature_dim]`, row-major per
+//! view; pixels without depth get descriptors too and are masked when matching. The
+//! model is generic over the device (`Device::flex()` by default, `.autodiff()` to
+//! train). All weights come from [`ModelConfig::seed`].
+
+pub mod fusion;
+pub mod geometric;
+pub mod init;
+pub mod input;
+pub mod kpconv;
+pub mod layers;
+pub mod visual;
+
+use burn::module::Module;
+use burn::nn::conv::Conv2d;
+use burn::nn::{GroupNorm, Linear};
+use burn::tensor::{Device, Tensor, TensorData};
+
+use fusion::{Fusion, pixel_rows};
+use geometric::{ResnetBlock, SimpleBlock};
+use init::Init;
+use input::{LEVELS, ModelInput, conv_radius_m};
+use layers::gather_rows;
+use visual::{BasicBlock, ConvNormRelu, upsample2};
+
+/// The model's architecture and its geometry settings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Side of the square input (UR&R: 128).
+    pub image_size: usize,
+    /// Image channels of the first stage (doubling per stage; paper 64).
+    pub image_channels: usize,
+    /// Point channels of the first layer (doubling per layer; paper 128).
+    pub point_channels: usize,
+    /// Output descriptor width (32).
+    pub feature_dim: usize,
+    /// GroupNorm groups (32).
+    pub norm_groups: usize,
+    /// First voxel size, metres (2.5 cm; the next layers double it).
+    pub voxel_m: f64,
+    /// Neighbour limits of the three KPConv layers (PointMBF's ScanNet test limits).
+    pub neighbour_limits: [usize; 3],
+    /// Pixels pooled per point by i2p (16 in training, 32 at test in PointMBF).
+    pub k_v2g: usize,
+    /// Seed of the weights and kernel points.
+    pub seed: u64,
+}
+
+impl ModelConfig {
+    /// The paper's model (METHOD.md §2): 64 image and 128 point channels.
+    pub fn paper() -> Self {
+        ModelConfig {
+            image_size: 128,
+            image_channels: 64,
+            point_channels: 128,
+            feature_dim: 32,
+            norm_groups: 32,
+            voxel_m: 0.025,
+            neighbour_limits: [30, 30, 35],
+            k_v2g: 16,
+            seed: 0,
+        }
+    }
+
+    /// The same architecture at a quarter of the widths (16 image, 32 point channels,
+    /// 8 groups) on points voxelised at 5 cm (a quarter of the points of 2.5 cm at
+    /// 128x128): about 1/16 of the convolution cost, for CPU training runs and tests.
+    pub fn compact() -> Self {
+        ModelConfig {
+            image_channels: 16,
+            point_channels: 32,
+            norm_groups: 8,
+            voxel_m: 0.05,
+            ..ModelConfig::paper()
+        }
+    }
+
+    /// Checks the widths against the GroupNorm groups.
+    pub fn validate(&self) -> Result<(), String> {
+        if !self.image_size.is_multiple_of(1 << (LEVELS - 1)) || self.image_size == 0 {
+            return Err(format!(
+                "image_size {} must be a positive multiple of 4",
+                self.image_size
+            ));
+        }
+        for c in [self.image_channels, self.feature_dim] {
+            if c == 0 || c % self.norm_groups.min(c) != 0 {
+                return Err(format!(
+                    "{c} channels are not divisible into {} groups",
+                    self.norm_groups
+                ));
+            }
+        }
+        if self.point_channels < 4 || self.voxel_m <= 0.0 || self.k_v2g == 0 {
+            return Err("point_channels >= 4, voxel_m > 0 and k_v2g >= 1 are required".into());
+        }
+        Ok(())
+    }
+}
+
+/// The model.
+#[derive(Module, Debug)]
+pub struct RegistrationModel {
+    stem: ConvNormRelu,
+    image_stages: Vec<Vec<BasicBlock>>,
+    up: Vec<ConvNormRelu>,
+    out_conv: Conv2d,
+    out_norm: GroupNorm,
+    point_simple: SimpleBlock,
+    point_stages: Vec<Vec<ResnetBlock>>,
+    point_up: Unary2,
+    point_last: Linear,
+    fusions: Vec<Fusion>,
+    decoder_fusion: Fusion,
+    head: Linear,
+    feature_dim: usize,
+}
+
+/// The point decoder's unary block after the first upsampling.
+type Unary2 = layers::Unary;
+
+impl RegistrationModel {
+    /// A freshly initialised model (weights from `config.seed`).
+    pub fn new(config: &ModelConfig, device: &Device) -> Self {
+        config.validate().expect("valid model config");
+        let mut init = Init::new(config.seed, device);
+        let g = config.norm_groups;
+        let (c0, p0, f) = (
+            config.image_channels,
+            config.point_channels,
+            config.feature_dim,
+        );
+        let radius = |l: usize| conv_radius_m(config, l);
+        // KPConv extent = 0.8 x radius (KP_extent 2.0 x cell, radius 2.5 x cell).
+        let extent = |l: usize| 0.8 * radius(l);
+        let kseed = |l: usize, b: u64| config.seed ^ (0x6b70_0000 + 16 * l as u64 + b);
+        let stem = ConvNormRelu::new(&mut init, 3, c0, 3, g);
+        let image_stages = (0..LEVELS)
+            .map(|l| {
+                let (i, o) = if l == 0 {
+                    (c0, c0)
+                } else {
+                    (c0 << (l - 1), c0 << l)
+                };
+                vec![
+                    BasicBlock::new(&mut init, i, o, if l == 0 { 1 } else { 2 }, g),
+                    BasicBlock::new(&mut init, o, o, 1, g),
+                ]
+            })
+            .collect();
+        let point_simple =
+            SimpleBlock::new(&mut init, 1, p0 / 2, radius(0), extent(0), kseed(0, 0));
+        let point_stages = (0..LEVELS)
+            .map(|l| {
+                if l == 0 {
+                    vec![ResnetBlock::new(
+                        &mut init,
+                        p0 / 2,
+                        p0,
+                        radius(0),
+                        extent(0),
+                        false,
+                        kseed(0, 1),
+                    )]
+                } else {
+                    let (i, o) = (p0 << (l - 1), p0 << l);
+                    vec![
+                        ResnetBlock::new(
+                            &mut init,
+                            i,
+                            i,
+                            radius(l - 1),
+                            extent(l - 1),
+                            true,
+                            kseed(l, 0),
+                        ),
+                        ResnetBlock::new(&mut init, i, o, radius(l), extent(l), false, kseed(l, 1)),
+                        ResnetBlock::new(&mut init, o, o, radius(l), extent(l), false, kseed(l, 2)),
+                    ]
+                }
+            })
+            .collect();
+        let fusions = (0..LEVELS)
+            .map(|l| Fusion::new(&mut init, c0 << l, p0 << l, g))
+            .collect();
+        let up = vec![
+            ConvNormRelu::new(&mut init, 4 * c0 + 2 * c0, 2 * c0, 3, g),
+            ConvNormRelu::new(&mut init, 2 * c0 + c0, c0, 3, g),
+        ];
+        let out_conv = init.conv2d(c0, f, 1, 1, false);
+        let out_norm = init.group_norm(g, f);
+        let point_up = layers::Unary::new(&mut init, 4 * p0 + 2 * p0, 2 * p0, true);
+        let point_last = init.linear(2 * p0 + p0, f, false);
+        let decoder_fusion = Fusion::new(&mut init, 2 * c0, 2 * p0, g);
+        let head = init.linear(2 * f, f, true);
+        RegistrationModel {
+            stem,
+            image_stages,
+            up,
+            out_conv,
+            out_norm,
+            point_simple,
+            point_stages,
+            point_up,
+            point_last,
+            fusions,
+            decoder_fusion,
+            head,
+            feature_dim: f,
+        }
+    }
+
+    /// Output descriptor width.
+    pub fn feature_dim(&self) -> usize {
+        self.feature_dim
+    }
+
+    /// Unit descriptors `[views * side², feature_dim]` for `input`.
+    pub fn forward(&self, input: &ModelInput) -> Tensor<2> {
+        let device = &self.head.weight.val().device();
+        let (v, s) = (input.views, input.side);
+        let image =
+            Tensor::<4>::from_data(TensorData::new(input.image.clone(), [v, 3, s, s]), device);
+        let n0 = input.layers[0].points.len();
+        let ones = Tensor::<2>::ones([n0, 1], device);
+        // Encoder.
+        let mut x = self.stem.forward(image);
+        let mut p = self.point_simple.forward(ones, &input.conv[0]);
+        let mut image_skips = Vec::with_capacity(LEVELS);
+        let mut point_skips = Vec::with_capacity(LEVELS);
+        for l in 0..LEVELS {
+            for block in &self.image_stages[l] {
+                x = block.forward(x);
+            }
+            for (b, block) in self.point_stages[l].iter().enumerate() {
+                let hood = if l > 0 && b == 0 {
+                    &input.pool[l - 1]
+                } else {
+                    &input.conv[l]
+                };
+                p = block.forward(p, hood);
+            }
+            let (fx, fp) = self.fusions[l].forward(x, p, &input.p2i[l], &input.i2p[l]);
+            image_skips.push(fx.clone());
+            point_skips.push(fp.clone());
+            x = fx;
+            p = fp;
+        }
+        // Decoder, level 1.
+        let y = upsample2(x, device);
+        let y = self.up[0].forward(Tensor::cat(vec![y, image_skips[1].clone()], 1));
+        let q = gather_rows(p, &input.upsample[1]);
+        let q = self
+            .point_up
+            .forward(Tensor::cat(vec![q, point_skips[1].clone()], 1));
+        let (y, q) = self
+            .decoder_fusion
+            .forward(y, q, &input.p2i[1], &input.i2p[1]);
+        // Level 0.
+        let y = upsample2(y, device);
+        let y = self.up[1].forward(Tensor::cat(vec![y, image_skips[0].clone()], 1));
+        let y = self.out_norm.forward(self.out_conv.forward(y));
+        let q = gather_rows(q, &input.upsample[0]);
+        let q = self
+            .point_last
+            .forward(Tensor::cat(vec![q, point_skips[0].clone()], 1));
+        // Head: [image feature | nearest point's feature] -> descriptor.
+        let pix = pixel_rows(y);
+        let pts = gather_rows(q, &input.p2i[0]);
+        let d = self.head.forward(Tensor::cat(vec![pix, pts], 1));
+        let norm = d.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-12);
+        d / norm
+    }
+}

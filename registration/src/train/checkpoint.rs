@@ -1,0 +1,146 @@
+//! Checkpoint directories. A checkpoint is a folder:
+//!
+//! - `config.json`: the resolved training configuration (model included);
+//! - `provenance.json`: dataset, registry, git revision, toolkit version, start time;
+//! - `steps.csv`, `epochs.csv`: the training log (one row per step / epoch);
+//! - `last/`: `model.bpk` (burnpack weights), `optimizer.bpk` (Adam state) and
+//!   `state.json` (epochs and steps completed, finished or not).
+//!
+//! `last/` is replaced atomically: a new one is written as `last.tmp/`, the old one is
+//! moved to `last.old/`, the new one renamed into place, the old one removed. A reader
+//! that finds no `last/` but a `last.old/` (a crash between the two renames) uses that.
+//! The logs are cut back to the saved state on resume, so a resumed run writes the same
+//! rows an uninterrupted one would.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::tensor::Device;
+
+use crate::model::RegistrationModel;
+
+use super::TrainConfig;
+
+/// What `state.json` records.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct TrainState {
+    /// Epochs completed.
+    pub epochs_completed: usize,
+    /// Optimiser steps taken.
+    pub steps: usize,
+    /// Whether the run reached its last epoch.
+    pub finished: bool,
+}
+
+/// The folder holding the last saved state.
+pub fn last_dir(dir: &Path) -> Option<PathBuf> {
+    [dir.join("last"), dir.join("last.old")]
+        .into_iter()
+        .find(|d| d.join("state.json").is_file())
+}
+
+/// Reads a checkpoint's configuration.
+pub fn read_config(dir: &Path) -> anyhow::Result<TrainConfig> {
+    let path = dir.join("config.json");
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "reading {} (is {} a checkpoint?)",
+            path.display(),
+            dir.display()
+        )
+    })?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// Reads the saved state, if any.
+pub fn read_state(dir: &Path) -> anyhow::Result<Option<TrainState>> {
+    let Some(last) = last_dir(dir) else {
+        return Ok(None);
+    };
+    let path = last.join("state.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(Some(
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?,
+    ))
+}
+
+/// Loads a checkpoint's model on `device`.
+pub fn load_model(dir: &Path, device: &Device) -> anyhow::Result<(RegistrationModel, TrainConfig)> {
+    let config = read_config(dir)?;
+    let last = last_dir(dir).with_context(|| {
+        format!(
+            "{}: no saved weights yet (last/state.json missing; the run has not finished an epoch)",
+            dir.display()
+        )
+    })?;
+    let path = last.join("model.bpk");
+    let model = RegistrationModel::new(&config.model, device)
+        .try_load_file(&path)
+        .map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))?;
+    Ok((model, config))
+}
+
+/// Loads the optimiser state saved with the model.
+pub fn load_optimizer(dir: &Path, optimizer: ModuleOptimizer) -> anyhow::Result<ModuleOptimizer> {
+    let last = last_dir(dir).context("no saved state")?;
+    let path = last.join("optimizer.bpk");
+    optimizer
+        .load(&path)
+        .map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))
+}
+
+/// Saves model, optimiser and state as the new `last/`.
+pub fn save(
+    dir: &Path,
+    model: &RegistrationModel,
+    optimizer: &ModuleOptimizer,
+    state: &TrainState,
+) -> anyhow::Result<()> {
+    let tmp = dir.join("last.tmp");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
+    }
+    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    model
+        .clone()
+        .save_file(tmp.join("model.bpk"))
+        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.join("model.bpk").display()))?;
+    optimizer
+        .save(tmp.join("optimizer.bpk"))
+        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.join("optimizer.bpk").display()))?;
+    let json = serde_json::to_string_pretty(state).expect("serialisable");
+    rgbd::io::atomic_write_bytes(&tmp.join("state.json"), json.as_bytes())?;
+    let (last, old) = (dir.join("last"), dir.join("last.old"));
+    if old.exists() {
+        std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+    }
+    if last.exists() {
+        std::fs::rename(&last, &old).with_context(|| format!("moving {}", last.display()))?;
+    }
+    std::fs::rename(&tmp, &last).with_context(|| format!("moving {}", tmp.display()))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+    }
+    Ok(())
+}
+
+/// Keeps the header and the rows of `path` (a CSV log) whose first field, a counter, is
+/// at most `keep` (atomic rewrite); a missing file is left missing.
+pub fn truncate_log(path: &Path, keep: usize) -> anyhow::Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let mut out = String::new();
+    for (i, line) in text.lines().enumerate() {
+        let counter = line.split(',').next().and_then(|f| f.parse::<usize>().ok());
+        if i == 0 || counter.is_some_and(|c| c <= keep) {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    rgbd::io::atomic_write_bytes(path, out.as_bytes())?;
+    Ok(())
+}

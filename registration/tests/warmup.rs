@@ -1,0 +1,322 @@
+//! The registration model and its warm-up trainer: determinism, an overfitting run on
+//! two pairs of the analytic room, and `f2m train` / `f2m register` end to end on a
+//! tiny Sim-RGBD-style dataset written to a temporary folder.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use registration::model::input::ModelInput;
+use registration::model::{ModelConfig, RegistrationModel};
+use registration::train::objective::{ObjectiveConfig, PairTargets, objective};
+use rgbd::image::{write_color, write_depth_png};
+use rgbd::synthetic::room_frame;
+use rgbd::{FramePair, Intrinsics};
+
+fn tiny_intrinsics() -> Intrinsics {
+    Intrinsics {
+        fx: 28.0,
+        fy: 28.0,
+        cx: 15.5,
+        cy: 15.5,
+        width: 32,
+        height: 32,
+    }
+}
+
+fn tiny_model() -> ModelConfig {
+    ModelConfig {
+        image_size: 32,
+        voxel_m: 0.1,
+        ..ModelConfig::compact()
+    }
+}
+
+fn features(model: &RegistrationModel, input: &ModelInput) -> Vec<f32> {
+    model.forward(input).to_data().try_to_vec().unwrap()
+}
+
+#[test]
+fn the_model_gives_unit_descriptors_determined_by_its_seed() {
+    let k = tiny_intrinsics();
+    let (a, b) = (room_frame(0, &k, 4.0), room_frame(1, &k, 4.0));
+    let config = tiny_model();
+    let input = ModelInput::new(&[&a, &b], &config).unwrap();
+    let device = Device::flex();
+    let f = features(&RegistrationModel::new(&config, &device), &input);
+    assert_eq!(f.len(), 2 * 32 * 32 * 32);
+    for row in f.chunks(32) {
+        let n: f32 = row.iter().map(|x| x * x).sum::<f32>().sqrt();
+        assert!((n - 1.0).abs() < 1e-4, "descriptor norm {n}");
+    }
+    assert_eq!(
+        f,
+        features(&RegistrationModel::new(&config, &device), &input)
+    );
+    let other = ModelConfig { seed: 1, ..config };
+    assert_ne!(
+        f,
+        features(&RegistrationModel::new(&other, &device), &input)
+    );
+    // A frame of another size is an error naming the view, not a panic.
+    let big = room_frame(0, &Intrinsics::PRIMESENSE_640X480.resized(64, 48), 4.0);
+    let err = ModelInput::new(&[&a, &big], &config)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("view 1") && err.contains("64x48"), "{err}");
+}
+
+/// Two pairs, the same batch every step: the correspondence loss (ground-truth
+/// residuals of the model's own matches) falls by more than an order of magnitude and
+/// the circle loss approaches its floor (all weights zero: ln(1 + m^2) / gamma per
+/// anchor, from the published form's constant terms).
+#[test]
+fn warmup_overfits_two_pairs() {
+    let k = tiny_intrinsics();
+    let pairs: Vec<FramePair> = [(0, 1), (4, 5)]
+        .iter()
+        .map(|&(r, s)| FramePair::new(room_frame(r, &k, 4.0), room_frame(s, &k, 4.0)))
+        .collect();
+    let config = tiny_model();
+    let frames: Vec<&rgbd::RgbdFrame> = pairs
+        .iter()
+        .flat_map(|p| [&p.src_frame, &p.ref_frame])
+        .collect();
+    let input = ModelInput::new(&frames, &config).unwrap();
+    let objective_config = ObjectiveConfig {
+        circle_points: 64,
+        top_k: 64,
+        tau_m: 0.1,
+        circle: registration::losses::CircleConfig {
+            r_pos_m: 0.1,
+            r_safe_m: 0.25,
+            ..Default::default()
+        },
+        ..ObjectiveConfig::default()
+    };
+    let targets: Vec<PairTargets> = pairs
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            PairTargets::new(
+                &input,
+                2 * i,
+                2 * i + 1,
+                &p.gt_ref_from_src.unwrap(),
+                &objective_config,
+                i as u64,
+            )
+        })
+        .collect();
+    let m = targets
+        .iter()
+        .map(PairTargets::correspondences)
+        .min()
+        .unwrap();
+    assert!(m >= 32, "{m} correspondences");
+    let device = Device::flex().autodiff();
+    let mut model = RegistrationModel::new(&config, &device);
+    let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
+    let mut history = Vec::new();
+    for _ in 0..60 {
+        let f = model.forward(&input);
+        let (surrogate, loss) = objective(&f, 32, &targets, &objective_config);
+        history.push(loss);
+        let grads = GradientsParams::from_grads(surrogate.backward(), &model);
+        model = optimizer.step(3e-3, model, grads);
+    }
+    let (first, last) = (history[0], history[history.len() - 1]);
+    let best_corr = history.iter().map(|l| l.corr).fold(f64::INFINITY, f64::min);
+    assert!(
+        best_corr < first.corr / 10.0,
+        "correspondence loss {} -> best {best_corr}",
+        first.corr
+    );
+    // The floor of each anchor's term with m entries per side.
+    let floor = (1.0 + (m * m) as f64).ln() / 24.0;
+    assert!(
+        last.circle - floor < (first.circle - floor) / 3.0,
+        "circle loss {} -> {} (floor about {floor})",
+        first.circle,
+        last.circle
+    );
+}
+
+fn write_scene(root: &Path, first: usize) {
+    let k = Intrinsics::PRIMESENSE_640X480.resized(64, 48);
+    let mut poses = String::new();
+    for i in 0..4 {
+        let f = room_frame(first + i, &k, 4.0);
+        write_color(&root.join(format!("color/{i:06}.png")), &f.color).unwrap();
+        write_depth_png(&root.join(format!("depth/{i:06}.png")), &f.depth, 1000.0).unwrap();
+        let row: Vec<String> = f
+            .world_from_camera
+            .unwrap()
+            .row_major()
+            .iter()
+            .map(|v| format!("{v:.12}"))
+            .collect();
+        poses.push_str(&format!("{i:06} {}\n", row.join(" ")));
+    }
+    std::fs::write(root.join("poses.txt"), poses).unwrap();
+    std::fs::write(
+        root.join("intrinsics.txt"),
+        format!(
+            "{} {} {} {} {} {} 1000\n",
+            k.fx, k.fy, k.cx, k.cy, k.width, k.height
+        ),
+    )
+    .unwrap();
+    std::fs::write(root.join("pairs.txt"), "000000 000001\n000002 000003\n").unwrap();
+}
+
+fn f2m(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_f2m"))
+        .args(args)
+        .output()
+        .expect("f2m runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn f2m_train_resumes_and_its_checkpoint_registers() {
+    let dir = tempfile::tempdir().unwrap();
+    write_scene(&dir.path().join("scenes/a"), 0);
+    write_scene(&dir.path().join("scenes/b"), 10);
+    let registry = dir.path().join("datasets.toml");
+    std::fs::write(
+        &registry,
+        format!(
+            "[datasets.tiny]\nformat = \"simple\"\nroot = \"{}\"\nsplits = {{ train = [\"scenes/a\"], val = [\"scenes/b\"] }}\n",
+            dir.path().display()
+        ),
+    )
+    .unwrap();
+    let ckpt = dir.path().join("ckpt");
+    let train = |epochs: &str| {
+        f2m(&[
+            "--datasets",
+            registry.to_str().unwrap(),
+            "train",
+            "--dataset",
+            "tiny",
+            "--out",
+            ckpt.to_str().unwrap(),
+            "--model",
+            "compact",
+            "--epochs",
+            epochs,
+            "--batch-size",
+            "2",
+            "--val-pairs",
+            "1",
+            "--lr",
+            "1e-3",
+        ])
+    };
+    let o = train("1");
+    assert!(o.status.success(), "{}", text(&o));
+    for f in [
+        "config.json",
+        "provenance.json",
+        "steps.csv",
+        "epochs.csv",
+        "last/model.bpk",
+        "last/optimizer.bpk",
+        "last/state.json",
+    ] {
+        assert!(ckpt.join(f).is_file(), "{f} missing");
+    }
+    let o = train("2");
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("1 of 2 epochs done"), "{}", text(&o));
+    let steps = std::fs::read_to_string(ckpt.join("steps.csv")).unwrap();
+    let epochs: Vec<&str> = steps
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap())
+        .collect();
+    assert_eq!(epochs, ["1", "2"], "{steps}");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("last/state.json")).unwrap())
+            .unwrap();
+    assert_eq!(state["epochs_completed"], 2);
+    assert_eq!(state["finished"], true);
+    // Another configuration in the same folder is refused, naming it.
+    let o = f2m(&[
+        "--datasets",
+        registry.to_str().unwrap(),
+        "train",
+        "--dataset",
+        "tiny",
+        "--out",
+        ckpt.to_str().unwrap(),
+        "--model",
+        "compact",
+        "--epochs",
+        "2",
+        "--lr",
+        "5e-4",
+    ]);
+    assert!(
+        !o.status.success() && text(&o).contains("another configuration"),
+        "{}",
+        text(&o)
+    );
+    // Registration with the checkpoint prints a rigid 4x4 and writes the clouds.
+    let ply = dir.path().join("ply");
+    let o = f2m(&[
+        "--datasets",
+        registry.to_str().unwrap(),
+        "register",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--dataset",
+        "tiny",
+        "--sequence",
+        "scenes/b",
+        "--ref",
+        "000000",
+        "--src",
+        "000001",
+        "--ply",
+        ply.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let rows: Vec<Vec<f64>> = out
+        .lines()
+        .skip(1)
+        .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 4, "{out}");
+    assert_eq!(rows[3], [0.0, 0.0, 0.0, 1.0]);
+    assert!(ply.join("ref.ply").is_file() && ply.join("src_in_ref.ply").is_file());
+    // A missing checkpoint is named.
+    let o = f2m(&[
+        "--datasets",
+        registry.to_str().unwrap(),
+        "register",
+        "--checkpoint",
+        "/nonexistent/ckpt",
+        "--dataset",
+        "tiny",
+        "--ref",
+        "000000",
+        "--src",
+        "000001",
+    ]);
+    assert!(
+        !o.status.success() && text(&o).contains("/nonexistent/ckpt"),
+        "{}",
+        text(&o)
+    );
+}
