@@ -97,7 +97,8 @@ struct JobArgs {
     /// Analysis splits to tabulate.
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = SplitKind::ALL.to_vec())]
     split: Vec<SplitKind>,
-    /// Built-in methods: identity, oracle, icp, fpfh, fpfh-svd, keypoints.
+    /// Methods: identity, oracle, icp, fpfh, fpfh-svd, keypoints, and trained checkpoints as
+    /// f2m:CKPT_DIR (`f2m train`).
     #[arg(
         long,
         value_delimiter = ',',
@@ -130,7 +131,11 @@ enum Stages {
     Export,
 }
 
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
+    registration::process::keep_freed_memory();
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info"))
         .format_timestamp(None)
         .init();

@@ -1,5 +1,6 @@
 //! The methods the bench can run, built from their names: `identity`, `oracle`,
-//! `icp`, `fpfh`, `fpfh-svd`, `keypoints`, and external programs (see [`crate::external`]).
+//! `icp`, `fpfh`, `fpfh-svd`, `keypoints`, trained checkpoints (`f2m:CKPT_DIR`, see
+//! [`registration::learned`]) and external programs (see [`crate::external`]).
 
 use registration::classic::{FpfhMethod, FpfhSvdMethod, IcpMethod, KeypointMethod};
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
@@ -21,6 +22,13 @@ pub enum MethodSpec {
     FpfhSvd,
     /// Visual keypoints + depth + RANSAC.
     Keypoints,
+    /// A checkpoint of the registration model (`f2m:CKPT_DIR`).
+    Learned {
+        /// Name used in tables: `f2m-` and the checkpoint folder's name.
+        name: String,
+        /// The checkpoint folder.
+        checkpoint: std::path::PathBuf,
+    },
     /// An external program.
     External {
         /// Name used in tables.
@@ -35,6 +43,9 @@ pub enum MethodSpec {
 impl MethodSpec {
     /// Parses a built-in method name.
     pub fn builtin(name: &str) -> Result<MethodSpec, String> {
+        if let Some(dir) = name.strip_prefix("f2m:") {
+            return MethodSpec::learned(std::path::Path::new(dir));
+        }
         Ok(match name {
             "identity" => MethodSpec::Identity,
             "oracle" => MethodSpec::Oracle,
@@ -45,9 +56,24 @@ impl MethodSpec {
             other => {
                 return Err(format!(
                     "unknown method {other:?} (built in: identity, oracle, icp, fpfh, fpfh-svd, keypoints; \
-                     add programs with --external NAME=COMMAND)"
+                     checkpoints as f2m:CKPT_DIR; add programs with --external NAME=COMMAND)"
                 ));
             }
+        })
+    }
+
+    /// A checkpoint, checked now (its configuration and weights load) so a bad path fails
+    /// before any pair runs.
+    pub fn learned(dir: &std::path::Path) -> Result<MethodSpec, String> {
+        registration::train::checkpoint::load_model(dir, &burn::tensor::Device::flex())
+            .map_err(|e| format!("f2m:{}: {e:#}", dir.display()))?;
+        let base = dir
+            .file_name()
+            .map(|n| crate::external::sanitize(&n.to_string_lossy()))
+            .unwrap_or_else(|| "checkpoint".into());
+        Ok(MethodSpec::Learned {
+            name: format!("f2m-{base}"),
+            checkpoint: dir.to_path_buf(),
         })
     }
 
@@ -81,7 +107,7 @@ impl MethodSpec {
             MethodSpec::Fpfh => "fpfh",
             MethodSpec::FpfhSvd => "fpfh-svd",
             MethodSpec::Keypoints => "keypoints",
-            MethodSpec::External { name, .. } => name,
+            MethodSpec::Learned { name, .. } | MethodSpec::External { name, .. } => name,
         }
     }
 
@@ -97,6 +123,14 @@ impl MethodSpec {
             MethodSpec::FpfhSvd => {
                 let m = FpfhSvdMethod::default();
                 serde_json::json!({ "classic": classic(), "matching": m.matching })
+            }
+            MethodSpec::Learned { checkpoint, .. } => {
+                use registration::train::checkpoint::{read_config, read_state};
+                serde_json::json!({
+                    "checkpoint": checkpoint,
+                    "config": read_config(checkpoint).ok(),
+                    "state": read_state(checkpoint).ok().flatten(),
+                })
             }
             MethodSpec::External {
                 command, timeout_s, ..
@@ -120,6 +154,19 @@ impl MethodSpec {
             MethodSpec::Fpfh => Box::new(FpfhMethod::default()),
             MethodSpec::FpfhSvd => Box::new(FpfhSvdMethod::default()),
             MethodSpec::Keypoints => Box::new(KeypointMethod::default()),
+            MethodSpec::Learned { name, checkpoint } => {
+                match registration::learned::LearnedMethod::load(
+                    name,
+                    checkpoint,
+                    &burn::tensor::Device::flex(),
+                ) {
+                    Ok(m) => Box::new(m),
+                    Err(e) => Box::new(Unavailable {
+                        name: name.clone(),
+                        why: format!("{e:#}"),
+                    }),
+                }
+            }
             MethodSpec::External {
                 name,
                 command,
@@ -131,6 +178,23 @@ impl MethodSpec {
                 work_dir.join("external").join(name),
             )),
         }
+    }
+}
+
+/// A method that could not be built (a checkpoint that stopped loading after the run
+/// started): every pair is recorded as failed with the reason.
+pub struct Unavailable {
+    name: String,
+    why: String,
+}
+
+impl RegistrationMethod for Unavailable {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn register(&mut self, _pair: &FramePair) -> Result<Estimate, MethodError> {
+        Err(MethodError::Other(self.why.clone()))
     }
 }
 
