@@ -158,7 +158,7 @@ impl MethodSpec {
                 match registration::learned::LearnedMethod::load(
                     name,
                     checkpoint,
-                    &burn::tensor::Device::flex(),
+                    &registration::process::compute_device(),
                 ) {
                     Ok(m) => Box::new(m),
                     Err(e) => Box::new(Unavailable {

@@ -488,13 +488,17 @@ fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
         "toolkit": env!("CARGO_PKG_VERSION"),
         "command": std::env::args().collect::<Vec<_>>(),
     });
+    log::info!(
+        "compute device: {}",
+        registration::process::device_description()
+    );
     let bar = ProgressBar::hidden();
     let started = Instant::now();
     let records = train(
         entry,
         &config,
         &args.out,
-        &Device::flex().autodiff(),
+        &registration::process::compute_device().autodiff(),
         provenance,
         &|event| {
             match event {
@@ -578,7 +582,11 @@ fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Result<()> {
         Ok(rgbd::preprocess::preprocess_urr(&sequence.load(i)?))
     };
     let pair = rgbd::FramePair::new(load(&args.reference)?, load(&args.src)?);
-    let method = LearnedMethod::load("f2m", &args.checkpoint, &Device::flex())?;
+    let method = LearnedMethod::load(
+        "f2m",
+        &args.checkpoint,
+        &registration::process::compute_device(),
+    )?;
     let (pose, correspondences, timings) = method
         .estimate(&pair)
         .map_err(|e| anyhow::anyhow!("registration failed: {e}"))?;
