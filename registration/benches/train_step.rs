@@ -3,6 +3,10 @@
 //! (`rgbd::synthetic`, no data needed). Prints medians over the timed iterations.
 //!
 //! `cargo bench -p registration --bench train_step -- [paper|compact] [ITERS] [BATCH]`
+//!
+//! `cargo bench -p registration --bench train_step -- unet [ITERS]` times LEARNING.md's
+//! U-Net step (b) built from the model's own visual blocks, the like-for-like partner of
+//! `registration/reference/unet_step.py` (PyTorch).
 
 use std::time::Instant;
 
