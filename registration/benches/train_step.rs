@@ -28,12 +28,79 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
+/// LEARNING.md's U-Net (b) from the visual branch's blocks.
+#[derive(burn::module::Module, Debug)]
+struct UNet {
+    stem: burn::nn::conv::Conv2d,
+    stem_norm: burn::nn::GroupNorm,
+    blocks: Vec<registration::model::visual::BasicBlock>,
+    up: Vec<registration::model::visual::ConvNormRelu>,
+    head: burn::nn::conv::Conv2d,
+}
+
+fn unet_step(iters: usize) {
+    use burn::tensor::activation::relu;
+    use burn::tensor::{Distribution, Tensor};
+    use registration::model::init::Init;
+    use registration::model::visual::{BasicBlock, ConvNormRelu};
+    let device = Device::flex().autodiff();
+    let mut init = Init::new(0, &device);
+    let mut model = UNet {
+        stem: init.conv2d(3, 64, 7, 2, false),
+        stem_norm: init.group_norm(32, 64),
+        blocks: vec![
+            BasicBlock::new(&mut init, 64, 64, 1, 32),
+            BasicBlock::new(&mut init, 64, 64, 1, 32),
+            BasicBlock::new(&mut init, 64, 128, 2, 32),
+            BasicBlock::new(&mut init, 128, 128, 1, 32),
+            BasicBlock::new(&mut init, 128, 256, 2, 32),
+            BasicBlock::new(&mut init, 256, 256, 1, 32),
+        ],
+        up: vec![
+            ConvNormRelu::new(&mut init, 384, 128, 3, 32),
+            ConvNormRelu::new(&mut init, 192, 64, 3, 32),
+        ],
+        head: init.conv2d(64, 32, 1, 1, true),
+    };
+    let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
+    let x = Tensor::<4>::random([4, 3, 128, 128], Distribution::Normal(0.0, 1.0), &device);
+    let t = Tensor::<4>::random([4, 32, 64, 64], Distribution::Normal(0.0, 1.0), &device);
+    let up = |x: Tensor<4>| registration::model::visual::upsample2(x, &device);
+    let mut times = Vec::new();
+    for _ in 0..iters.max(2) {
+        let t0 = Instant::now();
+        let a = relu(model.stem_norm.forward(model.stem.forward(x.clone())));
+        let a = model.blocks[1].forward(model.blocks[0].forward(a));
+        let b = model.blocks[3].forward(model.blocks[2].forward(a.clone()));
+        let c = model.blocks[5].forward(model.blocks[4].forward(b.clone()));
+        let y = model.up[0].forward(Tensor::cat(vec![up(c), b], 1));
+        let y = model.up[1].forward(Tensor::cat(vec![up(y), a], 1));
+        let f = model.head.forward(y);
+        let f = f.clone() / f.powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-12);
+        let loss = (f * t.clone()).sum_dim(1).mean().neg();
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optimizer.step(1e-4, model, grads);
+        times.push(t0.elapsed().as_secs_f64());
+    }
+    let first = times[0];
+    use burn::module::Module;
+    println!(
+        "U-Net step (LEARNING.md b, {:.2} M parameters): median {:.3} s (first {first:.3} s)",
+        model.num_params() as f64 / 1e6,
+        median(&mut times[1..])
+    );
+}
+
 fn main() {
     registration::process::keep_freed_memory();
     let args: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| a != "--bench")
         .collect();
+    if args.first().map(String::as_str) == Some("unet") {
+        unet_step(args.get(1).and_then(|a| a.parse().ok()).unwrap_or(6));
+        return;
+    }
     let model_config = match args.first().map(String::as_str) {
         Some("compact") => ModelConfig::compact(),
         _ => ModelConfig::paper(),

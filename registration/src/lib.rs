@@ -7,13 +7,15 @@
 //! trainer (which calls `field`), and the classic baselines ([`classic`]). Every method
 //! reaches `bench` only through `rgbd::RegistrationMethod`.
 //!
-//! Conventions are `rgbd`'s: an estimate is `est_ref_from_src`. Here now: the classic
-//! baselines ([`classic`]) and the model-independent pose estimator from per-point
-//! descriptors ([`matching`]: mutual top-k matches, randomised weighted SVD, RANSAC),
-//! which `fpfh-svd` runs on FPFH; and the reference losses ([`losses`]: circle and
-//! correspondence loss with analytic gradients), and [`pose_refinement`] (initial poses,
-//! frame-to-frame baselines and pose errors for `f2m optimize-poses`, which runs
-//! `field::optimize_poses`). The learned model arrives with its own issue.
+//! Conventions are `rgbd`'s: an estimate is `est_ref_from_src`; frames are UR&R's
+//! 128x128 (`rgbd::preprocess`); descriptors are one per pixel, row-major, L2-normalised.
+//! Modules: [`model`] (the network and its host-side geometry), [`train`] (the warm-up
+//! objective, trainer and checkpoint directories), [`learned`] (a checkpoint as a
+//! registration method), [`matching`] (mutual top-k, randomised weighted SVD, RANSAC,
+//! for any descriptors), [`losses`] (reference circle and correspondence losses with
+//! analytic gradients), [`classic`] (ICP, FPFH, keypoint baselines), [`pose_refinement`]
+//! (initial poses and errors for `f2m optimize-poses`), [`process`] (allocator and
+//! device choice of the binaries).
 
 #![deny(missing_docs)]
 
