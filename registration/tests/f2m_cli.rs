@@ -2,22 +2,10 @@
 //! `../shared/data` (through the checkout's registry), with tiny iteration counts.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn f2m(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_f2m"))
-        .args(args)
-        .output()
-        .expect("f2m runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+mod common;
+use common::{f2m, text};
 
 fn registry() -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -3,7 +3,6 @@
 //! tiny Sim-RGBD-style dataset written to a temporary folder.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
@@ -13,6 +12,9 @@ use registration::train::objective::{ObjectiveConfig, PairTargets, objective};
 use rgbd::image::{write_color, write_depth_png};
 use rgbd::synthetic::room_frame;
 use rgbd::{FramePair, Intrinsics};
+
+mod common;
+use common::{f2m, text};
 
 fn tiny_intrinsics() -> Intrinsics {
     Intrinsics {
@@ -169,21 +171,6 @@ fn write_scene(root: &Path, first: usize) {
     )
     .unwrap();
     std::fs::write(root.join("pairs.txt"), "000000 000001\n000002 000003\n").unwrap();
-}
-
-fn f2m(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_f2m"))
-        .args(args)
-        .output()
-        .expect("f2m runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 #[test]

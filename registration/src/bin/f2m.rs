@@ -238,19 +238,7 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
     if args.keyframe_every == 0 {
         bail!("--keyframe-every must be at least 1");
     }
-    let registry = Registry::open(datasets)?;
-    let entry = registry.get(&args.dataset)?;
-    let sequences = entry.sequences(None)?;
-    let sequence = match &args.sequence {
-        Some(name) => sequences
-            .into_iter()
-            .find(|s| &s.name == name)
-            .with_context(|| format!("dataset {} has no sequence {name}", args.dataset))?,
-        None => sequences
-            .into_iter()
-            .next()
-            .with_context(|| format!("dataset {} has no sequence", args.dataset))?,
-    };
+    let sequence = open_sequence(datasets, &args.dataset, args.sequence.as_deref())?;
     let end = (args.start + args.frames).min(sequence.len());
     if args.start >= end {
         bail!(
@@ -562,19 +550,7 @@ fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
 
 fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Result<()> {
     use registration::learned::LearnedMethod;
-    let registry = Registry::open(datasets)?;
-    let entry = registry.get(&args.dataset)?;
-    let sequences = entry.sequences(None)?;
-    let sequence = match &args.sequence {
-        Some(name) => sequences
-            .into_iter()
-            .find(|s| &s.name == name)
-            .with_context(|| format!("dataset {} has no sequence {name}", args.dataset))?,
-        None => sequences
-            .into_iter()
-            .next()
-            .with_context(|| format!("dataset {} has no sequence", args.dataset))?,
-    };
+    let sequence = open_sequence(datasets, &args.dataset, args.sequence.as_deref())?;
     let load = |id: &str| -> Result<RgbdFrame> {
         let i = sequence
             .index_of(id)
@@ -643,4 +619,24 @@ fn git_revision() -> Option<String> {
     out.status
         .success()
         .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
+
+/// The sequence `name` of registry dataset `dataset` (its first when `None`).
+fn open_sequence(
+    datasets: Option<&Path>,
+    dataset: &str,
+    name: Option<&str>,
+) -> Result<rgbd::Sequence> {
+    let registry = Registry::open(datasets)?;
+    let sequences = registry.get(dataset)?.sequences(None)?;
+    match name {
+        Some(name) => sequences
+            .into_iter()
+            .find(|s| s.name == name)
+            .with_context(|| format!("dataset {dataset} has no sequence {name}")),
+        None => sequences
+            .into_iter()
+            .next()
+            .with_context(|| format!("dataset {dataset} has no sequence")),
+    }
 }
