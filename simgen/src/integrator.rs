@@ -3,11 +3,18 @@
 //! Mitsuba's `max_depth` semantics (the number of path vertices: 1 shows only emitters,
 //! 2 is direct lighting). Renders in parallel over rows; every random number comes from
 //! (seed, pixel, sample, dimension), so the image is the same for any thread count.
+//!
+//! Paths are traced as wavefronts of up to [`PATHS_PER_WAVEFRONT`] (a group of pixels
+//! of one row, all their samples): each round intersects the live paths' rays in one
+//! batch and their next-event shadow rays in another, with
+//! [`Traversal::Fast`] (Embree's 16-wide packets); shading stays one path at a time.
+//! Auxiliary buffers (depth, normals, ids, albedo) come from a watertight single
+//! query through each pixel centre.
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use crate::accel::{Ray, RayCaster};
+use crate::accel::{Hit, Ray, RayCaster, Traversal};
 use crate::bsdf;
 use crate::bsdf::CoatingCache;
 use crate::camera::PinholeCamera;
@@ -139,112 +146,205 @@ impl Context<'_> {
         }
     }
 
-    /// Radiance along `ray` (world space, any direction length).
-    fn radiance(&self, mut ray: Ray, sampler: &mut PixelSampler) -> [f32; 3] {
-        let mut l = [0.0f64; 3];
-        let mut beta = [1.0f64; 3];
-        let mut prev_bsdf_pdf: Option<f64> = None; // None: camera ray
-        let mut vertex = 1;
-        loop {
-            let dir = v3(ray.direction).normalize();
-            let Some(hit) = self.caster.intersect(&ray) else {
-                let env = environment_radiance(self.scene, &dir);
-                for k in 0..3 {
-                    l[k] += beta[k] * f64::from(env[k]);
+    /// Advances `path` by the vertex its ray found (`hit`): adds emission or the
+    /// environment, samples the BSDF for the next ray, and returns the next-event
+    /// shadow ray with the contribution it carries if unoccluded. The path is done
+    /// when `path.alive` is false afterwards (its shadow ray still counts).
+    fn shade(&self, path: &mut Path, hit: Option<&Found>) -> Option<(Ray, [f64; 3])> {
+        let ray = path.ray;
+        let dir = v3(ray.direction).normalize();
+        let Some(&Found { hit, sp, color }) = hit else {
+            let env = environment_radiance(self.scene, &dir);
+            path.gather(env, 1.0);
+            path.alive = false;
+            return None;
+        };
+        let origin = v3(ray.origin);
+        let (p, ng) = (sp.position, sp.geometric_normal);
+        let tri = hit.primitive as usize;
+        let wo = -dir;
+        // Emission, weighted against light sampling when a BSDF sample found it.
+        if self.lights.emits(hit.primitive) && ng.dot(&wo) > 0.0 {
+            let w = match path.prev_bsdf_pdf {
+                None => 1.0,
+                Some(pdf_bsdf) => {
+                    let d2 = (p - origin).norm_squared();
+                    let pdf_light = self.lights.pdf_area() * d2 / ng.dot(&wo);
+                    power_heuristic(pdf_bsdf, pdf_light)
                 }
-                break;
             };
-            let origin = v3(ray.origin);
-            let sp = SurfacePoint::from_hit(self.scene, &self.surfaces, &ray, &hit);
-            let (p, ng) = (sp.position, sp.geometric_normal);
-            let tri = hit.primitive as usize;
-            let wo = -dir;
-            // Emission, weighted against light sampling when a BSDF sample found it.
-            if self.lights.emits(hit.primitive) && ng.dot(&wo) > 0.0 {
-                let w = match prev_bsdf_pdf {
-                    None => 1.0,
-                    Some(pdf_bsdf) => {
-                        let d2 = (p - origin).norm_squared();
-                        let pdf_light = self.lights.pdf_area() * d2 / ng.dot(&wo);
-                        power_heuristic(pdf_bsdf, pdf_light)
-                    }
-                };
-                let e = self.scene.emission_of[tri];
-                for k in 0..3 {
-                    l[k] += beta[k] * f64::from(e[k]) * w;
-                }
-            }
-            if vertex >= self.settings.max_depth {
-                break;
-            }
-            // Two-sided shading: the shading normal turned towards the viewer; rays
-            // leave on the geometric side of the direction they take.
-            let n = if sp.shading_normal.dot(&wo) < 0.0 {
-                -sp.shading_normal
-            } else {
-                sp.shading_normal
-            };
-            let side = |d: &Vector3<f64>| if ng.dot(d) < 0.0 { -ng } else { ng };
-            let m = self.scene.material_of[tri] as usize;
-            let material = &self.scene.materials[m];
-            let color = material.color_at(&self.scene.textures, sp.uv);
-            let lobe = bsdf::lobe(&material.bsdf, color, self.color_means[m], &self.coatings);
-            // Next-event estimation.
-            let (u0, u1) = sampler.next_2d();
-            let u2 = sampler.next_1d();
-            if let Some(ls) = self.lights.sample(self.scene, u0, u1, u2) {
-                let to = ls.point - p;
-                let dist = to.norm();
-                let wi = to / dist;
-                let (cos_p, cos_l) = (n.dot(&wi), ls.normal.dot(&-wi));
-                if cos_p > 0.0 && cos_l > 0.0 {
-                    let (f, pdf_bsdf) = bsdf::eval(&lobe, &n, &wo, &wi);
+            path.gather(self.scene.emission_of[tri], w);
+        }
+        if path.vertex >= self.settings.max_depth {
+            path.alive = false;
+            return None;
+        }
+        // Two-sided shading: the shading normal turned towards the viewer; rays
+        // leave on the geometric side of the direction they take.
+        let n = if sp.shading_normal.dot(&wo) < 0.0 {
+            -sp.shading_normal
+        } else {
+            sp.shading_normal
+        };
+        let side = |d: &Vector3<f64>| if ng.dot(d) < 0.0 { -ng } else { ng };
+        let m = self.scene.material_of[tri] as usize;
+        let material = &self.scene.materials[m];
+        let lobe = bsdf::lobe(&material.bsdf, color, self.color_means[m], &self.coatings);
+        // Next-event estimation.
+        let sampler = &mut path.sampler;
+        let (u0, u1) = sampler.next_2d();
+        let u2 = sampler.next_1d();
+        let mut shadow = None;
+        if let Some(ls) = self.lights.sample(self.scene, u0, u1, u2) {
+            let to = ls.point - p;
+            let dist = to.norm();
+            let wi = to / dist;
+            let (cos_p, cos_l) = (n.dot(&wi), ls.normal.dot(&-wi));
+            if cos_p > 0.0 && cos_l > 0.0 {
+                let (f, pdf_bsdf) = bsdf::eval(&lobe, &n, &wo, &wi);
+                if f.iter().any(|x| *x > 0.0) {
                     let o = offset_origin(&p, &side(&wi));
-                    let shadow = Ray {
+                    let ray = Ray {
                         origin: f3(o),
                         direction: f3(ls.point - o),
                         tmin: 0.0,
                         tmax: 1.0 - 1e-4,
                     };
-                    if f.iter().any(|x| *x > 0.0) && !self.caster.occluded(&shadow) {
-                        let pdf_light = ls.pdf_area * dist * dist / cos_l;
-                        let w = power_heuristic(pdf_light, pdf_bsdf);
-                        for k in 0..3 {
-                            l[k] +=
-                                beta[k] * f[k] * f64::from(ls.radiance[k]) * cos_p / pdf_light * w;
-                        }
+                    let pdf_light = ls.pdf_area * dist * dist / cos_l;
+                    let w = power_heuristic(pdf_light, pdf_bsdf);
+                    let c = [0, 1, 2].map(|k| {
+                        path.beta[k] * f[k] * f64::from(ls.radiance[k]) * cos_p / pdf_light * w
+                    });
+                    shadow = Some((ray, c));
+                }
+            }
+        }
+        // BSDF sampling.
+        let pick = sampler.next_1d();
+        let (s0, s1) = sampler.next_2d();
+        let Some(bs) = bsdf::sample(&lobe, &n, &wo, [pick, s0, s1]) else {
+            path.alive = false;
+            return shadow;
+        };
+        let (wi, pdf) = (bs.wi, bs.pdf);
+        for (b, w) in path.beta.iter_mut().zip(bs.weight) {
+            *b *= w;
+        }
+        path.vertex += 1;
+        if path.vertex > self.settings.rr_depth {
+            let q = path.beta.iter().copied().fold(0.0, f64::max).min(0.95);
+            if f64::from(sampler.next_1d()) >= q {
+                path.alive = false;
+                return shadow;
+            }
+            for b in &mut path.beta {
+                *b /= q;
+            }
+        }
+        if path.beta.iter().all(|b| *b == 0.0) {
+            path.alive = false;
+            return shadow;
+        }
+        path.prev_bsdf_pdf = Some(pdf);
+        path.ray = Ray::new(f3(offset_origin(&p, &side(&wi))), f3(wi));
+        shadow
+    }
+
+    /// Traces `paths` to the end as a wavefront: each round intersects every live
+    /// path's ray in one batch, shades them, and tests all their shadow rays in a
+    /// second batch. Writes each path's radiance to `radiance[path.slot]`.
+    fn trace(&self, mut paths: Vec<Path>, radiance: &mut [[f32; 3]]) {
+        let (mut rays, mut hits, mut found) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut shadows, mut carried, mut occluded) = (Vec::new(), Vec::new(), Vec::new());
+        while !paths.is_empty() {
+            rays.clear();
+            rays.extend(paths.iter().map(|p| p.ray));
+            hits.clear();
+            hits.resize(rays.len(), None);
+            self.caster
+                .intersect_batch(&rays, &mut hits, Traversal::Fast);
+            // The surface data of all hits first: a tight loop of independent
+            // lookups lets the CPU overlap their cache misses (on 1M-triangle scenes
+            // they are mostly misses).
+            found.clear();
+            found.extend(paths.iter().zip(&hits).map(|(path, hit)| {
+                hit.map(|hit| {
+                    let sp = SurfacePoint::from_hit(self.scene, &self.surfaces, &path.ray, &hit);
+                    let m = &self.scene.materials
+                        [self.scene.material_of[hit.primitive as usize] as usize];
+                    Found {
+                        hit,
+                        sp,
+                        color: m.color_at(&self.scene.textures, sp.uv),
+                    }
+                })
+            }));
+            shadows.clear();
+            carried.clear();
+            for (i, (path, hit)) in paths.iter_mut().zip(&found).enumerate() {
+                if let Some((ray, c)) = self.shade(path, hit.as_ref()) {
+                    shadows.push(ray);
+                    carried.push((i, c));
+                }
+            }
+            occluded.clear();
+            occluded.resize(shadows.len(), false);
+            self.caster
+                .occluded_batch(&shadows, &mut occluded, Traversal::Fast);
+            for ((i, c), blocked) in carried.iter().zip(&occluded) {
+                if !blocked {
+                    for (l, c) in paths[*i].l.iter_mut().zip(c) {
+                        *l += c;
                     }
                 }
             }
-            // BSDF sampling.
-            let pick = sampler.next_1d();
-            let (s0, s1) = sampler.next_2d();
-            let Some(bs) = bsdf::sample(&lobe, &n, &wo, [pick, s0, s1]) else {
-                break;
-            };
-            let (wi, pdf) = (bs.wi, bs.pdf);
-            for (b, w) in beta.iter_mut().zip(bs.weight) {
-                *b *= w;
-            }
-            vertex += 1;
-            if vertex > self.settings.rr_depth {
-                let q = beta.iter().copied().fold(0.0, f64::max).min(0.95);
-                if f64::from(sampler.next_1d()) >= q {
-                    break;
+            paths.retain(|p| {
+                if !p.alive {
+                    radiance[p.slot as usize] =
+                        p.l.map(|x| if x.is_finite() { x as f32 } else { 0.0 });
                 }
-                for b in &mut beta {
-                    *b /= q;
-                }
-            }
-            if beta.iter().all(|b| *b == 0.0) {
-                break;
-            }
-            prev_bsdf_pdf = Some(pdf);
-            ray = Ray::new(f3(offset_origin(&p, &side(&wi))), f3(wi));
+                p.alive
+            });
         }
-        l.map(|x| if x.is_finite() { x as f32 } else { 0.0 })
     }
 }
+
+/// What a path's ray found: the hit, its surface point and base colour.
+struct Found {
+    hit: Hit,
+    sp: SurfacePoint,
+    color: [f32; 3],
+}
+
+/// One camera path in flight.
+struct Path {
+    /// Where its radiance goes in the batch's output.
+    slot: u32,
+    sampler: PixelSampler,
+    /// Radiance gathered so far.
+    l: [f64; 3],
+    /// Throughput.
+    beta: [f64; 3],
+    /// Solid-angle density of the BSDF sample that made `ray` (None: a camera ray).
+    prev_bsdf_pdf: Option<f64>,
+    /// Path vertices so far (Mitsuba's depth + 1 of the vertex `ray` will find).
+    vertex: u32,
+    /// The ray to trace next.
+    ray: Ray,
+    alive: bool,
+}
+
+impl Path {
+    /// Adds radiance `e` arriving along the path's ray, times the weight `w`.
+    fn gather(&mut self, e: [f32; 3], w: f64) {
+        for ((l, b), e) in self.l.iter_mut().zip(self.beta).zip(e) {
+            *l += b * f64::from(e) * w;
+        }
+    }
+}
+
+/// Paths traced together in one wavefront (about 0.3 MB of path state).
+const PATHS_PER_WAVEFRONT: u32 = 2048;
 
 /// One pixel: colour, albedo, normal, instance id, depth.
 type PixelResult = ([f32; 3], [f32; 3], [f32; 3], u32, f32);
@@ -258,26 +358,54 @@ pub fn render(
 ) -> RenderOutput {
     let ctx = Context::new(scene, caster, settings);
     let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+    let spp = ctx.settings.spp;
     let camera_from_world = camera.world_from_camera.inverse();
+    // Pixels of a row traced in one wavefront.
+    let group = (PATHS_PER_WAVEFRONT / spp).max(1);
     let rows: Vec<Vec<PixelResult>> = (0..h)
         .into_par_iter()
         .map(|v| {
-            (0..w)
-                .map(|u| {
-                    let mut sum = [0.0f64; 3];
-                    for s in 0..ctx.settings.spp {
+            let mut colors = Vec::with_capacity(w as usize);
+            let mut radiance = Vec::new();
+            for first in (0..w).step_by(group as usize) {
+                let pixels = first..(first + group).min(w);
+                let mut paths = Vec::with_capacity((pixels.len() as u32 * spp) as usize);
+                for u in pixels.clone() {
+                    for s in 0..spp {
                         let mut sampler = PixelSampler::new(ctx.settings.seed, u, v, s);
-                        let (dx, dy) = pixel_offset(&mut sampler, s, ctx.settings.spp);
-                        let ray = camera.ray(
-                            f64::from(u) - 0.5 + f64::from(dx),
-                            f64::from(v) - 0.5 + f64::from(dy),
-                        );
-                        let c = ctx.radiance(ray, &mut sampler);
+                        let (dx, dy) = pixel_offset(&mut sampler, s, spp);
+                        paths.push(Path {
+                            slot: (u - first) * spp + s,
+                            sampler,
+                            l: [0.0; 3],
+                            beta: [1.0; 3],
+                            prev_bsdf_pdf: None,
+                            vertex: 1,
+                            ray: camera.ray(
+                                f64::from(u) - 0.5 + f64::from(dx),
+                                f64::from(v) - 0.5 + f64::from(dy),
+                            ),
+                            alive: true,
+                        });
+                    }
+                }
+                radiance.clear();
+                radiance.resize(paths.len(), [0.0f32; 3]);
+                ctx.trace(paths, &mut radiance);
+                // The box filter, summing each pixel's samples in sample order.
+                for samples in radiance.chunks(spp as usize) {
+                    let mut sum = [0.0f64; 3];
+                    for c in samples {
                         for k in 0..3 {
                             sum[k] += f64::from(c[k]);
                         }
                     }
-                    let color = sum.map(|x| (x / f64::from(ctx.settings.spp)) as f32);
+                    colors.push(sum.map(|x| (x / f64::from(spp)) as f32));
+                }
+            }
+            (0..w)
+                .map(|u| {
+                    let color = colors[u as usize];
                     // Auxiliary buffers from the exact pixel-centre ray.
                     let centre = camera.pixel_ray(u, v);
                     match ctx.caster.intersect(&centre) {

@@ -7,7 +7,7 @@
 
 use nalgebra::Vector3;
 
-use crate::accel::{Hit, Ray, RayCaster};
+use crate::accel::{Hit, Ray, RayCaster, Traversal};
 use crate::scene::Scene;
 
 /// Cut-outs skipped along one ray before giving up (a stack of this many transparent
@@ -31,6 +31,23 @@ impl<'a> SceneCaster<'a> {
         }
     }
 
+    /// The first hit along `ray`, from its first inner hit `first`, that is not cut out.
+    fn past_cutouts(&self, ray: &Ray, first: Option<Hit>) -> Option<Hit> {
+        let mut hit = first;
+        let mut r = *ray;
+        for layer in 0..MAX_CUTOUT_LAYERS {
+            let h = hit?;
+            if !self.cutouts || !self.is_cut_out(&h) {
+                return Some(h);
+            }
+            if layer + 1 < MAX_CUTOUT_LAYERS {
+                r.tmin = h.t + h.t.abs().max(1e-3) * 1e-6;
+                hit = self.inner.intersect(&r);
+            }
+        }
+        None
+    }
+
     fn is_cut_out(&self, hit: &Hit) -> bool {
         let m = &self.scene.materials[self.scene.material_of[hit.primitive as usize] as usize];
         m.alpha_map.is_some()
@@ -44,15 +61,7 @@ impl RayCaster for SceneCaster<'_> {
     }
 
     fn intersect(&self, ray: &Ray) -> Option<Hit> {
-        let mut r = *ray;
-        for _ in 0..MAX_CUTOUT_LAYERS {
-            let hit = self.inner.intersect(&r)?;
-            if !self.cutouts || !self.is_cut_out(&hit) {
-                return Some(hit);
-            }
-            r.tmin = hit.t + hit.t.abs().max(1e-3) * 1e-6;
-        }
-        None
+        self.past_cutouts(ray, self.inner.intersect(ray))
     }
 
     fn occluded(&self, ray: &Ray) -> bool {
@@ -60,6 +69,28 @@ impl RayCaster for SceneCaster<'_> {
             self.intersect(ray).is_some()
         } else {
             self.inner.occluded(ray)
+        }
+    }
+
+    /// The inner batch, then single queries onwards from any cut-out hit.
+    fn intersect_batch(&self, rays: &[Ray], hits: &mut [Option<Hit>], traversal: Traversal) {
+        self.inner.intersect_batch(rays, hits, traversal);
+        if self.cutouts {
+            for (ray, hit) in rays.iter().zip(hits.iter_mut()) {
+                *hit = self.past_cutouts(ray, *hit);
+            }
+        }
+    }
+
+    fn occluded_batch(&self, rays: &[Ray], occluded: &mut [bool], traversal: Traversal) {
+        if self.cutouts {
+            let mut hits = vec![None; rays.len()];
+            self.intersect_batch(rays, &mut hits, traversal);
+            for (o, h) in occluded.iter_mut().zip(hits) {
+                *o = h.is_some();
+            }
+        } else {
+            self.inner.occluded_batch(rays, occluded, traversal);
         }
     }
 }

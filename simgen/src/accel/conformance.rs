@@ -4,12 +4,13 @@
 //! graze an edge or a vertex within f32 rounding); where both hit, `|Δt| <= 1e-4 max(1,
 //! t)`; the primitive must match unless the brute-force distances of the two primitives
 //! are within that tolerance (a tie); barycentrics match to 1e-3; `occluded` agrees
-//! with `intersect` exactly, ray by ray, on each backend.
+//! with `intersect` exactly, ray by ray, on each backend. Single queries and both
+//! batch traversals ([`Traversal`]) are held to these tolerances.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::{Backend, Hit, Ray, TriangleMesh, build};
+use super::{Backend, Hit, Ray, Traversal, TriangleMesh, build};
 
 fn random_scene(seed: u64, n: usize) -> TriangleMesh {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -98,18 +99,35 @@ fn random_rays(seed: u64, mesh: &TriangleMesh, n: usize) -> Vec<Ray> {
         .collect()
 }
 
-fn check(backend: Backend, seed: u64) {
+/// Checks `backend`'s single queries (`mode` None) or its batches under `mode`.
+fn check(backend: Backend, seed: u64, mode: Option<Traversal>) {
     let mesh = random_scene(seed, 3000);
-    let rays = random_rays(seed ^ 0x5eed, &mesh, 6000);
+    // Not a multiple of 16: the last packet of a fast batch is partial.
+    let rays = random_rays(seed ^ 0x5eed, &mesh, 6007);
     let reference = build(Backend::BruteForce, &mesh).unwrap();
     let caster = build(backend, &mesh).unwrap();
+    let (mut got, mut occluded) = (vec![None; rays.len()], vec![false; rays.len()]);
+    match mode {
+        None => {
+            for (i, r) in rays.iter().enumerate() {
+                (got[i], occluded[i]) = (caster.intersect(r), caster.occluded(r));
+            }
+        }
+        Some(t) => {
+            caster.intersect_batch(&rays, &mut got, t);
+            caster.occluded_batch(&rays, &mut occluded, t);
+        }
+    }
+    let backend = format!(
+        "{backend} ({})",
+        mode.map_or("single".into(), |t| format!("{t:?}"))
+    );
     let tol = |t: f32| 1e-4 * t.abs().max(1.0);
     let (mut disagree, mut hits) = (0usize, 0usize);
-    for ray in &rays {
+    for ((ray, got), occluded) in rays.iter().zip(got).zip(occluded) {
         let want = reference.intersect(ray);
-        let got = caster.intersect(ray);
         assert_eq!(
-            caster.occluded(ray),
+            occluded,
             got.is_some(),
             "{backend}: occluded disagrees with intersect on {ray:?}"
         );
@@ -132,7 +150,7 @@ fn check(backend: Backend, seed: u64) {
                         w.primitive
                     );
                 } else {
-                    check_barycentrics(&w, &g, &mesh.corners(w.primitive as usize), backend);
+                    check_barycentrics(&w, &g, &mesh.corners(w.primitive as usize), &backend);
                 }
             }
             (None, None) => {}
@@ -172,7 +190,7 @@ fn intersect_with_slack(ray: &Ray, tri: &[[f32; 3]; 3]) -> Option<f64> {
 
 /// The hit points the two barycentric pairs describe agree to 1 mm (on scenes of
 /// metres; grazing hits magnify Embree's single-precision `t` error into u, v).
-fn check_barycentrics(w: &Hit, g: &Hit, tri: &[[f32; 3]; 3], backend: Backend) {
+fn check_barycentrics(w: &Hit, g: &Hit, tri: &[[f32; 3]; 3], backend: &str) {
     let point = |h: &Hit| {
         let (u, v) = (f64::from(h.u), f64::from(h.v));
         [0, 1, 2].map(|k| {
@@ -188,10 +206,14 @@ fn check_barycentrics(w: &Hit, g: &Hit, tri: &[[f32; 3]; 3], backend: Backend) {
     );
 }
 
+const MODES: [Option<Traversal>; 3] = [None, Some(Traversal::Watertight), Some(Traversal::Fast)];
+
 #[test]
 fn obvhs_matches_brute_force() {
     for seed in 0..3 {
-        check(Backend::Obvhs, seed);
+        for mode in MODES {
+            check(Backend::Obvhs, seed, mode);
+        }
     }
 }
 
@@ -199,12 +221,14 @@ fn obvhs_matches_brute_force() {
 #[test]
 fn embree_matches_brute_force() {
     for seed in 0..3 {
-        check(Backend::Embree, seed);
+        for mode in MODES {
+            check(Backend::Embree, seed, mode);
+        }
     }
 }
 
 #[test]
-fn batches_equal_single_queries() {
+fn watertight_batches_equal_single_queries() {
     let mesh = random_scene(9, 500);
     let rays = random_rays(10, &mesh, 500);
     let mut backends = vec![Backend::Obvhs];
@@ -215,8 +239,8 @@ fn batches_equal_single_queries() {
         let c = build(b, &mesh).unwrap();
         let mut hits = vec![None; rays.len()];
         let mut occ = vec![false; rays.len()];
-        c.intersect_batch(&rays, &mut hits);
-        c.occluded_batch(&rays, &mut occ);
+        c.intersect_batch(&rays, &mut hits, Traversal::Watertight);
+        c.occluded_batch(&rays, &mut occ, Traversal::Watertight);
         for (i, r) in rays.iter().enumerate() {
             assert_eq!(hits[i], c.intersect(r));
             assert_eq!(occ[i], c.occluded(r));

@@ -120,19 +120,37 @@ pub trait RayCaster: Send + Sync {
     /// True when anything is hit within `[tmin, tmax]`.
     fn occluded(&self, ray: &Ray) -> bool;
 
-    /// [`RayCaster::intersect`] for many rays (backends may vectorise).
-    fn intersect_batch(&self, rays: &[Ray], hits: &mut [Option<Hit>]) {
+    /// [`RayCaster::intersect`] for many rays. With [`Traversal::Watertight`] every
+    /// answer equals the single query's; with [`Traversal::Fast`] a backend may use a
+    /// faster, non-watertight traversal (Embree: 16-wide packets without the robust
+    /// flag), whose answers differ only on rays that graze an edge within f32 rounding
+    /// (the conformance suite holds both modes to the same brute-force tolerances).
+    fn intersect_batch(&self, rays: &[Ray], hits: &mut [Option<Hit>], traversal: Traversal) {
+        let _ = traversal;
         for (r, h) in rays.iter().zip(hits.iter_mut()) {
             *h = self.intersect(r);
         }
     }
 
-    /// [`RayCaster::occluded`] for many rays.
-    fn occluded_batch(&self, rays: &[Ray], occluded: &mut [bool]) {
+    /// [`RayCaster::occluded`] for many rays, under the same contract as
+    /// [`RayCaster::intersect_batch`].
+    fn occluded_batch(&self, rays: &[Ray], occluded: &mut [bool], traversal: Traversal) {
+        let _ = traversal;
         for (r, o) in rays.iter().zip(occluded.iter_mut()) {
             *o = self.occluded(r);
         }
     }
+}
+
+/// What a batch query may trade for speed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Traversal {
+    /// Exactly the single queries' answers (Embree's robust mode): for ground-truth
+    /// depth, which must have no cracks on shared edges.
+    Watertight,
+    /// The backend's fastest traversal: for path-tracing rays, where a grazing ray
+    /// slipping through an edge once in millions changes nothing visible.
+    Fast,
 }
 
 /// Two casters as one: `base` over a scene's first triangles and a small `overlay`
@@ -170,6 +188,29 @@ impl RayCaster for Layered<'_> {
 
     fn occluded(&self, ray: &Ray) -> bool {
         self.base.occluded(ray) || self.overlay.occluded(ray)
+    }
+
+    fn intersect_batch(&self, rays: &[Ray], hits: &mut [Option<Hit>], traversal: Traversal) {
+        self.base.intersect_batch(rays, hits, traversal);
+        for (ray, hit) in rays.iter().zip(hits.iter_mut()) {
+            let mut r = *ray;
+            if let Some(h) = hit {
+                r.tmax = h.t;
+            }
+            if let Some(mut h) = self.overlay.intersect(&r)
+                && hit.is_none_or(|f| h.t < f.t)
+            {
+                h.primitive += self.overlay_offset;
+                *hit = Some(h);
+            }
+        }
+    }
+
+    fn occluded_batch(&self, rays: &[Ray], occluded: &mut [bool], traversal: Traversal) {
+        self.base.occluded_batch(rays, occluded, traversal);
+        for (ray, o) in rays.iter().zip(occluded.iter_mut()) {
+            *o = *o || self.overlay.occluded(ray);
+        }
     }
 }
 
