@@ -3,7 +3,9 @@
 //! paper-style cameras at 640x480, for every backend next to raw Embree calls on the
 //! same rays. Prints Mrays/s (best of 5 rounds, rayon over chunks of 1024 rays); the
 //! Embree backend and the raw calls alternate inside each round, so machine noise hits
-//! both alike and their ratio is meaningful.
+//! both alike and their ratio is meaningful. "fast batches" rows are the backends'
+//! `Traversal::Fast` batch queries (what the path tracer uses; for Embree 16-wide
+//! packets over a non-robust scene), next to their watertight single queries.
 //!
 //!     cargo bench -p simgen --bench raycast
 
@@ -12,7 +14,7 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use simgen::accel::{Backend, Ray, RayCaster, TriangleMesh, build};
+use simgen::accel::{Backend, Ray, RayCaster, Traversal, TriangleMesh, build};
 use simgen::clutter::{cameras, clutter_scene};
 
 fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
@@ -116,7 +118,13 @@ fn main() {
     for b in backends {
         let t = Instant::now();
         let c = build(b, &mesh).expect("build");
-        println!("{b}: build {:.2} s", t.elapsed().as_secs_f64());
+        let built = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        c.intersect_batch(&primary[..1], &mut [None], Traversal::Fast);
+        println!(
+            "{b}: build {built:.2} s, first fast batch {:.2} s (Embree builds its fast scene then)",
+            t.elapsed().as_secs_f64()
+        );
         casters.push(c);
     }
     let (bounce, shadow) = secondary(&mesh, &primary, casters[0].as_ref());
@@ -129,6 +137,11 @@ fn main() {
         .iter()
         .map(|c| (c.name().to_string(), [0.0; 3]))
         .collect();
+    rows.extend(
+        casters
+            .iter()
+            .map(|c| (format!("{} fast batches", c.name()), [0.0; 3])),
+    );
     #[cfg(feature = "embree")]
     rows.push(("raw embree3 calls".into(), [0.0; 3]));
     for (k, rays) in [&primary, &bounce, &shadow].into_iter().enumerate() {
@@ -142,6 +155,22 @@ fn main() {
             } else {
                 fns.push(Box::new(move |rs: &[Ray]| {
                     rs.iter().filter(|r| c.intersect(r).is_some()).count()
+                }));
+            }
+        }
+        for c in &casters {
+            let c: &dyn RayCaster = c.as_ref();
+            if k == 2 {
+                fns.push(Box::new(move |rs: &[Ray]| {
+                    let mut o = vec![false; rs.len()];
+                    c.occluded_batch(rs, &mut o, Traversal::Fast);
+                    o.iter().filter(|x| **x).count()
+                }));
+            } else {
+                fns.push(Box::new(move |rs: &[Ray]| {
+                    let mut h = vec![None; rs.len()];
+                    c.intersect_batch(rs, &mut h, Traversal::Fast);
+                    h.iter().filter(|x| x.is_some()).count()
                 }));
             }
         }
@@ -167,6 +196,13 @@ fn main() {
             ours[0] / raw[0],
             ours[1] / raw[1],
             ours[2] / raw[2]
+        );
+        let fast = rows[casters.len()].1;
+        println!(
+            "embree fast batches / raw embree3: primary {:.2}, bounce {:.2}, shadow {:.2}",
+            fast[0] / raw[0],
+            fast[1] / raw[1],
+            fast[2] / raw[2]
         );
     }
 }

@@ -1,40 +1,63 @@
 //! Renders the Cornell test scene with simgen and writes it for
 //! `reference/mitsuba_color.py`, which renders it with Mitsuba 3 and compares.
 //!
-//!     cargo run --release -p simgen --example mitsuba_color -- OUT_DIR [SPP] [diffuse|glossy|textured|sky]
+//!     cargo run --release -p simgen --example mitsuba_color -- OUT_DIR [SPP] [diffuse|glossy|textured|sky|simrgbd]
+//!
+//! `simrgbd` is scene 0 of the default `simgen` configuration (400 procedural objects
+//! between the nested boxes, about 1M triangles, its ceiling lights) seen from the first
+//! camera of a sampled pair: the workload the dataset renders, for
+//! `reference/mitsuba_speed.py`.
 
 use std::path::PathBuf;
 
 use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use simgen::accel::{Backend, build};
 use simgen::camera::PinholeCamera;
 use simgen::clutter::look_at;
 use simgen::export::mitsuba::export_scene;
+use simgen::generate::GenerateConfig;
 use simgen::integrator::{RenderSettings, render};
+use simgen::objects::procedural::ProceduralLibrary;
 use simgen::output::{
     write_color_exr, write_color_npy, write_color_png, write_depth_exr, write_instance_png,
     write_normals_exr,
 };
+use simgen::poses::sample_pair;
+use simgen::recipe::{build_scene, with_lights};
 use simgen::testscenes::{cornell, cornell_eye, cornell_glossy, cornell_textured, open_sky};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let out = PathBuf::from(args.first().ok_or("usage: mitsuba_color OUT_DIR [SPP]")?);
     let spp: u32 = args.get(1).map_or(Ok(256), |s| s.parse())?;
+    let mut camera = PinholeCamera {
+        intrinsics: rgbd::Intrinsics::PRIMESENSE_640X480.resized(80, 60),
+        world_from_camera: look_at(cornell_eye(), Vector3::new(0.0, 0.0, -0.3)),
+    };
     let scene = match args.get(2).map(String::as_str) {
         None | Some("diffuse") => cornell(),
         Some("glossy") => cornell_glossy(),
         Some("textured") => cornell_textured(),
         Some("sky") => open_sky(),
-        Some(other) => {
-            return Err(
-                format!("unknown scene {other:?} (diffuse, glossy, textured or sky)").into(),
-            );
+        Some("simrgbd") => {
+            let config = GenerateConfig::default();
+            let setup = build_scene(&config.recipe, &ProceduralLibrary::new(), config.seed, 0)?;
+            let (world_from_camera, _) =
+                sample_pair(&config.pairs, &mut ChaCha8Rng::seed_from_u64(1));
+            camera = PinholeCamera {
+                intrinsics: config.intrinsics().resized(160, 120),
+                world_from_camera,
+            };
+            with_lights(&setup.scene, &setup.lights)
         }
-    };
-    let camera = PinholeCamera {
-        intrinsics: rgbd::Intrinsics::PRIMESENSE_640X480.resized(80, 60),
-        world_from_camera: look_at(cornell_eye(), Vector3::new(0.0, 0.0, -0.3)),
+        Some(other) => {
+            return Err(format!(
+                "unknown scene {other:?} (diffuse, glossy, textured, sky or simrgbd)"
+            )
+            .into());
+        }
     };
     let settings = RenderSettings {
         spp,
@@ -51,6 +74,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
         &scene.mesh,
     )?;
+    // A first tiny render prepares the per-material tables (memoised for the process,
+    // as Mitsuba's timing excludes its warm-up).
+    let warm = PinholeCamera {
+        intrinsics: camera.intrinsics.resized(8, 6),
+        ..camera
+    };
+    render(&scene, caster.as_ref(), &warm, &settings);
     let t0 = std::time::Instant::now();
     for seed in 0..2u64 {
         let img = render(
