@@ -263,16 +263,15 @@ struct Frame {
 }
 
 impl Frame {
+    /// The branchless basis of Duff et al., "Building an Orthonormal Basis, Revisited"
+    /// (JCGT 2017): no square root, continuous except across `n.z = 0`.
     fn new(n: &Vector3<f64>) -> Self {
-        let t = if n.x.abs() > 0.9 {
-            n.cross(&Vector3::y())
-        } else {
-            n.cross(&Vector3::x())
-        }
-        .normalize();
+        let sign = 1.0f64.copysign(n.z);
+        let a = -1.0 / (sign + n.z);
+        let b = n.x * n.y * a;
         Frame {
-            t,
-            b: n.cross(&t),
+            t: Vector3::new(1.0 + sign * n.x * n.x * a, sign * b, -sign * n.x),
+            b: Vector3::new(b, sign + n.y * n.y * a, -n.y),
             n: *n,
         }
     }

@@ -152,7 +152,7 @@ impl Context<'_> {
     /// when `path.alive` is false afterwards (its shadow ray still counts).
     fn shade(&self, path: &mut Path, hit: Option<&Found>) -> Option<(Ray, [f64; 3])> {
         let ray = path.ray;
-        let dir = v3(ray.direction).normalize();
+        let dir = v3(ray.direction); // unit: see `unit` and the BSDF samples
         let Some(&Found { hit, sp, color }) = hit else {
             let env = environment_radiance(self.scene, &dir);
             path.gather(env, 1.0);
@@ -309,6 +309,13 @@ impl Context<'_> {
     }
 }
 
+/// `ray` with a unit direction (path rays are unit, so shading needs no normalisation).
+fn unit(mut ray: Ray) -> Ray {
+    let d = v3(ray.direction).normalize();
+    ray.direction = f3(d);
+    ray
+}
+
 /// What a path's ray found: the hit, its surface point and base colour.
 struct Found {
     hit: Hit,
@@ -381,10 +388,10 @@ pub fn render(
                             beta: [1.0; 3],
                             prev_bsdf_pdf: None,
                             vertex: 1,
-                            ray: camera.ray(
+                            ray: unit(camera.ray(
                                 f64::from(u) - 0.5 + f64::from(dx),
                                 f64::from(v) - 0.5 + f64::from(dy),
-                            ),
+                            )),
                             alive: true,
                         });
                     }
