@@ -5,8 +5,8 @@
 //!
 //! `simrgbd` is scene 0 of the default `simgen` configuration (400 procedural objects
 //! between the nested boxes, about 1M triangles, its ceiling lights) seen from the first
-//! camera of a sampled pair: the workload the dataset renders, for
-//! `reference/mitsuba_speed.py`.
+//! camera of a sampled pair at the dataset's 640x480: the workload the dataset renders, for
+//! `reference/speed_report.py`.
 
 use std::path::PathBuf;
 
@@ -47,7 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let (world_from_camera, _) =
                 sample_pair(&config.pairs, &mut ChaCha8Rng::seed_from_u64(1));
             camera = PinholeCamera {
-                intrinsics: config.intrinsics().resized(160, 120),
+                intrinsics: config.intrinsics(),
                 world_from_camera,
             };
             with_lights(&setup.scene, &setup.lights)
