@@ -4,7 +4,7 @@
 //! 2 is direct lighting). Renders in parallel over rows; every random number comes from
 //! (seed, pixel, sample, dimension), so the image is the same for any thread count.
 //!
-//! Paths are traced as wavefronts of up to [`PATHS_PER_WAVEFRONT`] (a group of pixels
+//! Paths are traced as wavefronts of up to 2048 (a group of pixels
 //! of one row, all their samples): each round intersects the live paths' rays in one
 //! batch and their next-event shadow rays in another, with
 //! [`Traversal::Fast`] (Embree's 16-wide packets); shading stays one path at a time.

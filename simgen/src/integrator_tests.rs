@@ -220,14 +220,14 @@ fn the_same_seed_gives_the_same_image_whatever_the_thread_count() {
         2,
         [4.0; 3],
     );
-    let caster = build(Backend::Obvhs, &scene.mesh).unwrap();
+    // 40 pixels x 64 spp: each row is traced as two wavefronts (32 + 8 pixels).
     let cam = camera(
-        24,
+        40,
         18,
         look_at(Vector3::new(1.2, -1.0, 0.3), Vector3::zeros()),
     );
     let settings = RenderSettings {
-        spp: 4,
+        spp: 64,
         max_depth: 6,
         rr_depth: 3,
         seed: 9,
@@ -240,24 +240,31 @@ fn the_same_seed_gives_the_same_image_whatever_the_thread_count() {
         .num_threads(2)
         .build()
         .unwrap();
-    let a = one.install(|| render(&scene, caster.as_ref(), &cam, &settings));
-    let b = two.install(|| render(&scene, caster.as_ref(), &cam, &settings));
-    assert_eq!(a, b);
-    let c = render(
-        &scene,
-        caster.as_ref(),
-        &cam,
-        &RenderSettings {
-            seed: 10,
-            ..settings
-        },
-    );
-    assert!(a.color != c.color, "another seed must give another image");
-    assert!(
-        a.color.iter().any(|p| p[0] > 0.0),
-        "the test scene must not be black"
-    );
-    assert!(a.color.iter().flatten().all(|x| x.is_finite() && *x >= 0.0));
+    let mut backends = vec![Backend::Obvhs];
+    if cfg!(feature = "embree") {
+        backends.push(Backend::Embree); // its fast batches are 16-wide packets
+    }
+    for backend in backends {
+        let caster = build(backend, &scene.mesh).unwrap();
+        let a = one.install(|| render(&scene, caster.as_ref(), &cam, &settings));
+        let b = two.install(|| render(&scene, caster.as_ref(), &cam, &settings));
+        assert!(a == b, "{backend}: the image depends on the thread count");
+        let c = render(
+            &scene,
+            caster.as_ref(),
+            &cam,
+            &RenderSettings {
+                seed: 10,
+                ..settings
+            },
+        );
+        assert!(a.color != c.color, "another seed must give another image");
+        assert!(
+            a.color.iter().any(|p| p[0] > 0.0),
+            "the test scene must not be black"
+        );
+        assert!(a.color.iter().flatten().all(|x| x.is_finite() && *x >= 0.0));
+    }
 }
 
 #[test]

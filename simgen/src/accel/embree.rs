@@ -26,8 +26,9 @@ struct Lanes(ValidMaskN<LANES>);
 /// Embree over one mesh.
 pub struct EmbreeCaster {
     robust: Scene<'static>,
-    /// The non-robust scene of fast batches, over the same geometry.
-    fast: OnceLock<Scene<'static>>,
+    /// The non-robust scene of fast batches, over the same geometry (None when it
+    /// could not be created: fast batches then use the robust scene).
+    fast: OnceLock<Option<Scene<'static>>>,
     geometry: Option<Geometry<'static>>,
     device: Device,
 }
@@ -103,15 +104,19 @@ impl EmbreeCaster {
     }
 
     fn fast_scene(&self) -> &Scene<'static> {
-        self.fast.get_or_init(|| {
-            Self::scene(
-                &self.device,
-                self.geometry.as_ref(),
-                SceneFlags::NONE,
-                BuildQuality::HIGH,
-            )
-            .expect("a second scene over an already committed geometry")
-        })
+        self.fast
+            .get_or_init(|| {
+                Self::scene(
+                    &self.device,
+                    self.geometry.as_ref(),
+                    SceneFlags::NONE,
+                    BuildQuality::HIGH,
+                )
+                .map_err(|e| log::warn!("{e}; fast batches use the robust scene"))
+                .ok()
+            })
+            .as_ref()
+            .unwrap_or(&self.robust)
     }
 
     #[inline]
