@@ -4,7 +4,7 @@
 //!     cargo run --release -p simgen --example mitsuba_color -- OUT_DIR [SPP] [diffuse|glossy|textured|sky|simrgbd]
 //!
 //! `simrgbd` is scene 0 of the default `simgen` configuration (400 procedural objects
-//! between the nested boxes, about 1M triangles, its ceiling lights) seen from the first
+//! between the nested boxes, 253k triangles, 3 ceiling lights) seen from the first
 //! camera of a sampled pair at the dataset's 640x480: the workload the dataset renders, for
 //! `reference/speed_report.py`.
 

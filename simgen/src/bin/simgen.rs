@@ -233,7 +233,6 @@ fn estimate(config: &GenerateConfig, lib: &dyn ObjectLibrary, scenes: u32) -> Re
         simgen::accel::Backend::Embree
     };
     let caster = simgen::accel::build(backend, &scene.mesh)?;
-    let build_s = t0.elapsed().as_secs_f64();
     let (world_from_src, _) = simgen::poses::sample_pair(
         &config.pairs,
         &mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1),
@@ -248,12 +247,16 @@ fn estimate(config: &GenerateConfig, lib: &dyn ObjectLibrary, scenes: u32) -> Re
         rr_depth: 5,
         seed: 0,
     };
-    // A first render prepares the per-material tables (once per scene in a real run).
+    // A first render prepares the per-material tables and the path tracer's BVH
+    // (once per scene in a real run).
     let warm = simgen::camera::PinholeCamera {
         intrinsics: config.intrinsics().resized(8, 6),
         ..camera
     };
     simgen::integrator::render(&scene, caster.as_ref(), &warm, &settings);
+    // Per-scene setup: objects, the BVHs (Embree builds its fast path-tracing scene on
+    // the first render) and the material tables.
+    let build_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     simgen::integrator::render(&scene, caster.as_ref(), &camera, &settings);
     let samples_per_s = f64::from(48 * 36 * config.spp) / t1.elapsed().as_secs_f64();
