@@ -4,10 +4,10 @@
 //! 2 is direct lighting). Renders in parallel over rows; every random number comes from
 //! (seed, pixel, sample, dimension), so the image is the same for any thread count.
 //!
-//! Paths are traced as wavefronts of up to 2048 (a group of pixels
-//! of one row, all their samples): each round intersects the live paths' rays in one
-//! batch and their next-event shadow rays in another, with
-//! [`Traversal::Fast`] (Embree's 16-wide packets); shading stays one path at a time.
+//! Paths are traced as wavefronts of up to 2048 (a group of pixels of one row, all
+//! their samples): each round intersects the live paths' rays in one batch and their
+//! next-event shadow rays in another, with [`Traversal::Fast`] (Embree's 16-wide
+//! packets); shading stays one path at a time.
 //! Auxiliary buffers (depth, normals, ids, albedo) come from a watertight single
 //! query through each pixel centre.
 
@@ -153,7 +153,13 @@ impl Context<'_> {
     fn shade(&self, path: &mut Path, hit: Option<&Found>) -> Option<(Ray, [f64; 3])> {
         let ray = path.ray;
         let dir = v3(ray.direction); // unit: see `unit` and the BSDF samples
-        let Some(&Found { hit, sp, color }) = hit else {
+        let Some(&Found {
+            hit,
+            sp,
+            material: m,
+            color,
+        }) = hit
+        else {
             let env = environment_radiance(self.scene, &dir);
             path.gather(env, 1.0);
             path.alive = false;
@@ -187,7 +193,6 @@ impl Context<'_> {
             sp.shading_normal
         };
         let side = |d: &Vector3<f64>| if ng.dot(d) < 0.0 { -ng } else { ng };
-        let m = self.scene.material_of[tri] as usize;
         let material = &self.scene.materials[m];
         let lobe = bsdf::lobe(&material.bsdf, color, self.color_means[m], &self.coatings);
         // Next-event estimation.
@@ -264,18 +269,18 @@ impl Context<'_> {
             self.caster
                 .intersect_batch(&rays, &mut hits, Traversal::Fast);
             // The surface data of all hits first: a tight loop of independent
-            // lookups lets the CPU overlap their cache misses (on 1M-triangle scenes
-            // they are mostly misses).
+            // lookups lets the CPU overlap their cache misses (on large scenes they
+            // are mostly misses).
             found.clear();
             found.extend(paths.iter().zip(&hits).map(|(path, hit)| {
                 hit.map(|hit| {
                     let sp = SurfacePoint::from_hit(self.scene, &self.surfaces, &path.ray, &hit);
-                    let m = &self.scene.materials
-                        [self.scene.material_of[hit.primitive as usize] as usize];
+                    let material = self.scene.material_of[hit.primitive as usize] as usize;
                     Found {
                         hit,
                         sp,
-                        color: m.color_at(&self.scene.textures, sp.uv),
+                        material,
+                        color: self.scene.materials[material].color_at(&self.scene.textures, sp.uv),
                     }
                 })
             }));
@@ -320,6 +325,8 @@ fn unit(mut ray: Ray) -> Ray {
 struct Found {
     hit: Hit,
     sp: SurfacePoint,
+    /// Index of the hit triangle's material.
+    material: usize,
     color: [f32; 3],
 }
 
