@@ -140,13 +140,6 @@ impl Texture {
         s.map(|x| (x / self.texels.len() as f64) as f32)
     }
 
-    #[inline]
-    fn texel(&self, i: i64, j: i64) -> [f32; 4] {
-        let (w, h) = (i64::from(self.width), i64::from(self.height));
-        let (x, y) = (i.rem_euclid(w), j.rem_euclid(h));
-        self.texels[(y * w + x) as usize]
-    }
-
     /// Bilinear lookup at `uv`, repeating outside [0, 1).
     pub fn sample(&self, uv: [f32; 2]) -> [f32; 4] {
         let x = f64::from(uv[0]) * f64::from(self.width) - 0.5;
@@ -156,17 +149,34 @@ impl Texture {
         }
         let (x0, y0) = (x.floor(), y.floor());
         let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-        let (i, j) = (x0 as i64, y0 as i64);
+        // The two columns and rows, wrapped once each (not per texel: the remainder
+        // is an integer division).
+        let (i0, i1) = wrapped_pair(x0 as i64, self.width);
+        let (j0, j1) = wrapped_pair(y0 as i64, self.height);
+        let w = self.width as usize;
         let (a, b, c, d) = (
-            self.texel(i, j),
-            self.texel(i + 1, j),
-            self.texel(i, j + 1),
-            self.texel(i + 1, j + 1),
+            self.texels[j0 * w + i0],
+            self.texels[j0 * w + i1],
+            self.texels[j1 * w + i0],
+            self.texels[j1 * w + i1],
         );
         std::array::from_fn(|k| {
             (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
         })
     }
+}
+
+/// `i` and `i + 1` wrapped into `0..n`.
+#[inline]
+fn wrapped_pair(i: i64, n: u32) -> (usize, usize) {
+    let n = i64::from(n);
+    let a = if (0..n).contains(&i) {
+        i
+    } else {
+        i.rem_euclid(n)
+    };
+    let b = if a + 1 == n { 0 } else { a + 1 };
+    (a as usize, b as usize)
 }
 
 #[cfg(test)]
