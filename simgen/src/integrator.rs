@@ -170,7 +170,7 @@ impl Context<'_> {
         let tri = hit.primitive as usize;
         let wo = -dir;
         // Emission, weighted against light sampling when a BSDF sample found it.
-        if self.lights.emits(hit.primitive) && ng.dot(&wo) > 0.0 {
+        if sp.emissive && ng.dot(&wo) > 0.0 {
             let w = match path.prev_bsdf_pdf {
                 None => 1.0,
                 Some(pdf_bsdf) => {
@@ -274,8 +274,8 @@ impl Context<'_> {
             found.clear();
             found.extend(paths.iter().zip(&hits).map(|(path, hit)| {
                 hit.map(|hit| {
-                    let sp = SurfacePoint::from_hit(self.scene, &self.surfaces, &path.ray, &hit);
-                    let material = self.scene.material_of[hit.primitive as usize] as usize;
+                    let sp = SurfacePoint::from_hit(&self.surfaces, &path.ray, &hit);
+                    let material = sp.material as usize;
                     Found {
                         hit,
                         sp,
@@ -425,14 +425,14 @@ pub fn render(
                     match ctx.caster.intersect(&centre) {
                         None => (color, [0.0; 3], [0.0; 3], 0, 0.0),
                         Some(hit) => {
-                            let sp = SurfacePoint::from_hit(scene, &ctx.surfaces, &centre, &hit);
+                            let sp = SurfacePoint::from_hit(&ctx.surfaces, &centre, &hit);
                             let tri = hit.primitive as usize;
                             let mut n = sp.shading_normal;
                             if n.dot(&v3(centre.direction)) > 0.0 {
                                 n = -n;
                             }
                             let n_cam = camera_from_world.rotation() * n;
-                            let albedo = scene.materials[scene.material_of[tri] as usize]
+                            let albedo = scene.materials[sp.material as usize]
                                 .color_at(&scene.textures, sp.uv);
                             (color, albedo, f3(n_cam), scene.instance_of[tri], hit.t)
                         }

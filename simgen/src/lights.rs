@@ -24,8 +24,6 @@ pub struct Lights {
     geometry: Vec<[Vector3<f64>; 4]>,
     cdf: Vec<f64>,
     total_area: f64,
-    /// For every triangle: whether it emits.
-    emits: Vec<bool>,
 }
 
 /// Corners of triangle `i` in double precision.
@@ -43,7 +41,6 @@ impl Lights {
         let mut geometry = Vec::new();
         let mut cdf = Vec::new();
         let mut total = 0.0;
-        let mut emits = vec![false; scene.mesh.triangles.len()];
         for (i, e) in scene.emission_of.iter().enumerate() {
             if e.iter().all(|c| *c == 0.0) {
                 continue;
@@ -55,7 +52,6 @@ impl Lights {
                 triangles.push(i as u32);
                 geometry.push([a, b - a, c - a, (b - a).cross(&(c - a)).normalize()]);
                 cdf.push(total);
-                emits[i] = true;
             }
         }
         Lights {
@@ -63,18 +59,12 @@ impl Lights {
             geometry,
             cdf,
             total_area: total,
-            emits,
         }
     }
 
     /// True when the scene has area lights.
     pub fn is_empty(&self) -> bool {
         self.triangles.is_empty()
-    }
-
-    /// Whether triangle `i` is an (area > 0) emitter.
-    pub fn emits(&self, i: u32) -> bool {
-        self.emits[i as usize]
     }
 
     /// Area density of light sampling at any emitter point (uniform by area).

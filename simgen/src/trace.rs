@@ -116,100 +116,163 @@ pub struct SurfacePoint {
     pub shading_normal: Vector3<f64>,
     /// Texture coordinates.
     pub uv: [f32; 2],
+    /// Index of the triangle's material.
+    pub material: u32,
+    /// Whether the triangle is an area light (non-zero emission and area).
+    pub emissive: bool,
 }
 
 fn v3(p: [f32; 3]) -> Vector3<f64> {
     Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))
 }
 
-/// Per-scene tables that make [`SurfacePoint::from_hit`] cheap: unit geometric normals
-/// per triangle, and whether any vertex has a shading normal or UVs matter.
+/// Everything [`SurfacePoint::from_hit`] reads of one triangle, in one cache line: a
+/// hit costs one memory access instead of one per array (index, normals, UVs,
+/// material, emission), which matters on scenes far larger than the caches.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+struct ShadingTriangle {
+    /// Unit geometric normal (`[0, 0, 1]` for a degenerate triangle).
+    normal: [f32; 3],
+    /// Material index, with [`EMISSIVE`] and [`SMOOTH`] flags.
+    material: u32,
+    uv: [[f32; 2]; 3],
+    /// Vertex normals in signed 16-bit fixed point (a step of 1 / 32767, about 3e-5).
+    vertex_normals: [[i16; 3]; 3],
+}
+
+/// [`ShadingTriangle::material`] flag: the triangle emits and has area.
+const EMISSIVE: u32 = 1 << 31;
+/// [`ShadingTriangle::material`] flag: all three vertices have shading normals.
+const SMOOTH: u32 = 1 << 30;
+const MATERIAL_MASK: u32 = SMOOTH - 1;
+
+/// A unit-vector component in 16-bit fixed point.
+fn snorm16(x: f32) -> i16 {
+    (x.clamp(-1.0, 1.0) * 32767.0).round() as i16
+}
+
+/// Per-scene tables that make [`SurfacePoint::from_hit`] cheap: the shading data of
+/// every triangle packed together.
 pub struct SurfaceTables {
-    normals: Vec<[f32; 3]>,
-    smooth: bool,
-    textured: bool,
+    triangles: Vec<ShadingTriangle>,
 }
 
 impl SurfaceTables {
-    /// Computes the tables of `scene` (in parallel).
+    /// Computes the tables of `scene` (in parallel). Panics if the scene has 2^30
+    /// materials or more.
     pub fn new(scene: &Scene) -> Self {
         use rayon::prelude::*;
-        let normals = (0..scene.mesh.triangles.len())
-            .into_par_iter()
-            .map(|i| {
+        assert!(
+            scene.materials.len() <= MATERIAL_MASK as usize,
+            "too many materials"
+        );
+        let triangles = scene
+            .mesh
+            .triangles
+            .par_iter()
+            .enumerate()
+            .map(|(i, tri)| {
                 let [a, b, c] = scene.mesh.corners(i).map(v3);
                 let n = (b - a).cross(&(c - a));
                 let len = n.norm();
-                if len > 0.0 {
+                let normal = if len > 0.0 {
                     let n = n / len;
                     [n.x as f32, n.y as f32, n.z as f32]
                 } else {
                     [0.0, 0.0, 1.0]
+                };
+                let mut material = scene.material_of[i];
+                if len > 0.0 && scene.emission_of[i].iter().any(|e| *e != 0.0) {
+                    material |= EMISSIVE;
+                }
+                let normals = tri.map(|k| scene.normals.get(k as usize).copied());
+                let usable = |n: &Option<[f32; 3]>| {
+                    n.is_some_and(|n| n != [0.0; 3] && n.iter().all(|x| x.is_finite()))
+                };
+                if normals.iter().all(usable) {
+                    material |= SMOOTH;
+                }
+                ShadingTriangle {
+                    normal,
+                    material,
+                    uv: tri.map(|k| scene.uvs.get(k as usize).copied().unwrap_or([0.0; 2])),
+                    vertex_normals: normals.map(|n| n.unwrap_or([0.0; 3]).map(snorm16)),
                 }
             })
             .collect();
-        SurfaceTables {
-            normals,
-            smooth: scene.normals.iter().any(|n| *n != [0.0; 3]),
-            textured: scene
-                .materials
-                .iter()
-                .any(|m| m.color_map.is_some() || m.alpha_map.is_some()),
-        }
+        SurfaceTables { triangles }
     }
 }
 
 impl SurfacePoint {
-    /// The surface point of `hit` on `ray`.
+    /// The surface point of `hit` on `ray`, from the scene's arrays in full precision
+    /// (the reference for [`SurfacePoint::from_hit`]).
     pub fn new(scene: &Scene, ray: &Ray, hit: &Hit) -> Self {
-        Self::compute(scene, None, ray, hit)
-    }
-
-    /// [`SurfacePoint::new`] with precomputed tables.
-    #[inline]
-    pub fn from_hit(scene: &Scene, tables: &SurfaceTables, ray: &Ray, hit: &Hit) -> Self {
-        Self::compute(scene, Some(tables), ray, hit)
-    }
-
-    #[inline]
-    fn compute(scene: &Scene, tables: Option<&SurfaceTables>, ray: &Ray, hit: &Hit) -> Self {
-        let tri = scene.mesh.triangles[hit.primitive as usize];
-        let ng = match tables {
-            Some(t) => v3(t.normals[hit.primitive as usize]),
-            None => {
-                let [a, b, c] = tri.map(|k| v3(scene.mesh.positions[k as usize]));
-                (b - a).cross(&(c - a)).normalize()
-            }
-        };
-        let (u, v) = (f64::from(hit.u), f64::from(hit.v));
-        let shading = if tables.is_some_and(|t| !t.smooth) {
+        let i = hit.primitive as usize;
+        let tri = scene.mesh.triangles[i];
+        let [a, b, c] = tri.map(|k| v3(scene.mesh.positions[k as usize]));
+        let n = (b - a).cross(&(c - a));
+        let area = n.norm();
+        let ng = if area > 0.0 { n / area } else { Vector3::z() };
+        let normals = tri.map(|k| v3(scene.normals[k as usize]));
+        let shading = if normals.iter().any(|n| *n == Vector3::zeros()) {
             ng
         } else {
-            let [na, nb, nc] = tri.map(|k| v3(scene.normals[k as usize]));
-            if na == Vector3::zeros() || nb == Vector3::zeros() || nc == Vector3::zeros() {
-                ng
-            } else {
-                let n = na * (1.0 - u - v) + nb * u + nc * v;
-                let len = n.norm();
-                if len > 1e-9 && n.iter().all(|x| x.is_finite()) {
-                    let n = n / len;
-                    if n.dot(&ng) < 0.0 { -n } else { n }
-                } else {
-                    ng
-                }
-            }
-        };
-        let uv = if tables.is_some_and(|t| !t.textured) {
-            [0.0; 2]
-        } else {
-            interpolate_uv(scene, hit)
+            interpolate_normal(normals, hit, &ng)
         };
         SurfacePoint {
             position: v3(ray.origin) + v3(ray.direction) * f64::from(hit.t),
             geometric_normal: ng,
             shading_normal: shading,
-            uv,
+            uv: interpolate_uv(scene, hit),
+            material: scene.material_of[i],
+            emissive: area > 0.0 && scene.emission_of[i].iter().any(|e| *e != 0.0),
         }
+    }
+
+    /// [`SurfacePoint::new`] from the packed tables (vertex normals rounded to 16 bits).
+    #[inline]
+    pub fn from_hit(tables: &SurfaceTables, ray: &Ray, hit: &Hit) -> Self {
+        let t = &tables.triangles[hit.primitive as usize];
+        let ng = v3(t.normal);
+        let shading = if t.material & SMOOTH == 0 {
+            ng
+        } else {
+            let n = t
+                .vertex_normals
+                .map(|n| Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2])) / 32767.0);
+            interpolate_normal(n, hit, &ng)
+        };
+        let (u, v) = (hit.u, hit.v);
+        let w0 = 1.0 - u - v;
+        let [a, b, c] = t.uv;
+        SurfacePoint {
+            position: v3(ray.origin) + v3(ray.direction) * f64::from(hit.t),
+            geometric_normal: ng,
+            shading_normal: shading,
+            uv: [
+                w0 * a[0] + u * b[0] + v * c[0],
+                w0 * a[1] + u * b[1] + v * c[1],
+            ],
+            material: t.material & MATERIAL_MASK,
+            emissive: t.material & EMISSIVE != 0,
+        }
+    }
+}
+
+/// The unit interpolation of vertex normals `n` at the hit's barycentrics, turned to
+/// the side of `ng` (`ng` itself where the interpolation vanishes or is not finite).
+#[inline]
+fn interpolate_normal(n: [Vector3<f64>; 3], hit: &Hit, ng: &Vector3<f64>) -> Vector3<f64> {
+    let (u, v) = (f64::from(hit.u), f64::from(hit.v));
+    let s = n[0] * (1.0 - u - v) + n[1] * u + n[2] * v;
+    let len = s.norm();
+    if len > 1e-9 && s.iter().all(|x| x.is_finite()) {
+        let s = s / len;
+        if s.dot(ng) < 0.0 { -s } else { s }
+    } else {
+        *ng
     }
 }
 
@@ -275,6 +338,50 @@ mod tests {
         assert!(
             inner.occluded(&short),
             "the raw caster does not know about alpha"
+        );
+    }
+
+    #[test]
+    fn packed_surface_points_match_the_full_precision_ones() {
+        // Textured instances, a smooth sphere and a sphere light: every field matters.
+        let scene = crate::testscenes::cornell_textured();
+        let inner = build(Backend::BruteForce, &scene.mesh).unwrap();
+        let tables = SurfaceTables::new(&scene);
+        // From inside the room: towards the smooth sphere, the sphere light, anywhere.
+        let targets = [[0.7, -0.3, -1.05], [-1.2, -0.8, 1.1], [0.0, 0.5, -1.0]];
+        let (mut smooth, mut emissive, mut hits) = (0, 0, 0);
+        for i in 0..3000u32 {
+            let mut s = crate::sampler::PixelSampler::new(11, i, 0, 0);
+            let (a, b, c) = (s.next_1d(), s.next_1d(), s.next_1d());
+            let t = targets[i as usize % 3];
+            let spread = [0.45, 0.12, 2.0][i as usize % 3];
+            let d = [a, b, c].map(|x| spread * (2.0 * x - 1.0));
+            let ray = Ray::new([0.0; 3], [t[0] + d[0], t[1] + d[1], t[2] + d[2]]);
+            let Some(hit) = inner.intersect(&ray) else {
+                continue;
+            };
+            hits += 1;
+            let (full, packed) = (
+                SurfacePoint::new(&scene, &ray, &hit),
+                SurfacePoint::from_hit(&tables, &ray, &hit),
+            );
+            assert_eq!(full.position, packed.position);
+            assert!((full.geometric_normal - packed.geometric_normal).norm() < 1e-6);
+            let dn = (full.shading_normal - packed.shading_normal).norm();
+            assert!(dn < 1e-4, "shading normals differ by {dn}");
+            assert!((full.uv[0] - packed.uv[0]).abs() < 1e-6);
+            assert!((full.uv[1] - packed.uv[1]).abs() < 1e-6);
+            assert_eq!(
+                (full.material, full.emissive),
+                (packed.material, packed.emissive)
+            );
+            assert_eq!(full.material, scene.material_of[hit.primitive as usize]);
+            smooth += usize::from((full.shading_normal - full.geometric_normal).norm() > 1e-3);
+            emissive += usize::from(full.emissive);
+        }
+        assert!(
+            hits > 2900 && smooth > 500 && emissive > 0,
+            "{hits} hits, {smooth} smooth, {emissive} emissive"
         );
     }
 }
