@@ -152,8 +152,16 @@ fn sample_ggx_half(alpha: f64, u: f64, v: f64) -> Vector3<f64> {
     let tan2 = alpha * alpha * u / (1.0 - u).max(1e-12);
     let cos_h = 1.0 / (1.0 + tan2).sqrt();
     let sin_h = (1.0 - cos_h * cos_h).max(0.0).sqrt();
-    let phi = 2.0 * PI * v;
-    Vector3::new(sin_h * phi.cos(), sin_h * phi.sin(), cos_h)
+    let (sin_phi, cos_phi) = unit_circle(v);
+    Vector3::new(sin_h * cos_phi, sin_h * sin_phi, cos_h)
+}
+
+/// `(sin, cos)` of `2 pi v`, in single precision (cheaper than the double-precision
+/// `sincos`, and as fine as the 24-bit sample `v`).
+#[inline]
+fn unit_circle(v: f64) -> (f64, f64) {
+    let (s, c) = (std::f32::consts::TAU * v as f32).sin_cos();
+    (f64::from(s), f64::from(c))
 }
 
 impl Coating {
@@ -374,8 +382,8 @@ pub fn sample(lobe: &Lobe, n: &Vector3<f64>, wo: &Vector3<f64>, u: [f32; 3]) -> 
     let frame = Frame::new(n);
     let (pick, a, b) = (f64::from(u[0]), f64::from(u[1]), f64::from(u[2]));
     let cosine = |a: f64, b: f64| {
-        let (r, phi) = (a.sqrt(), 2.0 * PI * b);
-        Vector3::new(r * phi.cos(), r * phi.sin(), (1.0 - a).max(0.0).sqrt())
+        let (r, (sin_phi, cos_phi)) = (a.sqrt(), unit_circle(b));
+        Vector3::new(r * cos_phi, r * sin_phi, (1.0 - a).max(0.0).sqrt())
     };
     let wo_l = frame.to_local(wo);
     let glossy = |alpha: f64| {
