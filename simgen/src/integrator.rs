@@ -2,7 +2,9 @@
 //! sampling (power heuristic) between light and BSDF sampling, Russian roulette, and
 //! Mitsuba's `max_depth` semantics (the number of path vertices: 1 shows only emitters,
 //! 2 is direct lighting). Renders in parallel over rows; every random number comes from
-//! (seed, pixel, sample, dimension), so the image is the same for any thread count.
+//! (seed, pixel, sample, dimension), so the image is the same for any thread
+//! count, and a pixel's samples are stratified against each other in every dimension
+//! ([`crate::sampler`]).
 //!
 //! Paths are traced as wavefronts of up to 2048 (a group of pixels of one row, all
 //! their samples): each round intersects the live paths' rays in one batch and their
@@ -19,7 +21,7 @@ use crate::bsdf;
 use crate::bsdf::CoatingCache;
 use crate::camera::PinholeCamera;
 use crate::lights::Lights;
-use crate::sampler::{PixelSampler, pixel_offset};
+use crate::sampler::PixelSampler;
 use crate::scene::{Bsdf, Scene};
 use crate::trace::{SceneCaster, SurfacePoint, SurfaceTables};
 
@@ -197,10 +199,10 @@ impl Context<'_> {
         let lobe = bsdf::lobe(&material.bsdf, color, self.color_means[m], &self.coatings);
         // Next-event estimation.
         let sampler = &mut path.sampler;
+        let which = sampler.next_1d();
         let (u0, u1) = sampler.next_2d();
-        let u2 = sampler.next_1d();
         let mut shadow = None;
-        if let Some(ls) = self.lights.sample(self.scene, u0, u1, u2) {
+        if let Some(ls) = self.lights.sample(self.scene, which, u0, u1) {
             let to = ls.point - p;
             let dist = to.norm();
             let wi = to / dist;
@@ -387,7 +389,7 @@ pub fn render(
                 for u in pixels.clone() {
                     for s in 0..spp {
                         let mut sampler = PixelSampler::new(ctx.settings.seed, u, v, s);
-                        let (dx, dy) = pixel_offset(&mut sampler, s, spp);
+                        let (dx, dy) = sampler.next_2d();
                         paths.push(Path {
                             slot: (u - first) * spp + s,
                             sampler,

@@ -1,14 +1,34 @@
-//! Deterministic sampling: every random number is a hash of (seed, pixel, sample index,
-//! dimension), so an image does not depend on thread order or count. The first two
-//! dimensions of each sample (the position inside the pixel) are stratified on a
-//! `sqrt(spp)` grid with a hashed jitter in each cell.
+//! Deterministic sampling: every random number is a function of (seed, pixel, sample
+//! index, dimension), so an image does not depend on thread order or count.
+//!
+//! The first [`STRATIFIED_DIMENSIONS`] dimensions (the pixel position and the first two
+//! bounces) come from a padded, Owen-scrambled Sobol sequence: each 2D pair is
+//! the (0, 2)-sequence of Sobol's first two dimensions, and each 1D number the van der
+//! Corput sequence, with the sample index shuffled and the coordinates scrambled by
+//! hash-based nested uniform scrambling (Burley, "Practical Hash-based Owen
+//! Scrambling", JCGT 2020) keyed by (seed, pixel, dimension). Every number on its own
+//! is uniform in [0, 1), so estimates are unbiased; together the samples of a pixel
+//! are stratified in each dimension and each pair (for power-of-two sample counts,
+//! `2^k` samples put one in every elementary interval of area `2^-k`), which lowers
+//! the variance of the box-filtered pixel. Later dimensions are independent hashes:
+//! stratifying deep bounces costs more than it gains.
 
-/// A stateless generator for one pixel sample; `next` walks its dimensions.
+/// A stateless generator for one pixel sample; `next_1d` / `next_2d` walk its
+/// dimensions.
 #[derive(Clone, Copy, Debug)]
 pub struct PixelSampler {
+    /// Hash of (seed, pixel, sample): the unstratified dimensions.
     key: u64,
+    /// Hash of (seed, pixel): the scrambles of the stratified ones.
+    pixel: u64,
+    /// This sample's index among the pixel's samples.
+    index: u32,
     dimension: u32,
 }
+
+/// Dimensions drawn from the scrambled Sobol sequence: the pixel position (2), then per
+/// bounce the light (1 + 2) and BSDF (1 + 2) samples, for two bounces.
+pub const STRATIFIED_DIMENSIONS: u32 = 14;
 
 /// SplitMix64's finaliser: a good 64-bit mix.
 #[inline]
@@ -25,39 +45,132 @@ pub fn hash64(words: &[u64]) -> u64 {
     })
 }
 
+/// The top 24 bits of `h` as a number in [0, 1) (exactly representable).
+#[inline]
+fn unit(h: u32) -> f32 {
+    (h >> 8) as f32 / (1u32 << 24) as f32
+}
+
+/// Burley's Laine-Karras-style hash: bit `k` of the result depends only on bits
+/// `0..=k` of `x` (additions and products with even constants carry upwards only), so
+/// on bit-reversed numbers it is a nested uniform (Owen) scramble.
+#[inline]
+fn laine_karras(mut x: u32, seed: u32) -> u32 {
+    x = x.wrapping_add(seed);
+    x ^= x.wrapping_mul(0x6c50_b47c);
+    x ^= x.wrapping_mul(0xb82f_1e52);
+    x ^= x.wrapping_mul(0xc7af_e638);
+    x ^= x.wrapping_mul(0x8d22_f6e6);
+    x
+}
+
+/// Owen scrambling of a 32-bit fixed-point number in [0, 1).
+#[inline]
+fn owen_scramble(x: u32, seed: u32) -> u32 {
+    laine_karras(x.reverse_bits(), seed).reverse_bits()
+}
+
+/// Direction numbers of Sobol's second dimension as XOR tables per byte of the index.
+const SOBOL_1: [[u32; 256]; 4] = sobol_1_tables();
+
+const fn sobol_1_tables() -> [[u32; 256]; 4] {
+    // v_0 = 1/2, v_(j+1) = v_j xor v_j / 2 (the primitive polynomial x + 1).
+    let mut v = [0u32; 32];
+    v[0] = 1 << 31;
+    let mut j = 1;
+    while j < 32 {
+        v[j] = v[j - 1] ^ (v[j - 1] >> 1);
+        j += 1;
+    }
+    let mut t = [[0u32; 256]; 4];
+    let mut b = 0;
+    while b < 4 {
+        let mut x = 0;
+        while x < 256 {
+            let mut acc = 0;
+            let mut k = 0;
+            while k < 8 {
+                if (x >> k) & 1 == 1 {
+                    acc ^= v[b * 8 + k];
+                }
+                k += 1;
+            }
+            t[b][x] = acc;
+            x += 1;
+        }
+        b += 1;
+    }
+    t
+}
+
+/// Sobol's first dimension (van der Corput) of index `i`, 32-bit fixed point.
+#[inline]
+fn sobol_0(i: u32) -> u32 {
+    i.reverse_bits()
+}
+
+/// Sobol's second dimension of index `i`.
+#[inline]
+fn sobol_1(i: u32) -> u32 {
+    let b = i.to_le_bytes().map(usize::from);
+    SOBOL_1[0][b[0]] ^ SOBOL_1[1][b[1]] ^ SOBOL_1[2][b[2]] ^ SOBOL_1[3][b[3]]
+}
+
 impl PixelSampler {
     /// The sampler of sample `index` of pixel `(u, v)` under `seed`.
     pub fn new(seed: u64, u: u32, v: u32, index: u32) -> Self {
-        let key = mix(
-            mix(mix(seed ^ 0x5151_7eed) ^ (u64::from(u) << 32 | u64::from(v))) ^ u64::from(index),
-        );
-        PixelSampler { key, dimension: 0 }
+        let pixel = mix(mix(seed ^ 0x5151_7eed) ^ (u64::from(u) << 32 | u64::from(v)));
+        PixelSampler {
+            key: mix(pixel ^ u64::from(index)),
+            pixel,
+            index,
+            dimension: 0,
+        }
+    }
+
+    /// The scramble seeds of dimension `d`: the index shuffle and two coordinates.
+    #[inline]
+    fn seeds(&self, d: u32) -> (u32, u32, u32) {
+        let h = mix(self.pixel ^ u64::from(d).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+        let g = mix(h);
+        (h as u32, (h >> 32) as u32, g as u32)
+    }
+
+    /// An unstratified number of dimension `d`.
+    #[inline]
+    fn hashed(&self, d: u32) -> u32 {
+        (mix(self.key ^ u64::from(d).wrapping_mul(0x9e37_79b9_7f4a_7c15)) >> 32) as u32
     }
 
     /// The next uniform number in [0, 1).
     #[inline]
     pub fn next_1d(&mut self) -> f32 {
-        let h = mix(self.key ^ u64::from(self.dimension).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+        let d = self.dimension;
         self.dimension += 1;
-        // 24 random bits: exactly representable, strictly below 1.
-        (h >> 40) as f32 / (1u64 << 24) as f32
+        if d >= STRATIFIED_DIMENSIONS {
+            return unit(self.hashed(d));
+        }
+        let (shuffle, sx, _) = self.seeds(d);
+        let i = owen_scramble(self.index, shuffle);
+        unit(owen_scramble(sobol_0(i), sx))
     }
 
-    /// Two numbers.
+    /// The next two numbers, stratified together.
     #[inline]
     pub fn next_2d(&mut self) -> (f32, f32) {
-        (self.next_1d(), self.next_1d())
+        let d = self.dimension;
+        self.dimension += 2;
+        if d >= STRATIFIED_DIMENSIONS {
+            let h = self.hashed(d);
+            return (unit(h), unit(self.hashed(d + 1)));
+        }
+        let (shuffle, sx, sy) = self.seeds(d);
+        let i = owen_scramble(self.index, shuffle);
+        (
+            unit(owen_scramble(sobol_0(i), sx)),
+            unit(owen_scramble(sobol_1(i), sy)),
+        )
     }
-}
-
-/// The position in the pixel of sample `index` of `spp`: stratified over a
-/// `ceil(sqrt(spp))` grid, jittered inside its cell.
-pub fn pixel_offset(sampler: &mut PixelSampler, index: u32, spp: u32) -> (f32, f32) {
-    let n = (f64::from(spp).sqrt().ceil() as u32).max(1);
-    let cell = index % (n * n);
-    let (cx, cy) = (cell % n, cell / n);
-    let (jx, jy) = sampler.next_2d();
-    ((cx as f32 + jx) / n as f32, (cy as f32 + jy) / n as f32)
 }
 
 #[cfg(test)]
@@ -86,14 +199,114 @@ mod tests {
     }
 
     #[test]
-    fn pixel_offsets_are_stratified() {
-        let spp = 16;
-        let mut cells = [0u32; 16];
-        for i in 0..spp {
-            let mut s = PixelSampler::new(3, 10, 10, i);
-            let (x, y) = pixel_offset(&mut s, i, spp);
-            cells[(y * 4.0) as usize * 4 + (x * 4.0) as usize] += 1;
+    fn sobol_points_are_the_known_ones_and_form_nets() {
+        let first: Vec<f32> = (0..8).map(|i| unit(sobol_1(i))).collect();
+        assert_eq!(first, [0.0, 0.5, 0.75, 0.25, 0.625, 0.125, 0.375, 0.875]);
+        let vdc: Vec<f32> = (0..4).map(|i| unit(sobol_0(i))).collect();
+        assert_eq!(vdc, [0.0, 0.5, 0.25, 0.75]);
+        // Any aligned block of 2^k points, scrambled, is a (0, k, 2)-net.
+        let k = 6;
+        for block in [0u32, 3, 1000] {
+            let points: Vec<(u32, u32)> = (0..1u32 << k)
+                .map(|i| {
+                    let i = (block << k) + i;
+                    (owen_scramble(sobol_0(i), 7), owen_scramble(sobol_1(i), 9))
+                })
+                .collect();
+            assert_is_net(&points, k);
         }
-        assert!(cells.iter().all(|c| *c == 1), "{cells:?}");
+    }
+
+    /// Every elementary interval of area `2^-k` holds exactly one of the `2^k` points
+    /// (32-bit fixed point).
+    fn assert_is_net(points: &[(u32, u32)], k: u32) {
+        let top = |v: u32, bits: u32| if bits == 0 { 0 } else { v >> (32 - bits) };
+        for a in 0..=k {
+            let mut seen = vec![false; 1 << k];
+            for &(x, y) in points {
+                let cell = ((top(x, a) << (k - a)) | top(y, k - a)) as usize;
+                assert!(
+                    !seen[cell],
+                    "two points in a 2^-{a} x 2^-{} interval",
+                    k - a
+                );
+                seen[cell] = true;
+            }
+        }
+    }
+
+    #[test]
+    fn owen_scrambling_is_a_nested_bijection() {
+        // On k-bit prefixes it permutes the 2^k intervals: scrambling 0..2^k (as the
+        // top bits) hits each once, and a number's top bits depend only on its top bits.
+        let k = 8;
+        let mut seen = vec![false; 1 << k];
+        for i in 0..1u32 << k {
+            let x = owen_scramble(i << (32 - k), 12345);
+            let y = owen_scramble((i << (32 - k)) | 0x00ab_cdef, 12345);
+            assert_eq!(x >> (32 - k), y >> (32 - k));
+            let top = (x >> (32 - k)) as usize;
+            assert!(!seen[top]);
+            seen[top] = true;
+        }
+    }
+
+    #[test]
+    fn a_pixels_samples_are_stratified_in_every_stratified_dimension() {
+        for spp in [16u32, 64] {
+            let k = spp.trailing_zeros();
+            let mut samplers: Vec<PixelSampler> =
+                (0..spp).map(|i| PixelSampler::new(3, 10, 20, i)).collect();
+            let mut d = 0;
+            while d + 3 <= STRATIFIED_DIMENSIONS {
+                // 1D: one sample per stratum of width 1 / spp.
+                let mut strata = vec![0; spp as usize];
+                for s in &mut samplers {
+                    strata[(s.next_1d() * spp as f32) as usize] += 1;
+                }
+                assert!(strata.iter().all(|c| *c == 1), "spp {spp}: {strata:?}");
+                // 2D: a (0, k, 2)-net.
+                let points: Vec<(u32, u32)> = samplers
+                    .iter_mut()
+                    .map(|s| {
+                        let (x, y) = s.next_2d();
+                        let fixed = |t: f32| ((t * 16_777_216.0) as u32) << 8;
+                        (fixed(x), fixed(y))
+                    })
+                    .collect();
+                assert_is_net(&points, k);
+                d += 3;
+            }
+        }
+    }
+
+    #[test]
+    fn stratified_numbers_are_uniform_over_pixels() {
+        // Over many pixels each dimension's numbers are uniform, in 1D and in 2D, also
+        // for sample counts whose grid has more cells than samples.
+        for spp in [13u32, 7, 16] {
+            let n = 40_000u32;
+            let mut line = [0u32; 5];
+            let mut square = [0u32; 25];
+            for p in 0..n {
+                let mut s = PixelSampler::new(9, p, spp, p % spp);
+                line[(s.next_1d() * 5.0) as usize] += 1;
+                let (x, y) = s.next_2d();
+                square[(y * 5.0) as usize * 5 + (x * 5.0) as usize] += 1;
+            }
+            // Expected counts 8000 and 1600 (binomial sd about 80 and 39).
+            for c in line {
+                assert!(
+                    (f64::from(c) / 8000.0 - 1.0).abs() < 0.05,
+                    "spp {spp}: {line:?}"
+                );
+            }
+            for c in square {
+                assert!(
+                    (f64::from(c) / 1600.0 - 1.0).abs() < 0.12,
+                    "spp {spp}: {square:?}"
+                );
+            }
+        }
     }
 }
