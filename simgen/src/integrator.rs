@@ -3,8 +3,8 @@
 //! Mitsuba's `max_depth` semantics (the number of path vertices: 1 shows only emitters,
 //! 2 is direct lighting). Renders in parallel over rows; every random number comes from
 //! (seed, pixel, sample, dimension), so the image is the same for any thread
-//! count, and a pixel's samples are stratified against each other in every dimension
-//! ([`crate::sampler`]).
+//! count, and a pixel's samples are stratified against each other in the dimensions of
+//! the pixel position and the first two bounces ([`crate::sampler`]).
 //!
 //! Paths are traced as wavefronts of up to 2048 (a group of pixels of one row, all
 //! their samples): each round intersects the live paths' rays in one batch and their
@@ -155,13 +155,7 @@ impl Context<'_> {
     fn shade(&self, path: &mut Path, hit: Option<&Found>) -> Option<(Ray, [f64; 3])> {
         let ray = path.ray;
         let dir = v3(ray.direction); // unit: see `unit` and the BSDF samples
-        let Some(&Found {
-            hit,
-            sp,
-            material: m,
-            color,
-        }) = hit
-        else {
+        let Some(&Found { hit, sp, color }) = hit else {
             let env = environment_radiance(self.scene, &dir);
             path.gather(env, 1.0);
             path.alive = false;
@@ -195,6 +189,7 @@ impl Context<'_> {
             sp.shading_normal
         };
         let side = |d: &Vector3<f64>| if ng.dot(d) < 0.0 { -ng } else { ng };
+        let m = sp.material as usize;
         let material = &self.scene.materials[m];
         let lobe = bsdf::lobe(&material.bsdf, color, self.color_means[m], &self.coatings);
         // Next-event estimation.
@@ -277,12 +272,11 @@ impl Context<'_> {
             found.extend(paths.iter().zip(&hits).map(|(path, hit)| {
                 hit.map(|hit| {
                     let sp = SurfacePoint::from_hit(&self.surfaces, &path.ray, &hit);
-                    let material = sp.material as usize;
+                    let material = &self.scene.materials[sp.material as usize];
                     Found {
                         hit,
                         sp,
-                        material,
-                        color: self.scene.materials[material].color_at(&self.scene.textures, sp.uv),
+                        color: material.color_at(&self.scene.textures, sp.uv),
                     }
                 })
             }));
@@ -327,8 +321,6 @@ fn unit(mut ray: Ray) -> Ray {
 struct Found {
     hit: Hit,
     sp: SurfacePoint,
-    /// Index of the hit triangle's material.
-    material: usize,
     color: [f32; 3],
 }
 
