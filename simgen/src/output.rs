@@ -8,13 +8,22 @@ use std::path::Path;
 use exr::prelude::*;
 use rgbd::DepthImage;
 
+/// RLE in 64x64 tiles (`exr`'s fast lossless encoding) with the tiles stored in
+/// increasing order: `exr` compresses tiles in parallel and, with an unspecified line
+/// order, writes them in the order they finish, so the same image would not always
+/// give the same bytes.
+const ENCODING: Encoding = Encoding {
+    line_order: LineOrder::Increasing,
+    ..Encoding::FAST_LOSSLESS
+};
+
 /// Writes depth as a single-channel (`Z`) f32 EXR, metres, 0 = no hit.
 pub fn write_depth_exr(path: &Path, depth: &DepthImage) -> rgbd::Result<()> {
     let channel = AnyChannel::new("Z", FlatSamples::F32(depth.data.clone()));
     let layer = Layer::new(
         (depth.width as usize, depth.height as usize),
         LayerAttributes::named("depth"),
-        Encoding::FAST_LOSSLESS,
+        ENCODING,
         AnyChannels::sort(SmallVec::from_vec(vec![channel])),
     );
     write_exr_layer(path, layer)
@@ -104,7 +113,7 @@ fn write_vec3_exr(
     let layer = Layer::new(
         (width as usize, height as usize),
         LayerAttributes::named(layer_name),
-        Encoding::FAST_LOSSLESS,
+        ENCODING,
         AnyChannels::sort(SmallVec::from_vec(vec![channel(0), channel(1), channel(2)])),
     );
     write_exr_layer(path, layer)
@@ -188,5 +197,27 @@ mod tests {
             f32::from_le_bytes(bytes[off..off + 4].try_into().unwrap()),
             1.234_567_8
         );
+    }
+
+    #[test]
+    fn the_same_exr_image_gives_the_same_bytes() {
+        // 640x480 is 80 tiles, compressed in parallel.
+        let dir = tempfile::tempdir().unwrap();
+        let rgb: Vec<[f32; 3]> = (0..640 * 480)
+            .map(|i| {
+                let x = (i as f32 * 0.618_034).fract();
+                [x, x * x, 1.0 - x]
+            })
+            .collect();
+        let first = dir.path().join("a.exr");
+        write_color_exr(&first, 640, 480, &rgb).unwrap();
+        let bytes = std::fs::read(&first).unwrap();
+        for k in 0..4 {
+            let p = dir.path().join(format!("b{k}.exr"));
+            write_color_exr(&p, 640, 480, &rgb).unwrap();
+            assert!(std::fs::read(&p).unwrap() == bytes, "write {k} differs");
+        }
+        let meta = MetaData::read_from_file(&first, false).unwrap();
+        assert_eq!(meta.headers[0].line_order, LineOrder::Increasing);
     }
 }
