@@ -96,7 +96,13 @@ impl RayCaster for SceneCaster<'_> {
 }
 
 fn interpolate_uv(scene: &Scene, hit: &Hit) -> [f32; 2] {
-    let [a, b, c] = scene.mesh.triangles[hit.primitive as usize].map(|k| scene.uvs[k as usize]);
+    let corners = scene.mesh.triangles[hit.primitive as usize].map(|k| scene.uvs[k as usize]);
+    barycentric_uv(corners, hit)
+}
+
+/// The UV at the hit's barycentrics between the corners' UVs.
+#[inline]
+fn barycentric_uv([a, b, c]: [[f32; 2]; 3], hit: &Hit) -> [f32; 2] {
     let w0 = 1.0 - hit.u - hit.v;
     [
         w0 * a[0] + hit.u * b[0] + hit.v * c[0],
@@ -244,17 +250,11 @@ impl SurfacePoint {
                 .map(|n| Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2])) / 32767.0);
             interpolate_normal(n, hit, &ng)
         };
-        let (u, v) = (hit.u, hit.v);
-        let w0 = 1.0 - u - v;
-        let [a, b, c] = t.uv;
         SurfacePoint {
             position: v3(ray.origin) + v3(ray.direction) * f64::from(hit.t),
             geometric_normal: ng,
             shading_normal: shading,
-            uv: [
-                w0 * a[0] + u * b[0] + v * c[0],
-                w0 * a[1] + u * b[1] + v * c[1],
-            ],
+            uv: barycentric_uv(t.uv, hit),
             material: t.material & MATERIAL_MASK,
             emissive: t.material & EMISSIVE != 0,
         }
