@@ -254,22 +254,31 @@ impl Context<'_> {
 
     /// Traces `paths` to the end as a wavefront: each round intersects every live
     /// path's ray in one batch, shades them, and tests all their shadow rays in a
-    /// second batch. Writes each path's radiance to `radiance[path.slot]`.
-    fn trace(&self, mut paths: Vec<Path>, radiance: &mut [[f32; 3]]) {
-        let (mut rays, mut hits, mut found) = (Vec::new(), Vec::new(), Vec::new());
-        let (mut shadows, mut carried, mut occluded) = (Vec::new(), Vec::new(), Vec::new());
+    /// second batch. Writes each path's radiance to `wave.radiance[path.slot]`.
+    fn trace(&self, wave: &mut Wavefront) {
+        let Wavefront {
+            paths,
+            radiance,
+            rays,
+            hits,
+            found,
+            shadows,
+            carried,
+            occluded,
+        } = wave;
+        radiance.clear();
+        radiance.resize(paths.len(), [0.0f32; 3]);
         while !paths.is_empty() {
             rays.clear();
             rays.extend(paths.iter().map(|p| p.ray));
             hits.clear();
             hits.resize(rays.len(), None);
-            self.caster
-                .intersect_batch(&rays, &mut hits, Traversal::Fast);
+            self.caster.intersect_batch(rays, hits, Traversal::Fast);
             // The surface data of all hits first: a tight loop of independent
             // lookups lets the CPU overlap their cache misses (on large scenes they
             // are mostly misses).
             found.clear();
-            found.extend(paths.iter().zip(&hits).map(|(path, hit)| {
+            found.extend(paths.iter().zip(hits.iter()).map(|(path, hit)| {
                 hit.map(|hit| {
                     let sp = SurfacePoint::from_hit(&self.surfaces, &path.ray, &hit);
                     let material = &self.scene.materials[sp.material as usize];
@@ -282,7 +291,7 @@ impl Context<'_> {
             }));
             shadows.clear();
             carried.clear();
-            for (i, (path, hit)) in paths.iter_mut().zip(&found).enumerate() {
+            for (i, (path, hit)) in paths.iter_mut().zip(found.iter()).enumerate() {
                 if let Some((ray, c)) = self.shade(path, hit.as_ref()) {
                     shadows.push(ray);
                     carried.push((i, c));
@@ -291,8 +300,8 @@ impl Context<'_> {
             occluded.clear();
             occluded.resize(shadows.len(), false);
             self.caster
-                .occluded_batch(&shadows, &mut occluded, Traversal::Fast);
-            for ((i, c), blocked) in carried.iter().zip(&occluded) {
+                .occluded_batch(shadows, occluded, Traversal::Fast);
+            for ((i, c), blocked) in carried.iter().zip(occluded.iter()) {
                 if !blocked {
                     for (l, c) in paths[*i].l.iter_mut().zip(c) {
                         *l += c;
@@ -354,6 +363,24 @@ impl Path {
 /// Paths traced together in one wavefront (about 0.3 MB of path state).
 const PATHS_PER_WAVEFRONT: u32 = 2048;
 
+/// A wavefront's paths, their radiance and the per-round batches, kept per worker
+/// and reused for every wavefront: allocating these (about 1 MB) per wavefront went to
+/// the kernel's page faults (6 % of a Cornell render).
+#[derive(Default)]
+struct Wavefront {
+    /// The paths to trace; empty after [`Context::trace`].
+    paths: Vec<Path>,
+    /// Each path's radiance, by [`Path::slot`].
+    radiance: Vec<[f32; 3]>,
+    rays: Vec<Ray>,
+    hits: Vec<Option<Hit>>,
+    found: Vec<Option<Found>>,
+    shadows: Vec<Ray>,
+    /// The path and contribution of each shadow ray.
+    carried: Vec<(usize, [f64; 3])>,
+    occluded: Vec<bool>,
+}
+
 /// One pixel: colour, albedo, normal, instance id, depth.
 type PixelResult = ([f32; 3], [f32; 3], [f32; 3], u32, f32);
 
@@ -372,12 +399,11 @@ pub fn render(
     let group = (PATHS_PER_WAVEFRONT / spp).max(1);
     let rows: Vec<Vec<PixelResult>> = (0..h)
         .into_par_iter()
-        .map(|v| {
+        .map_init(Wavefront::default, |wave, v| {
             let mut colors = Vec::with_capacity(w as usize);
-            let mut radiance = Vec::new();
             for first in (0..w).step_by(group as usize) {
                 let pixels = first..(first + group).min(w);
-                let mut paths = Vec::with_capacity((pixels.len() as u32 * spp) as usize);
+                let paths = &mut wave.paths;
                 for u in pixels.clone() {
                     for s in 0..spp {
                         let mut sampler = PixelSampler::new(ctx.settings.seed, u, v, s);
@@ -397,11 +423,9 @@ pub fn render(
                         });
                     }
                 }
-                radiance.clear();
-                radiance.resize(paths.len(), [0.0f32; 3]);
-                ctx.trace(paths, &mut radiance);
+                ctx.trace(wave);
                 // The box filter, summing each pixel's samples in sample order.
-                for samples in radiance.chunks(spp as usize) {
+                for samples in wave.radiance.chunks(spp as usize) {
                     let mut sum = [0.0f64; 3];
                     for c in samples {
                         for k in 0..3 {
