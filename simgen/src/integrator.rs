@@ -480,15 +480,7 @@ pub fn render(
 
 /// 8-bit sRGB of linear radiance: clamp to [0, 1], then the sRGB transfer curve.
 pub fn to_srgb8(linear: [f32; 3]) -> [u8; 3] {
-    linear.map(|x| {
-        let x = x.clamp(0.0, 1.0);
-        let s = if x <= 0.003_130_8 {
-            12.92 * x
-        } else {
-            1.055 * x.powf(1.0 / 2.4) - 0.055
-        };
-        (s * 255.0 + 0.5) as u8
-    })
+    linear.map(crate::texture::linear_to_srgb8)
 }
 
 #[cfg(test)]

@@ -93,14 +93,8 @@ fn room_material(
     hi: f32,
 ) -> Material {
     if rng.random::<f32>() < 0.5 {
-        let mut t = random_texture(rng, label);
-        // Keep room textures in the requested brightness range.
-        for texel in &mut t.texels {
-            for c in texel.iter_mut().take(3) {
-                *c = lo + (hi - lo) * *c;
-            }
-        }
-        let id = scene.add_texture(t);
+        // Room textures stay in the requested brightness range.
+        let id = scene.add_texture(random_texture(rng, label, [lo, hi]));
         let m = Material::diffuse([1.0; 3]).with_color_map(id);
         if rng.random::<f32>() < 0.3 {
             Material {

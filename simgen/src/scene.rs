@@ -383,11 +383,8 @@ impl Scene {
         for (i, t) in self.textures.iter().enumerate() {
             if t.width == 0
                 || t.height == 0
-                || t.texels.len() != (t.width * t.height) as usize
-                || t.texels
-                    .iter()
-                    .flatten()
-                    .any(|c| !c.is_finite() || *c < 0.0)
+                || t.len() != (t.width * t.height) as usize
+                || t.texels().flatten().any(|c| !c.is_finite() || c < 0.0)
             {
                 return Err(format!("texture {i} ({}) is malformed", t.name));
             }

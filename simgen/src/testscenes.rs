@@ -201,12 +201,7 @@ pub fn open_sky() -> Scene {
             ]);
         }
     }
-    let env = s.add_texture(Texture {
-        width: w,
-        height: h,
-        texels,
-        name: "sky".into(),
-    });
+    let env = s.add_texture(Texture::linear(w, h, texels, "sky"));
     // The environment's y is up; the world's z is up: rotate world z to env y.
     s.environment = [1.0; 3];
     s.environment_map = Some(EnvironmentMap {

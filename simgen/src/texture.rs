@@ -1,24 +1,38 @@
-//! Image textures: linear RGBA texels, bilinear lookups with repeat wrapping.
+//! Image textures: RGBA texels, bilinear lookups with repeat wrapping.
 //!
 //! Conventions (Mitsuba's `bitmap` on PLY meshes, glTF's): `uv = (0, 0)` is the top-left
 //! corner of the image, `u` grows to the right and `v` downwards; texel `(i, j)` is centred
-//! at `((i + 0.5) / width, (j + 0.5) / height)`. 8- and 16-bit colour is sRGB-encoded and
-//! decoded to linear once, at load time; alpha and float (EXR) images are linear. OBJ's
-//! `vt` has `v` upwards; its loader flips it.
+//! at `((i + 0.5) / width, (j + 0.5) / height)`. 8- and 16-bit colour is sRGB-encoded;
+//! alpha and float (EXR) images are linear. Lookups filter in linear space. 8-bit
+//! images keep their bytes (4 per texel) and are decoded through a 256-entry table at
+//! each lookup, which gives the same values as decoding at load time in a quarter of
+//! the memory (a 2048x2048 ShapeNet texture: 16 MB instead of 64 MB; on the dataset's
+//! scenes texel loads were 5 % of a render, mostly cache misses). OBJ's `vt` has `v`
+//! upwards; its loader flips it.
 
 use std::path::Path;
+use std::sync::LazyLock;
 
-/// Linear RGBA texels, row-major from the top row.
+/// An RGBA image for lookups.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Texture {
     /// Width in texels (at least 1).
     pub width: u32,
     /// Height in texels (at least 1).
     pub height: u32,
-    /// Linear RGBA, `width * height` entries.
-    pub texels: Vec<[f32; 4]>,
+    /// `width * height` texels, row-major from the top row.
+    texels: Texels,
     /// Where it came from (file name or a generator's label), for messages.
     pub name: String,
+}
+
+/// How a texture stores its texels.
+#[derive(Clone, Debug, PartialEq)]
+enum Texels {
+    /// sRGB-encoded colour bytes and a linear alpha byte.
+    Srgb8(Vec<[u8; 4]>),
+    /// Linear RGBA (float images, generated environments).
+    Linear(Vec<[f32; 4]>),
 }
 
 /// The sRGB transfer curve's inverse (IEC 61966-2-1), for one channel in [0, 1].
@@ -30,14 +44,69 @@ pub fn srgb_to_linear(s: f32) -> f32 {
     }
 }
 
+/// The nearest 8-bit sRGB code of linear `x` (clamped to [0, 1]; IEC 61966-2-1).
+pub fn linear_to_srgb8(x: f32) -> u8 {
+    let x = x.clamp(0.0, 1.0);
+    let s = if x <= 0.003_130_8 {
+        12.92 * x
+    } else {
+        1.055 * x.powf(1.0 / 2.4) - 0.055
+    };
+    (s * 255.0 + 0.5) as u8
+}
+
+/// [`srgb_to_linear`] of every byte value.
+static SRGB8_TO_LINEAR: LazyLock<[f32; 256]> =
+    LazyLock::new(|| std::array::from_fn(|b| srgb_to_linear(b as f32 / 255.0)));
+
+/// The linear RGBA of an 8-bit texel (`lut`: [`SRGB8_TO_LINEAR`]).
+#[inline]
+fn decode(lut: &[f32; 256], t: [u8; 4]) -> [f32; 4] {
+    [
+        lut[t[0] as usize],
+        lut[t[1] as usize],
+        lut[t[2] as usize],
+        f32::from(t[3]) / 255.0,
+    ]
+}
+
 impl Texture {
     /// A texture of one colour.
     pub fn constant(rgba: [f32; 4]) -> Self {
+        Texture::linear(1, 1, vec![rgba], "constant")
+    }
+
+    /// From linear RGBA texels, row-major from the top row (`width * height` of them;
+    /// [`crate::scene::Scene::validate`] checks the count and the values).
+    pub fn linear(width: u32, height: u32, texels: Vec<[f32; 4]>, name: &str) -> Self {
         Texture {
-            width: 1,
-            height: 1,
-            texels: vec![rgba],
-            name: "constant".into(),
+            width,
+            height,
+            texels: Texels::Linear(texels),
+            name: name.into(),
+        }
+    }
+
+    /// Linear RGBA texels stored as 8-bit sRGB colour and 8-bit alpha (each channel
+    /// clamped to [0, 1] and rounded to the nearest byte): what an image file of
+    /// them would hold.
+    pub fn srgb8_from_linear(width: u32, height: u32, texels: &[[f32; 4]], name: &str) -> Self {
+        let bytes = texels
+            .iter()
+            .map(|t| {
+                [
+                    linear_to_srgb8(t[0]),
+                    linear_to_srgb8(t[1]),
+                    linear_to_srgb8(t[2]),
+                    (t[3].clamp(0.0, 1.0) * 255.0 + 0.5) as u8,
+                ]
+            })
+            .collect();
+        Texture {
+            width,
+            height,
+            texels: Texels::Srgb8(bytes),
+            name: name.into(),
         }
     }
 
@@ -49,24 +118,14 @@ impl Texture {
                 rgba.len()
             ));
         }
-        let lut: Vec<f32> = (0..256u32)
-            .map(|b| srgb_to_linear(b as f32 / 255.0))
-            .collect();
         let texels = rgba
             .chunks_exact(4)
-            .map(|p| {
-                [
-                    lut[p[0] as usize],
-                    lut[p[1] as usize],
-                    lut[p[2] as usize],
-                    f32::from(p[3]) / 255.0,
-                ]
-            })
+            .map(|p| [p[0], p[1], p[2], p[3]])
             .collect();
         Ok(Texture {
             width,
             height,
-            texels,
+            texels: Texels::Srgb8(texels),
             name: name.into(),
         })
     }
@@ -94,12 +153,7 @@ impl Texture {
                     ),
                 ));
             }
-            return Ok(Texture {
-                width: w,
-                height: h,
-                texels,
-                name,
-            });
+            return Ok(Texture::linear(w, h, texels, &name));
         }
         let rgba = img.to_rgba8();
         let (w, h) = rgba.dimensions();
@@ -117,14 +171,14 @@ impl Texture {
         let texels = rgba
             .pixels()
             .map(|p| {
-                let v = f32::from(if use_alpha { p.0[3] } else { p.0[0] }) / 255.0;
-                [1.0, 1.0, 1.0, if invert { 1.0 - v } else { v }]
+                let v = if use_alpha { p.0[3] } else { p.0[0] };
+                [255, 255, 255, if invert { 255 - v } else { v }]
             })
             .collect();
         Ok(Texture {
             width: w,
             height: h,
-            texels,
+            texels: Texels::Srgb8(texels),
             name: path.display().to_string(),
         })
     }
@@ -132,12 +186,38 @@ impl Texture {
     /// Mean RGB (Mitsuba's `mean()`, used to balance sampling).
     pub fn mean_rgb(&self) -> [f32; 3] {
         let mut s = [0.0f64; 3];
-        for t in &self.texels {
+        for t in self.texels() {
             for k in 0..3 {
                 s[k] += f64::from(t[k]);
             }
         }
-        s.map(|x| (x / self.texels.len() as f64) as f32)
+        s.map(|x| (x / self.len() as f64) as f32)
+    }
+
+    /// The number of texels stored (`width * height` in a valid texture).
+    pub fn len(&self) -> usize {
+        match &self.texels {
+            Texels::Srgb8(t) => t.len(),
+            Texels::Linear(t) => t.len(),
+        }
+    }
+
+    /// Whether no texel is stored (never, in a valid texture).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Texel `i` (row-major from the top row) as linear RGBA.
+    pub fn texel(&self, i: usize) -> [f32; 4] {
+        match &self.texels {
+            Texels::Srgb8(t) => decode(&SRGB8_TO_LINEAR, t[i]),
+            Texels::Linear(t) => t[i],
+        }
+    }
+
+    /// Every texel as linear RGBA, row-major from the top row.
+    pub fn texels(&self) -> impl Iterator<Item = [f32; 4]> + '_ {
+        (0..self.len()).map(|i| self.texel(i))
     }
 
     /// Bilinear lookup at `uv`, repeating outside [0, 1).
@@ -145,7 +225,7 @@ impl Texture {
         let x = f64::from(uv[0]) * f64::from(self.width) - 0.5;
         let y = f64::from(uv[1]) * f64::from(self.height) - 0.5;
         if !x.is_finite() || !y.is_finite() {
-            return self.texels[0];
+            return self.texel(0);
         }
         let (x0, y0) = (x.floor(), y.floor());
         let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
@@ -154,12 +234,14 @@ impl Texture {
         let (i0, i1) = wrapped_pair(x0 as i64, self.width);
         let (j0, j1) = wrapped_pair(y0 as i64, self.height);
         let w = self.width as usize;
-        let (a, b, c, d) = (
-            self.texels[j0 * w + i0],
-            self.texels[j0 * w + i1],
-            self.texels[j1 * w + i0],
-            self.texels[j1 * w + i1],
-        );
+        let at = [j0 * w + i0, j0 * w + i1, j1 * w + i0, j1 * w + i1];
+        let [a, b, c, d] = match &self.texels {
+            Texels::Srgb8(t) => {
+                let lut = &*SRGB8_TO_LINEAR;
+                at.map(|i| decode(lut, t[i]))
+            }
+            Texels::Linear(t) => at.map(|i| t[i]),
+        };
         std::array::from_fn(|k| {
             (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
         })
@@ -191,7 +273,7 @@ mod tests {
         assert!((srgb_to_linear(128.0 / 255.0) - 0.215_860_5).abs() < 1e-6);
         for b in 0..=255u8 {
             let lin = srgb_to_linear(f32::from(b) / 255.0);
-            assert_eq!(crate::integrator::to_srgb8([lin; 3])[0], b, "byte {b}");
+            assert_eq!(linear_to_srgb8(lin), b, "byte {b}");
         }
     }
 
@@ -207,7 +289,25 @@ mod tests {
         // At u = 0 the left texel blends with the right one across the seam (repeat).
         assert!((t.sample([0.0, 0.5])[3] - 0.5).abs() < 1e-6);
         assert_eq!(t.sample([1.25, 3.5]), t.sample([0.25, 0.5]));
-        assert_eq!(t.sample([f32::NAN, 0.5]), t.texels[0]);
+        assert_eq!(t.sample([f32::NAN, 0.5]), t.texel(0));
+    }
+
+    #[test]
+    fn byte_texels_look_up_the_values_of_their_decoded_floats() {
+        let (w, h) = (5u32, 3u32);
+        let bytes: Vec<u8> = (0..w * h * 4).map(|i| (i * 37 % 256) as u8).collect();
+        let packed = Texture::from_srgb8(w, h, &bytes, "packed").unwrap();
+        let decoded: Vec<[f32; 4]> = packed.texels().collect();
+        assert_eq!(decoded[1][0], srgb_to_linear(f32::from(bytes[4]) / 255.0));
+        assert_eq!(decoded[1][3], f32::from(bytes[7]) / 255.0);
+        let floats = Texture::linear(w, h, decoded.clone(), "floats");
+        for k in 0..200 {
+            let uv = [k as f32 * 0.013_7 - 0.9, k as f32 * 0.029_1 + 0.05];
+            assert_eq!(packed.sample(uv), floats.sample(uv), "uv {uv:?}");
+        }
+        assert_eq!(packed.mean_rgb(), floats.mean_rgb());
+        // Encoding the decoded values gives the bytes back.
+        assert_eq!(Texture::srgb8_from_linear(w, h, &decoded, "packed"), packed);
     }
 
     #[test]

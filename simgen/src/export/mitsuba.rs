@@ -162,8 +162,7 @@ fn write_group_ply(path: &Path, scene: &Scene, triangles: &[usize]) -> rgbd::Res
 /// texel multiplied by `tint`.
 fn write_texture_exr(path: &Path, texture: &Texture, tint: [f32; 3]) -> rgbd::Result<()> {
     let rgb: Vec<[f32; 3]> = texture
-        .texels
-        .iter()
+        .texels()
         .map(|t| [0, 1, 2].map(|k| t[k] * tint[k]))
         .collect();
     write_color_exr(path, texture.width, texture.height, &rgb)

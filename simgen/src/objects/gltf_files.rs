@@ -44,13 +44,13 @@ fn texture_of(
     if rgba.len() != 4 * n {
         return Err(format!("{name}: truncated texture"));
     }
-    let mut t = Texture::from_srgb8(w, h, &rgba, name)?;
+    let mut rgba = rgba;
     if let Some(c) = cutoff {
-        for texel in &mut t.texels {
-            texel[3] = if texel[3] >= c { 1.0 } else { 0.0 };
+        for a in rgba.iter_mut().skip(3).step_by(4) {
+            *a = if f32::from(*a) / 255.0 >= c { 255 } else { 0 };
         }
     }
-    Ok(t)
+    Texture::from_srgb8(w, h, &rgba, name)
 }
 
 /// Loads a glTF or GLB file.
@@ -239,8 +239,8 @@ mod tests {
         assert_eq!(part.material.bsdf, Bsdf::Diffuse);
         let t = &o.textures[part.material.alpha_map.unwrap() as usize];
         // Alpha 10/255 is below the 0.3 cutoff: cut out; 255 stays.
-        assert_eq!(t.texels[0][3], 1.0);
-        assert_eq!(t.texels[1][3], 0.0);
+        assert_eq!(t.texel(0)[3], 1.0);
+        assert_eq!(t.texel(1)[3], 0.0);
         assert_eq!(find_files(dir.path()).unwrap().len(), 1);
         std::fs::write(
             dir.path().join("broken.glb"),

@@ -47,8 +47,11 @@ fn mix3(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
     [0, 1, 2].map(|k| a[k] * (1.0 - t) + b[k] * t)
 }
 
-/// A procedural texture (linear texels): one of wood, tiles, fabric, marble.
-pub fn random_texture(rng: &mut impl Rng, label: &str) -> Texture {
+/// A procedural texture: one of wood, tiles, fabric, marble, with its linear colours
+/// mapped from [0, 1] onto `brightness` and stored as 8-bit sRGB (as an image file
+/// would hold it).
+pub fn random_texture(rng: &mut impl Rng, label: &str, brightness: [f32; 2]) -> Texture {
+    let [lo, hi] = brightness;
     let kind = rng.random_range(0..4u32);
     let a = random_color(rng, 0.05, 0.8);
     let b = mix3(a, random_color(rng, 0.05, 0.9), rng.random_range(0.3..0.8));
@@ -81,16 +84,11 @@ pub fn random_texture(rng: &mut impl Rng, label: &str) -> Texture {
                     (0.5 + 0.5 * m.sin()).powf(3.0)
                 }
             };
-            let c = mix3(a, b, t.clamp(0.0, 1.0));
+            let c = mix3(a, b, t.clamp(0.0, 1.0)).map(|c| lo + (hi - lo) * c);
             texels.push([c[0], c[1], c[2], 1.0]);
         }
     }
-    Texture {
-        width: SIZE,
-        height: SIZE,
-        texels,
-        name: format!("procedural:{label}"),
-    }
+    Texture::srgb8_from_linear(SIZE, SIZE, &texels, &format!("procedural:{label}"))
 }
 
 /// A random object material: 40 % textured diffuse, 20 % plain diffuse, 25 % rough
@@ -99,7 +97,7 @@ pub fn random_texture(rng: &mut impl Rng, label: &str) -> Texture {
 pub fn random_material(rng: &mut impl Rng, textures: &mut Vec<Texture>, label: &str) -> Material {
     let r: f32 = rng.random();
     if r < 0.4 {
-        textures.push(random_texture(rng, label));
+        textures.push(random_texture(rng, label, [0.0, 1.0]));
         let base = Material::diffuse([1.0; 3]).with_color_map((textures.len() - 1) as u32);
         if rng.random::<f32>() < 0.3 {
             // Some textured surfaces are varnished.

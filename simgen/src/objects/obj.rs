@@ -229,11 +229,11 @@ mod tests {
             .find(|p| p.material.color_map.is_some())
             .unwrap();
         let t = &o.textures[tex.material.color_map.unwrap() as usize];
-        assert_eq!(t.texels[0][0], 1.0, "sRGB red decodes to linear 1");
+        assert_eq!(t.texel(0)[0], 1.0, "sRGB red decodes to linear 1");
         // Inverted alpha: the black top row is opaque.
         let a = &o.textures[tex.material.alpha_map.unwrap() as usize];
-        assert_eq!(a.texels[0][3], 1.0);
-        assert_eq!(a.texels[2][3], 0.0);
+        assert_eq!(a.texel(0)[3], 1.0);
+        assert_eq!(a.texel(2)[3], 0.0);
         // OBJ v = 1 (top of the image) maps to our v = 0.
         assert!(tex.mesh.uvs.contains(&[1.0, 0.0]));
     }

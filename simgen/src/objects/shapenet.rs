@@ -152,7 +152,7 @@ mod tests {
         assert!(m.color_map.is_some());
         let alpha = &o.textures[m.alpha_map.unwrap() as usize];
         assert!(
-            alpha.texels.iter().all(|t| t[3] == 1.0),
+            alpha.texels().all(|t| t[3] == 1.0),
             "inverted alpha: black is opaque"
         );
         // The model with a missing texture loads with its Kd.
