@@ -137,11 +137,13 @@ fn main() {
         .iter()
         .map(|c| (c.name().to_string(), [0.0; 3]))
         .collect();
-    rows.extend(
-        casters
-            .iter()
-            .map(|c| (format!("{} fast batches", c.name()), [0.0; 3])),
-    );
+    for label in ["fast batches", "fast coherent batches"] {
+        rows.extend(
+            casters
+                .iter()
+                .map(|c| (format!("{} {label}", c.name()), [0.0; 3])),
+        );
+    }
     #[cfg(feature = "embree")]
     rows.push(("raw embree3 calls".into(), [0.0; 3]));
     for (k, rays) in [&primary, &bounce, &shadow].into_iter().enumerate() {
@@ -158,20 +160,22 @@ fn main() {
                 }));
             }
         }
-        for c in &casters {
-            let c: &dyn RayCaster = c.as_ref();
-            if k == 2 {
-                fns.push(Box::new(move |rs: &[Ray]| {
-                    let mut o = vec![false; rs.len()];
-                    c.occluded_batch(rs, &mut o, Traversal::Fast);
-                    o.iter().filter(|x| **x).count()
-                }));
-            } else {
-                fns.push(Box::new(move |rs: &[Ray]| {
-                    let mut h = vec![None; rs.len()];
-                    c.intersect_batch(rs, &mut h, Traversal::Fast);
-                    h.iter().filter(|x| x.is_some()).count()
-                }));
+        for traversal in [Traversal::Fast, Traversal::FastCoherent] {
+            for c in &casters {
+                let c: &dyn RayCaster = c.as_ref();
+                if k == 2 {
+                    fns.push(Box::new(move |rs: &[Ray]| {
+                        let mut o = vec![false; rs.len()];
+                        c.occluded_batch(rs, &mut o, traversal);
+                        o.iter().filter(|x| **x).count()
+                    }));
+                } else {
+                    fns.push(Box::new(move |rs: &[Ray]| {
+                        let mut h = vec![None; rs.len()];
+                        c.intersect_batch(rs, &mut h, traversal);
+                        h.iter().filter(|x| x.is_some()).count()
+                    }));
+                }
             }
         }
         #[cfg(feature = "embree")]
@@ -203,6 +207,13 @@ fn main() {
             fast[0] / raw[0],
             fast[1] / raw[1],
             fast[2] / raw[2]
+        );
+        let coherent = rows[2 * casters.len()].1;
+        println!(
+            "embree fast coherent batches / fast batches: primary {:.2}, bounce {:.2}, shadow {:.2}",
+            coherent[0] / fast[0],
+            coherent[1] / fast[1],
+            coherent[2] / fast[2]
         );
     }
 }

@@ -268,12 +268,15 @@ impl Context<'_> {
         } = wave;
         radiance.clear();
         radiance.resize(paths.len(), [0.0f32; 3]);
+        // The first round's rays are camera rays, a pixel's samples side by side.
+        let mut traversal = Traversal::FastCoherent;
         while !paths.is_empty() {
             rays.clear();
             rays.extend(paths.iter().map(|p| p.ray));
             hits.clear();
             hits.resize(rays.len(), None);
-            self.caster.intersect_batch(rays, hits, Traversal::Fast);
+            self.caster.intersect_batch(rays, hits, traversal);
+            traversal = Traversal::Fast;
             // The surface data of all hits first: a tight loop of independent
             // lookups lets the CPU overlap their cache misses (on large scenes they
             // are mostly misses).
@@ -281,12 +284,15 @@ impl Context<'_> {
             found.extend(paths.iter().zip(hits.iter()).map(|(path, hit)| {
                 hit.map(|hit| {
                     let sp = SurfacePoint::from_hit(&self.surfaces, &path.ray, &hit);
-                    let material = &self.scene.materials[sp.material as usize];
-                    Found {
-                        hit,
-                        sp,
-                        color: material.color_at(&self.scene.textures, sp.uv),
-                    }
+                    // A path's last vertex only adds emission: its colour (a texture
+                    // lookup, often a cache miss) is never used.
+                    let color = if path.vertex >= self.settings.max_depth {
+                        [0.0; 3]
+                    } else {
+                        let material = &self.scene.materials[sp.material as usize];
+                        material.color_at(&self.scene.textures, sp.uv)
+                    };
+                    Found { hit, sp, color }
                 })
             }));
             shadows.clear();

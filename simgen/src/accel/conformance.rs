@@ -206,7 +206,12 @@ fn check_barycentrics(w: &Hit, g: &Hit, tri: &[[f32; 3]; 3], backend: &str) {
     );
 }
 
-const MODES: [Option<Traversal>; 3] = [None, Some(Traversal::Watertight), Some(Traversal::Fast)];
+const MODES: [Option<Traversal>; 4] = [
+    None,
+    Some(Traversal::Watertight),
+    Some(Traversal::Fast),
+    Some(Traversal::FastCoherent),
+];
 
 #[test]
 fn obvhs_matches_brute_force() {

@@ -119,6 +119,15 @@ impl EmbreeCaster {
             .unwrap_or(&self.robust)
     }
 
+    /// Embree's traversal hint for a fast batch.
+    fn context(traversal: Traversal) -> IntersectContext {
+        if traversal == Traversal::FastCoherent {
+            IntersectContext::coherent()
+        } else {
+            IntersectContext::incoherent()
+        }
+    }
+
     #[inline]
     fn em_ray(ray: &Ray) -> EmRay {
         EmRay::segment(ray.origin, ray.direction, ray.tmin, ray.tmax)
@@ -170,7 +179,7 @@ impl RayCaster for EmbreeCaster {
             return;
         }
         let scene = self.fast_scene();
-        let mut ctx = IntersectContext::incoherent();
+        let mut ctx = Self::context(traversal);
         for (rays, hits) in rays.chunks(LANES).zip(hits.chunks_mut(LANES)) {
             let (ray, valid) = Self::packet(rays);
             let mut p = RayHit16 {
@@ -197,7 +206,7 @@ impl RayCaster for EmbreeCaster {
             return;
         }
         let scene = self.fast_scene();
-        let mut ctx = IntersectContext::incoherent();
+        let mut ctx = Self::context(traversal);
         for (rays, occluded) in rays.chunks(LANES).zip(occluded.chunks_mut(LANES)) {
             let (mut p, valid) = Self::packet(rays);
             scene.occluded16(&mut ctx, &mut p, &valid.0);

@@ -151,6 +151,10 @@ pub enum Traversal {
     /// The backend's fastest traversal: for path-tracing rays, where a grazing ray
     /// slipping through an edge once in millions changes nothing visible.
     Fast,
+    /// [`Traversal::Fast`] for rays that run close together, such as one pixel's
+    /// camera rays in a row of the batch (Embree then traces each packet's rays of
+    /// one direction octant through one frustum).
+    FastCoherent,
 }
 
 /// Two casters as one: `base` over a scene's first triangles and a small `overlay`
