@@ -9,7 +9,8 @@
 //! Paths are traced as wavefronts of up to 2048 (a group of pixels of one row, all
 //! their samples): each round intersects the live paths' rays in one batch and their
 //! next-event shadow rays in another, with [`Traversal::Fast`] (Embree's 16-wide
-//! packets); shading stays one path at a time.
+//! packets; the first round's camera rays with [`Traversal::FastCoherent`]); shading
+//! stays one path at a time. Each worker reuses one set of wavefront buffers.
 //! Auxiliary buffers (depth, normals, ids, albedo) come from a watertight single
 //! query through each pixel centre.
 
