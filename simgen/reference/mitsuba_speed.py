@@ -2,7 +2,9 @@
 simgen's own figure (printed by the mitsuba_color example) at the same resolution,
 samples per pixel and max_depth. llvm_ad_rgb needs Debian's libllvm19.
 
-    python3 simgen/reference/mitsuba_speed.py OUT_DIR
+    python3 simgen/reference/mitsuba_speed.py OUT_DIR [REPEATS]
+
+Each variant: a warm-up render, then the best of REPEATS (default 3) timed renders.
 """
 import json
 import sys
@@ -14,7 +16,7 @@ import mitsuba as mi
 sys.path.insert(0, str(Path(__file__).parent))
 
 
-def main(out):
+def main(out, repeats=3):
     out = Path(out)
     spec = json.loads((out / "scene.json").read_text())
     cam = spec["cameras"][0]
@@ -30,7 +32,7 @@ def main(out):
         scene = mitsuba_color.load_scene(out, spec)
         mi.render(scene, spp=spec["spp"])  # warm-up (JIT, caches)
         best = float("inf")
-        for seed in range(3):
+        for seed in range(repeats):
             t0 = time.perf_counter()
             img = mi.render(scene, seed=seed + 1, spp=spec["spp"])
             _ = img.numpy() if hasattr(img, "numpy") else img
@@ -39,4 +41,4 @@ def main(out):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 3)
