@@ -1,7 +1,11 @@
 //! Renders the Cornell test scene with simgen and writes it for
 //! `reference/mitsuba_color.py`, which renders it with Mitsuba 3 and compares.
 //!
-//!     cargo run --release -p simgen --example mitsuba_color -- OUT_DIR [SPP] [diffuse|glossy|textured|sky|simrgbd]
+//!     cargo run --release -p simgen --example mitsuba_color -- OUT_DIR [SPP] [diffuse|glossy|textured|sky|simrgbd] [RENDERS]
+//!
+//! It times RENDERS renders (default 2, seeds 0, 1, ...) after a warm-up and prints
+//! their mean and best speed; `reference/speed_report.py` takes the best of three, as
+//! `reference/mitsuba_speed.py` does for Mitsuba. The first two renders are written.
 //!
 //! `simrgbd` is scene 0 of the default `simgen` configuration (400 procedural objects
 //! between the nested boxes, 253k triangles, 3 ceiling lights) seen from the first
@@ -82,18 +86,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     render(&scene, caster.as_ref(), &warm, &settings);
     // Only the renders are timed (Mitsuba's figure excludes writing files too).
-    let t0 = std::time::Instant::now();
-    let images: Vec<_> = (0..2u64)
+    let renders: u64 = args.get(3).map_or(Ok(2), |s| s.parse())?;
+    let mut times = Vec::new();
+    let mut images: Vec<_> = (0..renders.max(2))
         .map(|seed| {
-            render(
+            let t0 = std::time::Instant::now();
+            let img = render(
                 &scene,
                 caster.as_ref(),
                 &camera,
                 &RenderSettings { seed, ..settings },
-            )
+            );
+            times.push(t0.elapsed().as_secs_f64());
+            img
         })
         .collect();
-    let secs = t0.elapsed().as_secs_f64() / 2.0;
+    images.truncate(2);
     for (seed, img) in images.iter().enumerate() {
         write_color_npy(
             &out.join(format!("simgen_{seed}.npy")),
@@ -117,11 +125,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let samples = f64::from(camera.intrinsics.width * camera.intrinsics.height * spp);
+    let mean = times.iter().sum::<f64>() / times.len() as f64;
+    let best = times.iter().copied().fold(f64::INFINITY, f64::min);
     println!(
-        "{}: {} spp in {secs:.2} s per render ({:.2} Msamples/s)",
+        "{}: {} spp in {mean:.2} s per render ({:.2} Msamples/s); best of {}: {best:.2} s ({:.2} Msamples/s)",
         out.display(),
         spp,
-        samples / secs / 1e6
+        samples / mean / 1e6,
+        times.len(),
+        samples / best / 1e6
     );
     Ok(())
 }

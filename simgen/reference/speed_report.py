@@ -1,9 +1,9 @@
 """Path-tracing speed of simgen against Mitsuba 3 in one run, on the same exported
 scenes at the same resolution, samples per pixel and max_depth (6).
 
-For each scene, ROUNDS alternations (default 3) of: simgen (the mitsuba_color example:
-mean of two renders after a warm-up), then Mitsuba llvm_ad_rgb and scalar_rgb
-(mitsuba_speed.py: best of three renders after a warm-up). Each round gives one ratio per
+For each scene, ROUNDS alternations (default 3) of: simgen (the mitsuba_color example),
+then Mitsuba llvm_ad_rgb and scalar_rgb (mitsuba_speed.py), each timed the same way: the
+best of three renders after a warm-up. Each round gives one ratio per
 variant from renders timed within a minute of each other; the table shows the median
 figures and the median ratio with the range over the rounds, so the machine's drift
 shows as spread instead of hiding in a single pair. Optionally the equal-time error
@@ -25,10 +25,11 @@ DEFAULT = "diffuse:256,glossy:256,textured:256,simrgbd:16"
 
 
 def simgen(out, scene, spp):
-    """(seconds per render, Msamples/s) printed by the example."""
-    text = subprocess.run([str(EXAMPLE), str(out), str(spp), scene], check=True,
+    """(seconds, Msamples/s) of the best of three renders after a warm-up, printed by
+    the example (the statistic mitsuba_speed.py takes of Mitsuba)."""
+    text = subprocess.run([str(EXAMPLE), str(out), str(spp), scene, "3"], check=True,
                           capture_output=True, text=True).stdout
-    m = re.search(r"in ([0-9.]+) s per render \(([0-9.]+) Msamples/s\)", text)
+    m = re.search(r"best of 3: ([0-9.]+) s \(([0-9.]+) Msamples/s\)", text)
     if not m:
         sys.exit(f"unexpected output of {EXAMPLE}: {text!r}")
     return float(m.group(1)), float(m.group(2))
