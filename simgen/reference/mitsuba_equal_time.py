@@ -2,8 +2,9 @@
 renderer's image against a high-sample reference, when both get the same wall time.
 
 The mitsuba_color example renders simgen_0.npy at the exported spp and prints its time
-per render (speed_report.py passes the median over its rounds of the best of three). Mitsuba (llvm_ad_rgb when available, else scalar_rgb)
-renders the reference at 16x the spp (seed 7), then as many spp as fit in simgen's time.
+per render (speed_report.py passes the median over its rounds of the best of three).
+Mitsuba (llvm_ad_rgb when available, else scalar_rgb) renders the reference at 16x the
+spp (seed 7), then as many spp as fit in simgen's time.
 
     python3 simgen/reference/mitsuba_equal_time.py OUT_DIR SIMGEN_SECONDS
 """
