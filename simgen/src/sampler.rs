@@ -21,8 +21,9 @@ pub struct PixelSampler {
     key: u64,
     /// Hash of (seed, pixel): the scrambles of the stratified ones.
     pixel: u64,
-    /// This sample's index among the pixel's samples.
-    index: u32,
+    /// This sample's index among the pixel's samples, bits reversed (the form the
+    /// index shuffle scrambles).
+    index_reversed: u32,
     dimension: u32,
 }
 
@@ -64,17 +65,9 @@ fn laine_karras(mut x: u32, seed: u32) -> u32 {
     x
 }
 
-/// Owen scrambling of a 32-bit fixed-point number in [0, 1).
-#[inline]
-fn owen_scramble(x: u32, seed: u32) -> u32 {
-    laine_karras(x.reverse_bits(), seed).reverse_bits()
-}
-
-/// Direction numbers of Sobol's second dimension as XOR tables per byte of the index.
-const SOBOL_1: [[u32; 256]; 4] = sobol_1_tables();
-
-const fn sobol_1_tables() -> [[u32; 256]; 4] {
-    // v_0 = 1/2, v_(j+1) = v_j xor v_j / 2 (the primitive polynomial x + 1).
+/// Direction numbers of Sobol's second dimension, 32-bit fixed point:
+/// `v_0 = 1/2, v_(j+1) = v_j xor v_j / 2` (the primitive polynomial x + 1).
+const fn sobol_1_direction_numbers() -> [u32; 32] {
     let mut v = [0u32; 32];
     v[0] = 1 << 31;
     let mut j = 1;
@@ -82,12 +75,20 @@ const fn sobol_1_tables() -> [[u32; 256]; 4] {
         v[j] = v[j - 1] ^ (v[j - 1] >> 1);
         j += 1;
     }
+    v
+}
+
+/// Sobol's second dimension with its bits reversed, as XOR tables per byte of the
+/// index: entry `[b][x]` is the XOR of the reversed direction numbers of the bits set
+/// in byte `b` = `x`.
+const SOBOL_1_REVERSED: [[u32; 256]; 4] = {
+    let v = sobol_1_direction_numbers();
     let mut t = [[0u32; 256]; 4];
     let mut b = 0;
     while b < 4 {
         let mut x = 0;
         while x < 256 {
-            let mut acc = 0;
+            let mut acc = 0u32;
             let mut k = 0;
             while k < 8 {
                 if (x >> k) & 1 == 1 {
@@ -95,25 +96,23 @@ const fn sobol_1_tables() -> [[u32; 256]; 4] {
                 }
                 k += 1;
             }
-            t[b][x] = acc;
+            t[b][x] = acc.reverse_bits();
             x += 1;
         }
         b += 1;
     }
     t
-}
+};
 
-/// Sobol's first dimension (van der Corput) of index `i`, 32-bit fixed point.
+/// Sobol's second dimension of index `i`, bits reversed (a bit reversal commutes with
+/// the XOR of direction numbers).
 #[inline]
-fn sobol_0(i: u32) -> u32 {
-    i.reverse_bits()
-}
-
-/// Sobol's second dimension of index `i`.
-#[inline]
-fn sobol_1(i: u32) -> u32 {
+fn sobol_1_reversed(i: u32) -> u32 {
     let b = i.to_le_bytes().map(usize::from);
-    SOBOL_1[0][b[0]] ^ SOBOL_1[1][b[1]] ^ SOBOL_1[2][b[2]] ^ SOBOL_1[3][b[3]]
+    SOBOL_1_REVERSED[0][b[0]]
+        ^ SOBOL_1_REVERSED[1][b[1]]
+        ^ SOBOL_1_REVERSED[2][b[2]]
+        ^ SOBOL_1_REVERSED[3][b[3]]
 }
 
 impl PixelSampler {
@@ -123,7 +122,7 @@ impl PixelSampler {
         PixelSampler {
             key: mix(pixel ^ u64::from(index)),
             pixel,
-            index,
+            index_reversed: index.reverse_bits(),
             dimension: 0,
         }
     }
@@ -151,8 +150,15 @@ impl PixelSampler {
             return unit(self.hashed(d));
         }
         let (shuffle, sx, _) = self.seeds(d);
-        let i = owen_scramble(self.index, shuffle);
-        unit(owen_scramble(sobol_0(i), sx))
+        let i = self.shuffled_index(shuffle);
+        // owen_scramble(sobol_0(i), sx) with the reversals that cancel left out.
+        unit(laine_karras(i, sx).reverse_bits())
+    }
+
+    /// The shuffled sample index, `owen_scramble(index, shuffle)`.
+    #[inline]
+    fn shuffled_index(&self, shuffle: u32) -> u32 {
+        laine_karras(self.index_reversed, shuffle).reverse_bits()
     }
 
     /// The next two numbers, stratified together.
@@ -165,10 +171,13 @@ impl PixelSampler {
             return (unit(h), unit(self.hashed(d + 1)));
         }
         let (shuffle, sx, sy) = self.seeds(d);
-        let i = owen_scramble(self.index, shuffle);
+        let i = self.shuffled_index(shuffle);
+        // owen_scramble(sobol_0(i), sx) and owen_scramble(sobol_1(i), sy) with the
+        // reversals that cancel left out (the reversed Sobol point from its own
+        // tables): three bit reversals instead of seven.
         (
-            unit(owen_scramble(sobol_0(i), sx)),
-            unit(owen_scramble(sobol_1(i), sy)),
+            unit(laine_karras(i, sx).reverse_bits()),
+            unit(laine_karras(sobol_1_reversed(i), sy).reverse_bits()),
         )
     }
 }
@@ -176,6 +185,25 @@ impl PixelSampler {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Owen scrambling of a 32-bit fixed-point number in [0, 1): the reference the
+    /// sampler's shortened form must match.
+    fn owen_scramble(x: u32, seed: u32) -> u32 {
+        laine_karras(x.reverse_bits(), seed).reverse_bits()
+    }
+
+    /// Sobol's first dimension (van der Corput) of index `i`, 32-bit fixed point.
+    fn sobol_0(i: u32) -> u32 {
+        i.reverse_bits()
+    }
+
+    /// Sobol's second dimension of index `i`, bit by bit from the direction numbers.
+    fn sobol_1(i: u32) -> u32 {
+        let v = sobol_1_direction_numbers();
+        (0..32)
+            .filter(|k| (i >> k) & 1 == 1)
+            .fold(0, |acc, k| acc ^ v[k])
+    }
 
     #[test]
     fn same_inputs_same_numbers_and_they_look_uniform() {
@@ -196,6 +224,37 @@ mod tests {
             sum += f64::from(x);
         }
         assert!((sum / f64::from(n) - 0.5).abs() < 0.005);
+    }
+
+    #[test]
+    fn the_sampler_draws_the_scrambled_sobol_points_of_the_reference_formulas() {
+        // The sampler leaves out reversals that cancel; the numbers must be those of
+        // the formulas as written: owen_scramble(sobol_k(owen_scramble(index))).
+        for (seed, u, v, index) in [
+            (0, 0, 0, 0),
+            (3, 10, 20, 5),
+            (9, 639, 479, 255),
+            (1, 7, 3, 70_000),
+        ] {
+            let mut s = PixelSampler::new(seed, u, v, index);
+            let mut d = 0;
+            while d + 3 <= STRATIFIED_DIMENSIONS {
+                let (shuffle, sx, _) = s.seeds(d);
+                let i = owen_scramble(index, shuffle);
+                assert_eq!(s.next_1d(), unit(owen_scramble(sobol_0(i), sx)));
+                let (shuffle, sx, sy) = s.seeds(d + 1);
+                let i = owen_scramble(index, shuffle);
+                let expected = (
+                    unit(owen_scramble(sobol_0(i), sx)),
+                    unit(owen_scramble(sobol_1(i), sy)),
+                );
+                assert_eq!(s.next_2d(), expected, "dimension {}", d + 1);
+                d += 3;
+            }
+        }
+        for i in [0u32, 1, 2, 255, 256, 65_537, u32::MAX] {
+            assert_eq!(sobol_1_reversed(i), sobol_1(i).reverse_bits());
+        }
     }
 
     #[test]
