@@ -128,7 +128,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mean = times.iter().sum::<f64>() / times.len() as f64;
     let best = times.iter().copied().fold(f64::INFINITY, f64::min);
     println!(
-        "{}: {} spp in {mean:.2} s per render ({:.2} Msamples/s); best of {}: {best:.2} s ({:.2} Msamples/s)",
+        "{}: {} spp in {mean:.3} s per render ({:.3} Msamples/s); best of {}: {best:.3} s ({:.3} Msamples/s)",
         out.display(),
         spp,
         samples / mean / 1e6,

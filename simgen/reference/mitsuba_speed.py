@@ -37,7 +37,7 @@ def main(out, repeats=3):
             img = mi.render(scene, seed=seed + 1, spp=spec["spp"])
             _ = img.numpy() if hasattr(img, "numpy") else img
             best = min(best, time.perf_counter() - t0)
-        print(f"{variant}: {best:.3f} s per render, {samples / best / 1e6:.2f} Msamples/s")
+        print(f"{variant}: {best:.3f} s per render, {samples / best / 1e6:.3f} Msamples/s")
 
 
 if __name__ == "__main__":

@@ -278,24 +278,43 @@ impl Context<'_> {
             hits.resize(rays.len(), None);
             self.caster.intersect_batch(rays, hits, traversal);
             traversal = Traversal::Fast;
-            // The surface data of all hits first: a tight loop of independent
-            // lookups lets the CPU overlap their cache misses (on large scenes they
-            // are mostly misses).
+            // The surface data of all hits first, as a software pipeline: on large
+            // scenes the triangle records and texels are mostly cache misses, so each
+            // hit's triangle is prefetched `AHEAD` hits before its surface point is
+            // computed, and its texels when the surface point is known, one pass
+            // before its colour is read.
+            const AHEAD: usize = 16;
+            for hit in hits.iter().take(AHEAD).flatten() {
+                self.surfaces.prefetch(hit.primitive);
+            }
             found.clear();
-            found.extend(paths.iter().zip(hits.iter()).map(|(path, hit)| {
-                hit.map(|hit| {
+            for (i, (path, hit)) in paths.iter().zip(hits.iter()).enumerate() {
+                if let Some(Some(ahead)) = hits.get(i + AHEAD) {
+                    self.surfaces.prefetch(ahead.primitive);
+                }
+                found.push(hit.map(|hit| {
                     let sp = SurfacePoint::from_hit(&self.surfaces, &path.ray, &hit);
-                    // A path's last vertex only adds emission: its colour (a texture
-                    // lookup, often a cache miss) is never used.
-                    let color = if path.vertex >= self.settings.max_depth {
-                        [0.0; 3]
-                    } else {
-                        let material = &self.scene.materials[sp.material as usize];
-                        material.color_at(&self.scene.textures, sp.uv)
-                    };
-                    Found { hit, sp, color }
-                })
-            }));
+                    if path.vertex < self.settings.max_depth {
+                        self.scene.materials[sp.material as usize]
+                            .prefetch_color(&self.scene.textures, sp.uv);
+                    }
+                    Found {
+                        hit,
+                        sp,
+                        color: [0.0; 3],
+                    }
+                }));
+            }
+            for (path, f) in paths.iter().zip(found.iter_mut()) {
+                // A path's last vertex only adds emission: its colour (a texture
+                // lookup) is never used.
+                if let Some(f) = f
+                    && path.vertex < self.settings.max_depth
+                {
+                    let material = &self.scene.materials[f.sp.material as usize];
+                    f.color = material.color_at(&self.scene.textures, f.sp.uv);
+                }
+            }
             shadows.clear();
             carried.clear();
             for (i, (path, hit)) in paths.iter_mut().zip(found.iter()).enumerate() {

@@ -33,6 +33,7 @@ pub mod lights;
 pub mod objects;
 pub mod output;
 pub mod poses;
+pub mod prefetch;
 pub mod recipe;
 pub mod sampler;
 pub mod scene;

@@ -105,6 +105,14 @@ impl Material {
         }
     }
 
+    /// Hints the CPU to fetch what [`Material::color_at`] reads at `uv`.
+    #[inline]
+    pub fn prefetch_color(&self, textures: &[Texture], uv: [f32; 2]) {
+        if let Some(t) = self.color_map {
+            textures[t as usize].prefetch(uv);
+        }
+    }
+
     /// Whether the surface is present (not cut out) at `uv`.
     pub fn is_opaque_at(&self, textures: &[Texture], uv: [f32; 2]) -> bool {
         self.alpha_map

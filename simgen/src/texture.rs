@@ -222,19 +222,9 @@ impl Texture {
 
     /// Bilinear lookup at `uv`, repeating outside [0, 1).
     pub fn sample(&self, uv: [f32; 2]) -> [f32; 4] {
-        let x = f64::from(uv[0]) * f64::from(self.width) - 0.5;
-        let y = f64::from(uv[1]) * f64::from(self.height) - 0.5;
-        if !x.is_finite() || !y.is_finite() {
+        let Some(Footprint { at, fx, fy }) = self.footprint(uv) else {
             return self.texel(0);
-        }
-        let (x0, y0) = (x.floor(), y.floor());
-        let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-        // The two columns and rows, wrapped once each (not per texel: the remainder
-        // is an integer division).
-        let (i0, i1) = wrapped_pair(x0 as i64, self.width);
-        let (j0, j1) = wrapped_pair(y0 as i64, self.height);
-        let w = self.width as usize;
-        let at = [j0 * w + i0, j0 * w + i1, j1 * w + i0, j1 * w + i1];
+        };
         let [a, b, c, d] = match &self.texels {
             Texels::Srgb8(t) => {
                 let lut = &*SRGB8_TO_LINEAR;
@@ -246,6 +236,51 @@ impl Texture {
             (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
         })
     }
+
+    /// Hints the CPU to fetch the texels [`Texture::sample`] reads at `uv` (see
+    /// [`crate::prefetch`]).
+    #[inline]
+    pub fn prefetch(&self, uv: [f32; 2]) {
+        if let Some(Footprint { at, .. }) = self.footprint(uv) {
+            // The two rows; a row's two texels are almost always one cache line.
+            for i in [at[0], at[2]] {
+                match &self.texels {
+                    Texels::Srgb8(t) => crate::prefetch::prefetch(&t[i]),
+                    Texels::Linear(t) => crate::prefetch::prefetch(&t[i]),
+                }
+            }
+        }
+    }
+
+    /// The four texels around `uv` and the bilinear weights (None for a non-finite
+    /// `uv`).
+    #[inline]
+    fn footprint(&self, uv: [f32; 2]) -> Option<Footprint> {
+        let x = f64::from(uv[0]) * f64::from(self.width) - 0.5;
+        let y = f64::from(uv[1]) * f64::from(self.height) - 0.5;
+        if !x.is_finite() || !y.is_finite() {
+            return None;
+        }
+        let (x0, y0) = (x.floor(), y.floor());
+        // The two columns and rows, wrapped once each (not per texel: the remainder
+        // is an integer division).
+        let (i0, i1) = wrapped_pair(x0 as i64, self.width);
+        let (j0, j1) = wrapped_pair(y0 as i64, self.height);
+        let w = self.width as usize;
+        Some(Footprint {
+            at: [j0 * w + i0, j0 * w + i1, j1 * w + i0, j1 * w + i1],
+            fx: (x - x0) as f32,
+            fy: (y - y0) as f32,
+        })
+    }
+}
+
+/// The texels of a bilinear lookup (top-left, top-right, bottom-left, bottom-right)
+/// and the weights of the right column and bottom row.
+struct Footprint {
+    at: [usize; 4],
+    fx: f32,
+    fy: f32,
 }
 
 /// `i` and `i + 1` wrapped into `0..n`.

@@ -211,6 +211,15 @@ impl SurfaceTables {
     }
 }
 
+impl SurfaceTables {
+    /// Hints the CPU to fetch what [`SurfacePoint::from_hit`] reads of triangle
+    /// `primitive`.
+    #[inline]
+    pub fn prefetch(&self, primitive: u32) {
+        crate::prefetch::prefetch(&self.triangles[primitive as usize]);
+    }
+}
+
 impl SurfacePoint {
     /// The surface point of `hit` on `ray`, from the scene's arrays in full precision
     /// (the reference for [`SurfacePoint::from_hit`]).
