@@ -3,9 +3,10 @@
 //!
 //!     cargo run --release -p simgen --example mitsuba_color -- OUT_DIR [SPP] [diffuse|glossy|textured|sky|simrgbd] [RENDERS]
 //!
-//! It times RENDERS renders (default 2, seeds 0, 1, ...) after a warm-up and prints
-//! their mean and best speed; `reference/speed_report.py` takes the best of three, as
-//! `reference/mitsuba_speed.py` does for Mitsuba. The first two renders are written.
+//! It times RENDERS renders (at least and by default 2, seeds 0, 1, ...) after a
+//! warm-up and prints their mean and best speed; `reference/speed_report.py` takes the
+//! best of three, as `reference/mitsuba_speed.py` does for Mitsuba, and
+//! `reference/ab_speed.py` the best of two. The first two renders are written.
 //!
 //! `simrgbd` is scene 0 of the default `simgen` configuration (400 procedural objects
 //! between the nested boxes, 253k triangles, 3 ceiling lights) seen from the first

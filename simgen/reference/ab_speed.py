@@ -15,26 +15,10 @@ worktree of the previous commit into its own target directory:
     (cd /tmp/base && CARGO_TARGET_DIR=$PWD/../base-target cargo build --release -p simgen --example mitsuba_color)
 """
 import argparse
-import re
-import subprocess
 import sys
 import tempfile
 
-
-def speed(binary, out, scene, spp):
-    """Msamples/s of the best of two renders after a warm-up."""
-    text = subprocess.run([binary, out, str(spp), scene, "2"], check=True,
-                          capture_output=True, text=True).stdout
-    m = re.search(r"best of 2: [0-9.]+ s \(([0-9.]+) Msamples/s\)", text)
-    if not m:
-        sys.exit(f"unexpected output of {binary}: {text!r}")
-    return float(m.group(1))
-
-
-def median(xs):
-    xs = sorted(xs)
-    n = len(xs)
-    return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
+from speed_report import median, simgen
 
 
 def main():
@@ -49,8 +33,8 @@ def main():
     a, b = [], []
     with tempfile.TemporaryDirectory() as out:
         for r in range(args.rounds):
-            a.append(speed(args.a, out, args.scene, args.spp))
-            b.append(speed(args.b, out, args.scene, args.spp))
+            a.append(simgen(out, args.scene, args.spp, renders=2, binary=args.a)[1])
+            b.append(simgen(out, args.scene, args.spp, renders=2, binary=args.b)[1])
             print(f"round {r + 1}: A {a[-1]:.3f}  B {b[-1]:.3f}  Msamples/s", file=sys.stderr)
     ratios = [y / x for x, y in zip(a, b)]
     print(f"{args.scene} {args.spp} spp, {args.rounds} rounds: A {median(a):.3f}, "

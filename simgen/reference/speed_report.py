@@ -24,14 +24,15 @@ EXAMPLE = Path("target/release/examples/mitsuba_color")
 DEFAULT = "diffuse:256,glossy:256,textured:256,simrgbd:16"
 
 
-def simgen(out, scene, spp):
-    """(seconds, Msamples/s) of the best of three renders after a warm-up, printed by
-    the example (the statistic mitsuba_speed.py takes of Mitsuba)."""
-    text = subprocess.run([str(EXAMPLE), str(out), str(spp), scene, "3"], check=True,
+def simgen(out, scene, spp, renders=3, binary=EXAMPLE):
+    """(seconds, Msamples/s) of the best of `renders` renders (at least two) after a
+    warm-up, printed by the example; three is the statistic mitsuba_speed.py takes of
+    Mitsuba."""
+    text = subprocess.run([str(binary), str(out), str(spp), scene, str(renders)], check=True,
                           capture_output=True, text=True).stdout
-    m = re.search(r"best of 3: ([0-9.]+) s \(([0-9.]+) Msamples/s\)", text)
+    m = re.search(rf"best of {renders}: ([0-9.]+) s \(([0-9.]+) Msamples/s\)", text)
     if not m:
-        sys.exit(f"unexpected output of {EXAMPLE}: {text!r}")
+        sys.exit(f"unexpected output of {binary}: {text!r}")
     return float(m.group(1)), float(m.group(2))
 
 
