@@ -127,18 +127,15 @@ impl PixelSampler {
         }
     }
 
-    /// The scramble seeds of dimension `d`: the index shuffle and two coordinates.
-    #[inline]
-    fn seeds(&self, d: u32) -> (u32, u32, u32) {
-        let h = mix(self.pixel ^ u64::from(d).wrapping_mul(0x9e37_79b9_7f4a_7c15));
-        let g = mix(h);
-        (h as u32, (h >> 32) as u32, g as u32)
+    /// The dimension the next draw takes.
+    pub fn dimension(&self) -> u32 {
+        self.dimension
     }
 
-    /// An unstratified number of dimension `d`.
-    #[inline]
-    fn hashed(&self, d: u32) -> u32 {
-        (mix(self.key ^ u64::from(d).wrapping_mul(0x9e37_79b9_7f4a_7c15)) >> 32) as u32
+    /// The scramble seeds of dimension `d`.
+    #[cfg(test)]
+    fn seeds(&self, d: u32) -> (u32, u32, u32) {
+        seeds(self.pixel, d)
     }
 
     /// The next uniform number in [0, 1).
@@ -147,18 +144,10 @@ impl PixelSampler {
         let d = self.dimension;
         self.dimension += 1;
         if d >= STRATIFIED_DIMENSIONS {
-            return unit(self.hashed(d));
+            unit(hashed(self.key, d))
+        } else {
+            stratified_1d(self.pixel, self.index_reversed, d)
         }
-        let (shuffle, sx, _) = self.seeds(d);
-        let i = self.shuffled_index(shuffle);
-        // owen_scramble(sobol_0(i), sx) with the reversals that cancel left out.
-        unit(laine_karras(i, sx).reverse_bits())
-    }
-
-    /// The shuffled sample index, `owen_scramble(index, shuffle)`.
-    #[inline]
-    fn shuffled_index(&self, shuffle: u32) -> u32 {
-        laine_karras(self.index_reversed, shuffle).reverse_bits()
     }
 
     /// The next two numbers, stratified together.
@@ -167,18 +156,167 @@ impl PixelSampler {
         let d = self.dimension;
         self.dimension += 2;
         if d >= STRATIFIED_DIMENSIONS {
-            let h = self.hashed(d);
-            return (unit(h), unit(self.hashed(d + 1)));
+            (unit(hashed(self.key, d)), unit(hashed(self.key, d + 1)))
+        } else {
+            stratified_2d(self.pixel, self.index_reversed, d)
         }
-        let (shuffle, sx, sy) = self.seeds(d);
-        let i = self.shuffled_index(shuffle);
-        // owen_scramble(sobol_0(i), sx) and owen_scramble(sobol_1(i), sy) with the
-        // reversals that cancel left out (the reversed Sobol point from its own
-        // tables): three bit reversals instead of seven.
-        (
-            unit(laine_karras(i, sx).reverse_bits()),
-            unit(laine_karras(sobol_1_reversed(i), sy).reverse_bits()),
-        )
+    }
+}
+
+/// The scramble seeds of stratified dimension `d` of a pixel: the index shuffle and
+/// two coordinates.
+#[inline]
+fn seeds(pixel: u64, d: u32) -> (u32, u32, u32) {
+    let h = mix(pixel ^ u64::from(d).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    let g = mix(h);
+    (h as u32, (h >> 32) as u32, g as u32)
+}
+
+/// An unstratified number of dimension `d`.
+#[inline]
+fn hashed(key: u64, d: u32) -> u32 {
+    (mix(key ^ u64::from(d).wrapping_mul(0x9e37_79b9_7f4a_7c15)) >> 32) as u32
+}
+
+/// The shuffled sample index, `owen_scramble(index, shuffle)`.
+#[inline]
+fn shuffled_index(index_reversed: u32, shuffle: u32) -> u32 {
+    laine_karras(index_reversed, shuffle).reverse_bits()
+}
+
+/// Stratified number `d` of a pixel's sample.
+#[inline]
+fn stratified_1d(pixel: u64, index_reversed: u32, d: u32) -> f32 {
+    let (shuffle, sx, _) = seeds(pixel, d);
+    let i = shuffled_index(index_reversed, shuffle);
+    // owen_scramble(sobol_0(i), sx) with the reversals that cancel left out.
+    unit(laine_karras(i, sx).reverse_bits())
+}
+
+/// Stratified numbers `d` and `d + 1` of a pixel's sample.
+#[inline]
+fn stratified_2d(pixel: u64, index_reversed: u32, d: u32) -> (f32, f32) {
+    let (shuffle, sx, sy) = seeds(pixel, d);
+    let i = shuffled_index(index_reversed, shuffle);
+    // owen_scramble(sobol_0(i), sx) and owen_scramble(sobol_1(i), sy) with the
+    // reversals that cancel left out (the reversed Sobol point from its own
+    // tables): three bit reversals instead of seven.
+    (
+        unit(laine_karras(i, sx).reverse_bits()),
+        unit(laine_karras(sobol_1_reversed(i), sy).reverse_bits()),
+    )
+}
+
+/// The samplers of many pixel samples in structure-of-arrays form, all at the same
+/// dimension: a wavefront's paths draw a round's numbers in one pass, on SIMD lanes
+/// where the CPU has them, bit for bit the numbers of [`PixelSampler`].
+#[derive(Clone, Debug, Default)]
+pub struct SamplerLanes {
+    pixel: Vec<u64>,
+    key: Vec<u64>,
+    index_reversed: Vec<u32>,
+}
+
+impl SamplerLanes {
+    /// No lanes.
+    pub fn clear(&mut self) {
+        self.pixel.clear();
+        self.key.clear();
+        self.index_reversed.clear();
+    }
+
+    /// Number of lanes.
+    pub fn len(&self) -> usize {
+        self.key.len()
+    }
+
+    /// True without lanes.
+    pub fn is_empty(&self) -> bool {
+        self.key.is_empty()
+    }
+
+    /// Adds `sampler` as the last lane (the dimension is the caller's to track).
+    pub fn push(&mut self, sampler: &PixelSampler) {
+        self.pixel.push(sampler.pixel);
+        self.key.push(sampler.key);
+        self.index_reversed.push(sampler.index_reversed);
+    }
+
+    /// Moves lane `from` to lane `to` (for compacting the live lanes in order).
+    pub fn move_lane(&mut self, from: usize, to: usize) {
+        self.pixel[to] = self.pixel[from];
+        self.key[to] = self.key[from];
+        self.index_reversed[to] = self.index_reversed[from];
+    }
+
+    /// Keeps the first `n` lanes.
+    pub fn truncate(&mut self, n: usize) {
+        self.pixel.truncate(n);
+        self.key.truncate(n);
+        self.index_reversed.truncate(n);
+    }
+
+    /// Number `d` of every lane, into `out` (resized to the lanes).
+    pub fn draw_1d(&self, d: u32, out: &mut Vec<f32>) {
+        out.resize(self.len(), 0.0);
+        draw_1d_lanes(&self.pixel, &self.key, &self.index_reversed, d, out);
+    }
+
+    /// Numbers `d` and `d + 1` of every lane, stratified together, into `x` and `y`.
+    pub fn draw_2d(&self, d: u32, x: &mut Vec<f32>, y: &mut Vec<f32>) {
+        x.resize(self.len(), 0.0);
+        y.resize(self.len(), 0.0);
+        draw_2d_lanes(&self.pixel, &self.key, &self.index_reversed, d, x, y);
+    }
+}
+
+// The lane loops are compiled for AVX-512 and AVX2 besides the baseline, and the best
+// the CPU runs is picked at run time. Integer arithmetic only: every clone draws the
+// same numbers. The dimension's kind (stratified or hashed) is decided once per loop.
+
+#[allow(unsafe_code)] // the macro's dispatch calls a clone only where the CPU has its features
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+fn draw_1d_lanes(pixel: &[u64], key: &[u64], index_reversed: &[u32], d: u32, out: &mut [f32]) {
+    if d >= STRATIFIED_DIMENSIONS {
+        for (o, k) in out.iter_mut().zip(key) {
+            *o = unit(hashed(*k, d));
+        }
+    } else {
+        for ((o, p), i) in out.iter_mut().zip(pixel).zip(index_reversed) {
+            *o = stratified_1d(*p, *i, d);
+        }
+    }
+}
+
+#[allow(unsafe_code)] // as for `draw_1d_lanes`
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+fn draw_2d_lanes(
+    pixel: &[u64],
+    key: &[u64],
+    index_reversed: &[u32],
+    d: u32,
+    x: &mut [f32],
+    y: &mut [f32],
+) {
+    if d >= STRATIFIED_DIMENSIONS {
+        for ((x, y), k) in x.iter_mut().zip(y.iter_mut()).zip(key) {
+            (*x, *y) = (unit(hashed(*k, d)), unit(hashed(*k, d + 1)));
+        }
+    } else {
+        for (((x, y), p), i) in x
+            .iter_mut()
+            .zip(y.iter_mut())
+            .zip(pixel)
+            .zip(index_reversed)
+        {
+            (*x, *y) = stratified_2d(*p, *i, d);
+        }
     }
 }
 
@@ -255,6 +393,37 @@ mod tests {
         for i in [0u32, 1, 2, 255, 256, 65_537, u32::MAX] {
             assert_eq!(sobol_1_reversed(i), sobol_1(i).reverse_bits());
         }
+    }
+
+    #[test]
+    fn the_lanes_draw_the_numbers_of_the_pixel_samplers_bit_for_bit() {
+        let mut scalar: Vec<PixelSampler> = (0..37)
+            .map(|i| PixelSampler::new(u64::from(i % 3), i * 17, i % 5, i * 7))
+            .collect();
+        let mut lanes = SamplerLanes::default();
+        for s in &scalar {
+            lanes.push(s);
+        }
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        let mut d = 0;
+        // Across the stratified dimensions and into the hashed ones, 1D and 2D draws.
+        while d < STRATIFIED_DIMENSIONS + 9 {
+            lanes.draw_1d(d, &mut x);
+            for (s, x) in scalar.iter_mut().zip(&x) {
+                assert_eq!(s.next_1d().to_bits(), x.to_bits(), "dimension {d}");
+            }
+            lanes.draw_2d(d + 1, &mut x, &mut y);
+            for ((s, x), y) in scalar.iter_mut().zip(&x).zip(&y) {
+                let (a, b) = s.next_2d();
+                assert_eq!((a.to_bits(), b.to_bits()), (x.to_bits(), y.to_bits()));
+            }
+            d += 3;
+        }
+        // Compacting keeps each lane's numbers.
+        lanes.move_lane(5, 0);
+        lanes.truncate(1);
+        lanes.draw_1d(d, &mut x);
+        assert_eq!(x, [scalar[5].next_1d()]);
     }
 
     #[test]
