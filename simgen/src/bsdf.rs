@@ -164,6 +164,16 @@ fn unit_circle(v: f64) -> (f64, f64) {
     (f64::from(s), f64::from(c))
 }
 
+/// [`unit_circle`] of each of `v`, as [`sample`] computes it: the wavefront's batch
+/// (kept out of its SIMD clones, where the compiler would split libm's `sincosf` into
+/// a sine and a cosine call).
+#[inline(never)]
+pub fn unit_circles(v: &[f32], sin: &mut [f64], cos: &mut [f64]) {
+    for ((v, s), c) in v.iter().zip(sin).zip(cos) {
+        (*s, *c) = unit_circle(f64::from(*v));
+    }
+}
+
 impl Coating {
     /// Computes the tables by stratified quadrature over GGX half vectors (32 x 32
     /// strata per direction); the integrals are Mitsuba's `eval_reflectance` and

@@ -12,8 +12,9 @@
 //! Map: ray casting behind one trait ([`accel`]); the OpenCV pinhole camera and exact
 //! pixel-centre z-depth ([`camera`], [`depth`]); the scene description with materials,
 //! textures, cut-outs, instances, lights and environments ([`scene`], [`texture`],
-//! [`trace`], [`lights`]); the path tracer ([`integrator`], [`bsdf`], [`sampler`], with
-//! cache hints from [`prefetch`]); outputs ([`output`]); the Mitsuba exporter and
+//! [`trace`], [`lights`]); the path tracer ([`integrator`], its wavefront of SIMD lanes
+//! in the private `wavefront` module, [`bsdf`], [`sampler`], with cache hints from
+//! [`prefetch`]); outputs ([`output`]); the Mitsuba exporter and
 //! dataset layouts ([`export`]); the Sim-RGBD generator: objects ([`objects`]), the
 //! scene recipe ([`recipe`]), camera poses ([`poses`]), the run with its layout and
 //! manifest ([`generate`], [`contact_sheet`]); and test scenes ([`clutter`],
@@ -41,3 +42,4 @@ pub mod scene;
 pub mod testscenes;
 pub mod texture;
 pub mod trace;
+mod wavefront;

@@ -1,0 +1,866 @@
+//! A wavefront of camera paths in structure-of-arrays form, and the passes of one
+//! round: intersect every live path's ray in one batch, gather the surface points,
+//! shade (emission, next-event estimation, BSDF sampling, Russian roulette), and test
+//! all shadow rays in a second batch.
+//!
+//! Shading runs as passes over lanes (one lane per path) instead of one path at a
+//! time: the per-lane arithmetic of Lambertian surfaces, light geometry, MIS weights,
+//! throughput and ray set-up are straight loops over `f64` arrays that the compiler
+//! turns into SIMD code, compiled for AVX-512 and AVX2 besides the baseline and picked
+//! at run time (`multiversion`). Glossy lanes call the scalar [`crate::bsdf`] code;
+//! lookups (surface records, textures, emitters, the environment) stay scalar. Each
+//! lane's arithmetic is the one-path-at-a-time formula's, operation for operation, in
+//! IEEE operations only (no fused multiply-adds), so the SIMD clones give the baseline
+//! build's bits, and the image is the same for any thread count.
+//!
+//! Every live path is at the same vertex and sampler dimension in a round (they all
+//! draw the same numbers per vertex), so the round's numbers are drawn for all lanes in
+//! one pass ([`SamplerLanes`]).
+
+use std::f64::consts::PI;
+
+use crate::accel::{Hit, Ray, RayCaster, Traversal};
+use crate::bsdf;
+use crate::integrator::{Context, environment_radiance};
+use crate::sampler::{PixelSampler, SamplerLanes};
+use crate::scene::Bsdf;
+use crate::trace::SurfacePoint;
+
+/// Three arrays, one per coordinate or colour channel.
+type Lanes3 = [Vec<f64>; 3];
+
+/// Paths traced together in one wavefront (about 1 MB of lane arrays).
+pub(crate) const PATHS_PER_WAVEFRONT: u32 = 2048;
+
+/// A wavefront's paths and the per-round arrays, kept per worker and reused for every
+/// wavefront: allocating these per wavefront went to the kernel's page faults (6 % of a
+/// Cornell render).
+#[derive(Default)]
+pub(crate) struct Wavefront {
+    // Path state, one lane per live path.
+    /// Where each path's radiance goes in [`Wavefront::radiance`].
+    slot: Vec<u32>,
+    samplers: SamplerLanes,
+    /// Radiance gathered so far.
+    sum: Lanes3,
+    /// Throughput.
+    beta: Lanes3,
+    /// Solid-angle density of the BSDF sample that made the ray (unused for camera rays).
+    prev_pdf: Vec<f64>,
+    /// The ray to trace next, and its origin and (unit) direction in double precision.
+    rays: Vec<Ray>,
+    origin: Lanes3,
+    dir: Lanes3,
+    alive: Vec<bool>,
+    /// Each path's radiance, by slot, once the wavefront is traced.
+    pub(crate) radiance: Vec<[f32; 3]>,
+    // One round's arrays.
+    hits: Vec<Option<Hit>>,
+    numbers: RoundNumbers,
+    surface: Surfaces,
+    /// The view-facing shading normal.
+    normal: Lanes3,
+    light: LightSamples,
+    /// Next-event estimation: the direction to the light sample, its distance, the two
+    /// cosines, then the BSDF value and density, and the contribution.
+    to_light: Lanes3,
+    distance: Vec<f64>,
+    cos_surface: Vec<f64>,
+    cos_light: Vec<f64>,
+    f: Lanes3,
+    pdf_bsdf: Vec<f64>,
+    carried: Lanes3,
+    has_shadow: Vec<bool>,
+    /// BSDF sampling: the direction, weight and density, whether it gave one.
+    sin_cos: [Vec<f64>; 2],
+    wi: Lanes3,
+    weight: Lanes3,
+    pdf: Vec<f64>,
+    sampled: Vec<bool>,
+    /// Scratch: ray origins off the surface, widened numbers, roulette's verdicts.
+    origin_scratch: Lanes3,
+    u_scratch: Vec<f64>,
+    roulette_scratch: Vec<f64>,
+    survives: Vec<f64>,
+    /// Shadow rays, the lane each belongs to, and whether it was blocked.
+    shadows: Vec<Ray>,
+    shadow_lane: Vec<u32>,
+    occluded: Vec<bool>,
+    /// The lanes that live on after a round.
+    keep: Vec<u32>,
+}
+
+/// The surface points of a round's hits, by lane (zeros on misses).
+#[derive(Default)]
+struct Surfaces {
+    hit: Vec<bool>,
+    position: Lanes3,
+    geometric_normal: Lanes3,
+    shading_normal: Lanes3,
+    /// Base colour as found (single precision) and widened.
+    color32: Vec<[f32; 3]>,
+    color: Lanes3,
+    material: Vec<u32>,
+    emissive: Vec<bool>,
+    primitive: Vec<u32>,
+    uv: Vec<[f32; 2]>,
+    /// The lanes whose BSDF is not Lambertian (scalar BSDF code).
+    glossy: Vec<u32>,
+}
+
+/// One light sample per lane.
+#[derive(Default)]
+struct LightSamples {
+    point: Lanes3,
+    normal: Lanes3,
+    radiance: Lanes3,
+    pdf_area: Vec<f64>,
+}
+
+/// The numbers of one vertex of every path, by lane.
+#[derive(Default)]
+struct RoundNumbers {
+    /// The light sample: which emitter, then a point on it.
+    light: [Vec<f32>; 3],
+    /// The BSDF sample: the lobe, then a direction.
+    bsdf: [Vec<f32>; 3],
+    /// Russian roulette's (when it applies).
+    roulette: Vec<f32>,
+}
+
+impl RoundNumbers {
+    /// Draws every lane's numbers from sampler dimension `d` on.
+    fn draw(&mut self, samplers: &SamplerLanes, d: u32, roulette: bool) {
+        let [which, l0, l1] = &mut self.light;
+        samplers.draw_1d(d, which);
+        samplers.draw_2d(d + 1, l0, l1);
+        let [pick, b0, b1] = &mut self.bsdf;
+        samplers.draw_1d(d + 3, pick);
+        samplers.draw_2d(d + 4, b0, b1);
+        if roulette {
+            samplers.draw_1d(d + 6, &mut self.roulette);
+        }
+    }
+}
+
+fn resize3(v: &mut Lanes3, n: usize) {
+    for c in v {
+        c.resize(n, 0.0);
+    }
+}
+
+/// The three arrays as slices, for scalar loops (their pointers then stay in
+/// registers instead of being reloaded after every store).
+fn lanes(v: &Lanes3) -> [&[f64]; 3] {
+    let [x, y, z] = v;
+    [x, y, z]
+}
+
+fn lanes_mut(v: &mut Lanes3) -> [&mut [f64]; 3] {
+    let [x, y, z] = v;
+    [x, y, z]
+}
+
+#[inline(always)]
+fn at(v: &[&[f64]; 3], i: usize) -> [f64; 3] {
+    [v[0][i], v[1][i], v[2][i]]
+}
+
+#[inline(always)]
+fn set(v: &mut [&mut [f64]; 3], i: usize, x: [f64; 3]) {
+    for (c, x) in v.iter_mut().zip(x) {
+        c[i] = x;
+    }
+}
+
+/// `a . b`, summed as nalgebra does: `(x + y) + z`.
+#[inline]
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn power_heuristic(a: f64, b: f64) -> f64 {
+    let (a2, b2) = (a * a, b * b);
+    if a2 + b2 == 0.0 { 0.0 } else { a2 / (a2 + b2) }
+}
+
+/// The scale of a ray origin's offset off a surface at `p`.
+#[inline]
+fn offset_scale(p: [f64; 3]) -> f64 {
+    1e-4 * (1.0 + p[0].abs().max(p[1].abs()).max(p[2].abs()))
+}
+
+/// Keeps the elements of `v` at the indices `keep` (ascending), in order.
+fn compact<T: Copy>(v: &mut Vec<T>, keep: &[u32]) {
+    for (to, &from) in keep.iter().enumerate() {
+        v[to] = v[from as usize];
+    }
+    v.truncate(keep.len());
+}
+
+impl Wavefront {
+    /// Removes all paths.
+    pub(crate) fn clear(&mut self) {
+        self.slot.clear();
+        self.samplers.clear();
+        for v in [
+            &mut self.sum,
+            &mut self.beta,
+            &mut self.origin,
+            &mut self.dir,
+        ] {
+            for c in v {
+                c.clear();
+            }
+        }
+        self.prev_pdf.clear();
+        self.rays.clear();
+        self.alive.clear();
+    }
+
+    /// Adds a camera path: its sampler (past the pixel position's two numbers), its
+    /// slot in [`Wavefront::radiance`] and its ray (unit direction).
+    pub(crate) fn push(&mut self, sampler: &PixelSampler, slot: u32, ray: Ray) {
+        debug_assert_eq!(sampler.dimension(), 2);
+        self.samplers.push(sampler);
+        self.slot.push(slot);
+        for k in 0..3 {
+            self.sum[k].push(0.0);
+            self.beta[k].push(1.0);
+            self.origin[k].push(f64::from(ray.origin[k]));
+            self.dir[k].push(f64::from(ray.direction[k]));
+        }
+        self.prev_pdf.push(0.0);
+        self.rays.push(ray);
+        self.alive.push(true);
+    }
+
+    /// Traces the paths to the end, leaving each path's radiance in
+    /// [`Wavefront::radiance`] and no paths.
+    pub(crate) fn trace(&mut self, ctx: &Context) {
+        trace(self, ctx);
+    }
+
+    #[inline(always)]
+    fn trace_rounds(&mut self, ctx: &Context) {
+        self.radiance.clear();
+        self.radiance.resize(self.slot.len(), [0.0; 3]);
+        // The first round's rays are camera rays, a pixel's samples side by side.
+        let mut traversal = Traversal::FastCoherent;
+        let mut vertex = 1;
+        let mut dimension = 2;
+        while !self.slot.is_empty() {
+            let n = self.slot.len();
+            resize3(&mut self.beta, padded(n));
+            resize3(&mut self.dir, padded(n));
+            self.hits.clear();
+            self.hits.resize(n, None);
+            ctx.caster
+                .intersect_batch(&self.rays, &mut self.hits, traversal);
+            traversal = Traversal::Fast;
+            let last = vertex >= ctx.settings.max_depth;
+            self.gather(ctx, !last);
+            self.emission(ctx, vertex == 1);
+            if last {
+                // The last vertex only adds emission.
+                self.alive.fill(false);
+            } else {
+                let roulette = vertex + 1 > ctx.settings.rr_depth;
+                self.numbers.draw(&self.samplers, dimension, roulette);
+                dimension += if roulette { 7 } else { 6 };
+                self.next_event(ctx);
+                self.sample_bsdf(ctx);
+                self.advance(roulette);
+                self.test_shadows(ctx);
+            }
+            vertex += 1;
+            self.retire();
+        }
+    }
+
+    /// The surface point and base colour of every lane's hit (scalar: table lookups).
+    /// The triangle records and texels are mostly cache misses on large scenes, so each
+    /// hit's triangle is prefetched `AHEAD` hits before its surface point is computed,
+    /// and its texels when the surface point is known, one pass before the colour is
+    /// read.
+    #[inline(always)]
+    fn gather(&mut self, ctx: &Context, with_color: bool) {
+        const AHEAD: usize = 16;
+        let n = self.slot.len();
+        let s = &mut self.surface;
+        s.hit.clear();
+        s.hit.resize(n, false);
+        s.material.resize(n, 0);
+        s.emissive.resize(n, false);
+        s.primitive.resize(n, 0);
+        s.uv.resize(n, [0.0; 2]);
+        s.color32.resize(n, [0.0; 3]);
+        for v in [
+            &mut s.position,
+            &mut s.geometric_normal,
+            &mut s.shading_normal,
+            &mut s.color,
+        ] {
+            resize3(v, padded(n));
+        }
+        let hits = &self.hits[..n];
+        for hit in hits.iter().take(AHEAD).flatten() {
+            ctx.surfaces.prefetch(hit.primitive);
+        }
+        let (mut position, mut geometric_normal, mut shading_normal) = (
+            lanes_mut(&mut s.position),
+            lanes_mut(&mut s.geometric_normal),
+            lanes_mut(&mut s.shading_normal),
+        );
+        let (is_hit, material, emissive, primitive, uv) = (
+            &mut s.hit[..n],
+            &mut s.material[..n],
+            &mut s.emissive[..n],
+            &mut s.primitive[..n],
+            &mut s.uv[..n],
+        );
+        for i in 0..n {
+            if let Some(Some(ahead)) = hits.get(i + AHEAD) {
+                ctx.surfaces.prefetch(ahead.primitive);
+            }
+            let Some(hit) = &hits[i] else {
+                continue;
+            };
+            let sp = SurfacePoint::from_hit(&ctx.surfaces, &self.rays[i], hit);
+            if with_color {
+                ctx.scene.materials[sp.material as usize]
+                    .prefetch_color(&ctx.scene.textures, sp.uv);
+            }
+            is_hit[i] = true;
+            set(&mut position, i, sp.position.into());
+            set(&mut geometric_normal, i, sp.geometric_normal.into());
+            set(&mut shading_normal, i, sp.shading_normal.into());
+            material[i] = sp.material;
+            emissive[i] = sp.emissive;
+            primitive[i] = hit.primitive;
+            uv[i] = sp.uv;
+        }
+        s.glossy.clear();
+        if !with_color {
+            return;
+        }
+        let mut color = lanes_mut(&mut s.color);
+        for (i, color32) in s.color32[..n].iter_mut().enumerate() {
+            if !s.hit[i] {
+                continue;
+            }
+            let material = &ctx.scene.materials[s.material[i] as usize];
+            let c = material.color_at(&ctx.scene.textures, s.uv[i]);
+            *color32 = c;
+            set(&mut color, i, c.map(f64::from));
+            if material.bsdf != Bsdf::Diffuse {
+                s.glossy.push(i as u32);
+            }
+        }
+    }
+
+    /// Misses gather the environment and end; hits on emitters gather their emission,
+    /// weighted against light sampling unless the ray is a camera ray (scalar: few
+    /// lanes, table lookups).
+    #[inline(always)]
+    fn emission(&mut self, ctx: &Context, camera_rays: bool) {
+        let s = &self.surface;
+        let n = self.slot.len();
+        let (beta, dir, origin) = (lanes(&self.beta), lanes(&self.dir), lanes(&self.origin));
+        let (position, geometric_normal) = (lanes(&s.position), lanes(&s.geometric_normal));
+        let mut sum = lanes_mut(&mut self.sum);
+        let (alive, prev_pdf) = (&mut self.alive[..n], &self.prev_pdf[..n]);
+        for i in 0..n {
+            if s.hit[i] && !s.emissive[i] {
+                continue;
+            }
+            let (beta, dir) = (at(&beta, i), at(&dir, i));
+            if !s.hit[i] {
+                let env = environment_radiance(ctx.scene, &dir.into());
+                gather(&mut sum, i, beta, env, 1.0);
+                alive[i] = false;
+                continue;
+            }
+            let (p, ng) = (at(&position, i), at(&geometric_normal, i));
+            let cos = dot(ng, dir.map(|x| -x));
+            if cos > 0.0 {
+                let w = if camera_rays {
+                    1.0
+                } else {
+                    let d = sub(p, at(&origin, i));
+                    let pdf_light = ctx.lights.pdf_area() * dot(d, d) / cos;
+                    power_heuristic(prev_pdf[i], pdf_light)
+                };
+                let e = ctx.scene.emission_of[s.primitive[i] as usize];
+                gather(&mut sum, i, beta, e, w);
+            }
+        }
+    }
+
+    /// Next-event estimation: a light sample per lane, the shading normal turned to
+    /// the viewer, the light's geometry, the BSDF value (Lambertian on lanes, glossy
+    /// lanes by the scalar code) and the shadow ray with the contribution it carries.
+    #[inline(always)]
+    fn next_event(&mut self, ctx: &Context) {
+        let n = self.slot.len();
+        let blocks = n.div_ceil(W);
+        let s = &self.surface;
+        resize3(&mut self.normal, padded(n));
+        // The view-facing shading normal.
+        for b in 0..blocks {
+            let (ns, dir) = (load3(&s.shading_normal, b), load3(&self.dir, b));
+            let mut out = [[0.0; W]; 3];
+            for j in 0..W {
+                let ns = [ns[0][j], ns[1][j], ns[2][j]];
+                let wo = [-dir[0][j], -dir[1][j], -dir[2][j]];
+                let flip = dot(ns, wo) < 0.0;
+                for k in 0..3 {
+                    out[k][j] = if flip { -ns[k] } else { ns[k] };
+                }
+            }
+            store3(&mut self.normal, b, out);
+        }
+        // The light samples (scalar: the emitter table).
+        let l = &mut self.light;
+        for v in [&mut l.point, &mut l.normal, &mut l.radiance] {
+            resize3(v, padded(n));
+        }
+        l.pdf_area.resize(padded(n), 0.0);
+        self.has_shadow.clear();
+        self.has_shadow.resize(padded(n), false);
+        if ctx.lights.is_empty() {
+            return;
+        }
+        let [which, u0, u1] = &self.numbers.light;
+        let (mut point, mut normal, mut radiance) = (
+            lanes_mut(&mut l.point),
+            lanes_mut(&mut l.normal),
+            lanes_mut(&mut l.radiance),
+        );
+        let (pdf_area, has_shadow) = (&mut l.pdf_area[..n], &mut self.has_shadow[..n]);
+        for i in 0..n {
+            if !self.alive[i] {
+                continue;
+            }
+            if let Some(ls) = ctx.lights.sample(ctx.scene, which[i], u0[i], u1[i]) {
+                set(&mut point, i, ls.point.into());
+                set(&mut normal, i, ls.normal.into());
+                set(&mut radiance, i, ls.radiance.map(f64::from));
+                pdf_area[i] = ls.pdf_area;
+                has_shadow[i] = true;
+            }
+        }
+        // The direction to the light, the distance and both cosines; the Lambertian
+        // BSDF value and density.
+        for v in [&mut self.to_light, &mut self.f] {
+            resize3(v, padded(n));
+        }
+        for v in [
+            &mut self.distance,
+            &mut self.cos_surface,
+            &mut self.cos_light,
+            &mut self.pdf_bsdf,
+        ] {
+            v.resize(padded(n), 0.0);
+        }
+        for b in 0..blocks {
+            let (p, lp, ln) = (
+                load3(&s.position, b),
+                load3(&l.point, b),
+                load3(&l.normal, b),
+            );
+            let (nn, color) = (load3(&self.normal, b), load3(&s.color, b));
+            let (mut wi, mut dist, mut cos_p, mut cos_l) =
+                ([[0.0; W]; 3], [0.0; W], [0.0; W], [0.0; W]);
+            let (mut f, mut pdf) = ([[0.0; W]; 3], [0.0; W]);
+            for j in 0..W {
+                let to = [lp[0][j] - p[0][j], lp[1][j] - p[1][j], lp[2][j] - p[2][j]];
+                let d = dot(to, to).sqrt();
+                let w = [to[0] / d, to[1] / d, to[2] / d];
+                let nj = [nn[0][j], nn[1][j], nn[2][j]];
+                let lnj = [ln[0][j], ln[1][j], ln[2][j]];
+                let cp = dot(nj, w);
+                cos_p[j] = cp;
+                cos_l[j] = dot(lnj, [-w[0], -w[1], -w[2]]);
+                dist[j] = d;
+                for k in 0..3 {
+                    wi[k][j] = w[k];
+                    f[k][j] = if cp <= 0.0 { 0.0 } else { color[k][j] / PI };
+                }
+                pdf[j] = if cp <= 0.0 { 0.0 } else { cp / PI };
+            }
+            store3(&mut self.to_light, b, wi);
+            store3(&mut self.f, b, f);
+            store(&mut self.distance, b, dist);
+            store(&mut self.cos_surface, b, cos_p);
+            store(&mut self.cos_light, b, cos_l);
+            store(&mut self.pdf_bsdf, b, pdf);
+        }
+        // Glossy lanes: the scalar BSDF.
+        for &i in &s.glossy {
+            let i = i as usize;
+            if !self.has_shadow[i] || self.cos_surface[i] <= 0.0 || self.cos_light[i] <= 0.0 {
+                continue;
+            }
+            let lobe = lobe(ctx, s, i);
+            let wo = at(&lanes(&self.dir), i).map(|x| -x);
+            let (f, pdf) = bsdf::eval(
+                &lobe,
+                &at(&lanes(&self.normal), i).into(),
+                &wo.into(),
+                &at(&lanes(&self.to_light), i).into(),
+            );
+            set(&mut lanes_mut(&mut self.f), i, f);
+            self.pdf_bsdf[i] = pdf;
+        }
+        // The shadow rays' origins and the contributions they carry.
+        for v in [&mut self.carried, &mut self.origin_scratch] {
+            resize3(v, padded(n));
+        }
+        for b in 0..blocks {
+            let (p, ng, wi) = (
+                load3(&s.position, b),
+                load3(&s.geometric_normal, b),
+                load3(&self.to_light, b),
+            );
+            let (f, beta, rad) = (
+                load3(&self.f, b),
+                load3(&self.beta, b),
+                load3(&l.radiance, b),
+            );
+            let (dist, cos_p, cos_l, pdf_area, pdf_bsdf) = (
+                load(&self.distance, b),
+                load(&self.cos_surface, b),
+                load(&self.cos_light, b),
+                load(&l.pdf_area, b),
+                load(&self.pdf_bsdf, b),
+            );
+            let (mut o, mut c) = ([[0.0; W]; 3], [[0.0; W]; 3]);
+            for j in 0..W {
+                let pj = [p[0][j], p[1][j], p[2][j]];
+                let ngj = [ng[0][j], ng[1][j], ng[2][j]];
+                let wij = [wi[0][j], wi[1][j], wi[2][j]];
+                let side = if dot(ngj, wij) < 0.0 {
+                    ngj.map(|x| -x)
+                } else {
+                    ngj
+                };
+                let scale = offset_scale(pj);
+                let pdf_light = pdf_area[j] * dist[j] * dist[j] / cos_l[j];
+                let w = power_heuristic(pdf_light, pdf_bsdf[j]);
+                for k in 0..3 {
+                    o[k][j] = pj[k] + side[k] * scale;
+                    c[k][j] = beta[k][j] * f[k][j] * rad[k][j] * cos_p[j] / pdf_light * w;
+                }
+            }
+            store3(&mut self.origin_scratch, b, o);
+            store3(&mut self.carried, b, c);
+        }
+        // Shadow rays where both cosines are positive and the BSDF is not zero.
+        self.shadows.clear();
+        self.shadow_lane.clear();
+        let (f, origin, point) = (lanes(&self.f), lanes(&self.origin_scratch), lanes(&l.point));
+        let (has_shadow, cos_surface, cos_light) = (
+            &self.has_shadow[..n],
+            &self.cos_surface[..n],
+            &self.cos_light[..n],
+        );
+        for i in 0..n {
+            if has_shadow[i]
+                && cos_surface[i] > 0.0
+                && cos_light[i] > 0.0
+                && at(&f, i).iter().any(|x| *x > 0.0)
+            {
+                let o = at(&origin, i);
+                let lp = at(&point, i);
+                self.shadows.push(Ray {
+                    origin: o.map(|x| x as f32),
+                    direction: sub(lp, o).map(|x| x as f32),
+                    tmin: 0.0,
+                    tmax: 1.0 - 1e-4,
+                });
+                self.shadow_lane.push(i as u32);
+            }
+        }
+    }
+
+    /// BSDF sampling: cosine-weighted directions on Lambertian lanes, the scalar code
+    /// on glossy lanes.
+    #[inline(always)]
+    fn sample_bsdf(&mut self, ctx: &Context) {
+        let n = self.slot.len();
+        let blocks = n.div_ceil(W);
+        let s = &self.surface;
+        let [pick, u1, u2] = &self.numbers.bsdf;
+        // The azimuth's sine and cosine (libm, single precision as `bsdf::sample`).
+        let [sin, cos] = &mut self.sin_cos;
+        sin.resize(padded(n), 0.0);
+        cos.resize(padded(n), 0.0);
+        bsdf::unit_circles(&u2[..n], &mut sin[..n], &mut cos[..n]);
+        let mut u = vec![];
+        std::mem::swap(&mut u, &mut self.u_scratch);
+        u.clear();
+        u.extend(u1.iter().map(|x| f64::from(*x)));
+        u.resize(padded(n), 0.0);
+        for v in [&mut self.wi, &mut self.weight] {
+            resize3(v, padded(n));
+        }
+        self.pdf.resize(padded(n), 0.0);
+        for b in 0..blocks {
+            let (nn, color) = (load3(&self.normal, b), load3(&s.color, b));
+            let (a, sin, cos) = (
+                load(&u, b),
+                load(&self.sin_cos[0], b),
+                load(&self.sin_cos[1], b),
+            );
+            let (mut wi, mut pdf) = ([[0.0; W]; 3], [0.0; W]);
+            for j in 0..W {
+                let nj = [nn[0][j], nn[1][j], nn[2][j]];
+                let (t, bt) = frame(nj);
+                let r = a[j].sqrt();
+                let l = [r * cos[j], r * sin[j], (1.0 - a[j]).max(0.0).sqrt()];
+                pdf[j] = l[2] / PI;
+                for k in 0..3 {
+                    wi[k][j] = t[k] * l[0] + bt[k] * l[1] + nj[k] * l[2];
+                }
+            }
+            store3(&mut self.wi, b, wi);
+            store3(&mut self.weight, b, color);
+            store(&mut self.pdf, b, pdf);
+        }
+        self.u_scratch = u;
+        self.sampled.clear();
+        self.sampled.extend(self.pdf[..n].iter().map(|p| *p > 0.0));
+        for &i in &s.glossy {
+            let i = i as usize;
+            if !self.alive[i] {
+                continue;
+            }
+            let lobe = lobe(ctx, s, i);
+            let wo = at(&lanes(&self.dir), i).map(|x| -x);
+            let u = [pick[i], u1[i], u2[i]];
+            match bsdf::sample(&lobe, &at(&lanes(&self.normal), i).into(), &wo.into(), u) {
+                None => self.sampled[i] = false,
+                Some(bs) => {
+                    set(&mut lanes_mut(&mut self.wi), i, bs.wi.into());
+                    set(&mut lanes_mut(&mut self.weight), i, bs.weight);
+                    self.pdf[i] = bs.pdf;
+                    self.sampled[i] = true;
+                }
+            }
+        }
+    }
+
+    /// The throughput times the BSDF weight, Russian roulette (when `roulette`), and
+    /// the next ray off the surface.
+    #[inline(always)]
+    fn advance(&mut self, roulette: bool) {
+        let n = self.slot.len();
+        let blocks = n.div_ceil(W);
+        let s = &self.surface;
+        self.roulette_scratch.clear();
+        self.roulette_scratch
+            .extend(self.numbers.roulette.iter().take(n).map(|x| f64::from(*x)));
+        self.roulette_scratch.resize(padded(n), 0.0);
+        self.survives.resize(padded(n), 0.0);
+        resize3(&mut self.origin_scratch, padded(n));
+        for b in 0..blocks {
+            let (p, ng, wi) = (
+                load3(&s.position, b),
+                load3(&s.geometric_normal, b),
+                load3(&self.wi, b),
+            );
+            let (mut beta, weight, rr) = (
+                load3(&self.beta, b),
+                load3(&self.weight, b),
+                load(&self.roulette_scratch, b),
+            );
+            let (mut o, mut survives) = ([[0.0; W]; 3], [0.0; W]);
+            for j in 0..W {
+                for k in 0..3 {
+                    beta[k][j] *= weight[k][j];
+                }
+                let mut live = true;
+                if roulette {
+                    let q = 0.0f64
+                        .max(beta[0][j])
+                        .max(beta[1][j])
+                        .max(beta[2][j])
+                        .min(0.95);
+                    live = rr[j] < q;
+                    for b in &mut beta {
+                        b[j] /= q;
+                    }
+                }
+                live &= !(beta[0][j] == 0.0 && beta[1][j] == 0.0 && beta[2][j] == 0.0);
+                survives[j] = if live { 1.0 } else { 0.0 };
+                let pj = [p[0][j], p[1][j], p[2][j]];
+                let ngj = [ng[0][j], ng[1][j], ng[2][j]];
+                let wij = [wi[0][j], wi[1][j], wi[2][j]];
+                let side = if dot(ngj, wij) < 0.0 {
+                    ngj.map(|x| -x)
+                } else {
+                    ngj
+                };
+                let scale = offset_scale(pj);
+                for k in 0..3 {
+                    o[k][j] = pj[k] + side[k] * scale;
+                }
+            }
+            store3(&mut self.beta, b, beta);
+            store3(&mut self.origin_scratch, b, o);
+            store(&mut self.survives, b, survives);
+        }
+        let (o, wi) = (lanes(&self.origin_scratch), lanes(&self.wi));
+        let (mut origin, mut dir) = (lanes_mut(&mut self.origin), lanes_mut(&mut self.dir));
+        let (alive, prev_pdf, rays) = (
+            &mut self.alive[..n],
+            &mut self.prev_pdf[..n],
+            &mut self.rays[..n],
+        );
+        let (sampled, survives, pdf) = (&self.sampled[..n], &self.survives[..n], &self.pdf[..n]);
+        for i in 0..n {
+            alive[i] &= sampled[i] && survives[i] != 0.0;
+            if !alive[i] {
+                continue;
+            }
+            prev_pdf[i] = pdf[i];
+            let ray = Ray::new(at(&o, i).map(|x| x as f32), at(&wi, i).map(|x| x as f32));
+            set(&mut origin, i, ray.origin.map(f64::from));
+            set(&mut dir, i, ray.direction.map(f64::from));
+            rays[i] = ray;
+        }
+    }
+
+    /// Tests the round's shadow rays in one batch and adds the contributions of the
+    /// unblocked ones.
+    #[inline(always)]
+    fn test_shadows(&mut self, ctx: &Context) {
+        self.occluded.clear();
+        self.occluded.resize(self.shadows.len(), false);
+        ctx.caster
+            .occluded_batch(&self.shadows, &mut self.occluded, Traversal::Fast);
+        let (sum, carried) = (lanes_mut(&mut self.sum), lanes(&self.carried));
+        for (&i, blocked) in self.shadow_lane.iter().zip(&self.occluded) {
+            if !blocked {
+                let i = i as usize;
+                for k in 0..3 {
+                    sum[k][i] += carried[k][i];
+                }
+            }
+        }
+    }
+
+    /// Writes the radiance of the paths that ended and compacts the live ones.
+    #[inline(always)]
+    fn retire(&mut self) {
+        let n = self.slot.len();
+        let sum = lanes(&self.sum);
+        self.keep.clear();
+        for i in 0..n {
+            if self.alive[i] {
+                self.keep.push(i as u32);
+            } else {
+                let l = at(&sum, i);
+                self.radiance[self.slot[i] as usize] =
+                    l.map(|x| if x.is_finite() { x as f32 } else { 0.0 });
+            }
+        }
+        let keep = &self.keep;
+        for (to, &from) in keep.iter().enumerate() {
+            self.samplers.move_lane(from as usize, to);
+        }
+        self.samplers.truncate(keep.len());
+        compact(&mut self.slot, keep);
+        compact(&mut self.prev_pdf, keep);
+        compact(&mut self.rays, keep);
+        for v in [
+            &mut self.sum,
+            &mut self.beta,
+            &mut self.origin,
+            &mut self.dir,
+        ] {
+            for c in v {
+                compact(c, keep);
+            }
+        }
+        self.alive.clear();
+        self.alive.resize(keep.len(), true);
+    }
+}
+
+/// [`Wavefront::trace`], compiled for AVX-512 and AVX2 besides the baseline; the best
+/// the CPU runs is picked at run time. The SIMD passes use IEEE operations only (no
+/// fused multiply-adds), so every clone computes the same numbers.
+#[allow(unsafe_code)] // the macro's dispatch calls a clone only where the CPU has its features
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
+fn trace(wave: &mut Wavefront, ctx: &Context) {
+    wave.trace_rounds(ctx);
+}
+
+/// The lobe of lane `i`'s material.
+fn lobe<'a>(ctx: &'a Context, s: &Surfaces, i: usize) -> bsdf::Lobe<'a> {
+    let m = s.material[i] as usize;
+    bsdf::lobe(
+        &ctx.scene.materials[m].bsdf,
+        s.color32[i],
+        ctx.color_means[m],
+        &ctx.coatings,
+    )
+}
+
+/// Adds radiance `e` arriving along lane `i`'s ray, times the weight `w`.
+fn gather(sum: &mut [&mut [f64]; 3], i: usize, beta: [f64; 3], e: [f32; 3], w: f64) {
+    for k in 0..3 {
+        sum[k][i] += beta[k] * f64::from(e[k]) * w;
+    }
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// The tangent and bitangent of [`bsdf`]'s frame around unit `n`.
+#[inline(always)]
+fn frame(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+    let sign = 1.0f64.copysign(n[2]);
+    let a = -1.0 / (sign + n[2]);
+    let b = n[0] * n[1] * a;
+    (
+        [1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]],
+        [b, sign + n[1] * n[1] * a, -n[1]],
+    )
+}
+
+/// Lanes per block of the SIMD passes.
+const W: usize = 8;
+
+/// `n` rounded up to whole blocks.
+fn padded(n: usize) -> usize {
+    n.div_ceil(W) * W
+}
+
+#[inline(always)]
+fn load(v: &[f64], b: usize) -> [f64; W] {
+    v[b * W..b * W + W].try_into().expect("a whole block")
+}
+
+#[inline(always)]
+fn load3(v: &Lanes3, b: usize) -> [[f64; W]; 3] {
+    [load(&v[0], b), load(&v[1], b), load(&v[2], b)]
+}
+
+#[inline(always)]
+fn store(v: &mut [f64], b: usize, x: [f64; W]) {
+    v[b * W..b * W + W].copy_from_slice(&x);
+}
+
+#[inline(always)]
+fn store3(v: &mut Lanes3, b: usize, x: [[f64; W]; 3]) {
+    for (v, x) in v.iter_mut().zip(x) {
+        store(v, b, x);
+    }
+}
