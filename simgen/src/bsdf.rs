@@ -156,22 +156,43 @@ fn sample_ggx_half(alpha: f64, u: f64, v: f64) -> Vector3<f64> {
     Vector3::new(sin_h * cos_phi, sin_h * sin_phi, cos_h)
 }
 
-/// `(sin, cos)` of `2 pi v`, in single precision (cheaper than the double-precision
-/// `sincos`, and as fine as the 24-bit sample `v`).
-#[inline]
-fn unit_circle(v: f64) -> (f64, f64) {
-    let (s, c) = (std::f32::consts::TAU * v as f32).sin_cos();
-    (f64::from(s), f64::from(c))
-}
-
-/// [`unit_circle`] of each of `v`, as [`sample`] computes it: the wavefront's batch
-/// (kept out of its SIMD clones, where the compiler would split libm's `sincosf` into
-/// a sine and a cosine call).
-#[inline(never)]
-pub fn unit_circles(v: &[f32], sin: &mut [f64], cos: &mut [f64]) {
-    for ((v, s), c) in v.iter().zip(sin).zip(cos) {
-        (*s, *c) = unit_circle(f64::from(*v));
-    }
+/// `(sin, cos)` of `2 pi v` for `v` in [0, 1]: the quarter turn nearest to `v`, then
+/// Taylor polynomials of the rest (at most an eighth of a turn, where the first left-out
+/// terms are below 5e-17). Plain IEEE arithmetic without library calls, so the
+/// wavefront's SIMD lanes compute it too, with the same bits as scalar code on any
+/// x86-64 CPU (libm's `sincosf` has FMA and non-FMA variants).
+#[inline(always)]
+pub(crate) fn unit_circle(v: f64) -> (f64, f64) {
+    let x = 4.0 * v;
+    let quarter = x.round();
+    let t = (x - quarter) * std::f64::consts::FRAC_PI_2;
+    let t2 = t * t;
+    // 1/3!, 1/5!, ... 1/15! and 1/2!, 1/4!, ... 1/16!, by Horner's rule.
+    let sin = t
+        * (1.0
+            - t2 * (1.0 / 6.0
+                - t2 * (1.0 / 120.0
+                    - t2 * (1.0 / 5040.0
+                        - t2 * (1.0 / 362_880.0
+                            - t2 * (1.0 / 39_916_800.0
+                                - t2 * (1.0 / 6_227_020_800.0
+                                    - t2 * (1.0 / 1_307_674_368_000.0))))))));
+    let cos = 1.0
+        - t2 * (1.0 / 2.0
+            - t2 * (1.0 / 24.0
+                - t2 * (1.0 / 720.0
+                    - t2 * (1.0 / 40_320.0
+                        - t2 * (1.0 / 3_628_800.0
+                            - t2 * (1.0 / 479_001_600.0
+                                - t2 * (1.0 / 87_178_291_200.0
+                                    - t2 * (1.0 / 20_922_789_888_000.0))))))));
+    // Turn by `quarter` quarter turns (0 to 4).
+    let k = quarter - 4.0 * (quarter * 0.25).floor();
+    let odd = k == 1.0 || k == 3.0;
+    let (s, c) = if odd { (cos, sin) } else { (sin, cos) };
+    let s = if k >= 2.0 { -s } else { s };
+    let c = if k == 1.0 || k == 2.0 { -c } else { c };
+    (s, c)
 }
 
 impl Coating {
@@ -444,6 +465,30 @@ pub fn sample(lobe: &Lobe, n: &Vector3<f64>, wo: &Vector3<f64>, u: [f32; 3]) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unit_circle_is_the_sine_and_cosine_of_the_turn() {
+        for (v, s, c) in [
+            (0.0, 0.0, 1.0),
+            (0.25, 1.0, 0.0),
+            (0.5, 0.0, -1.0),
+            (0.75, -1.0, 0.0),
+        ] {
+            let (a, b) = unit_circle(v);
+            assert!(
+                (a - s).abs() < 1e-16 && (b - c).abs() < 1e-16,
+                "{v}: {a} {b}"
+            );
+        }
+        let mut worst = 0.0f64;
+        for i in 0..=100_000 {
+            let v = f64::from(i) / 100_000.0;
+            let (s, c) = (std::f64::consts::TAU * v).sin_cos();
+            let (a, b) = unit_circle(v);
+            worst = worst.max((a - s).abs()).max((b - c).abs());
+        }
+        assert!(worst < 1e-15, "largest error {worst:e}");
+    }
     use crate::sampler::PixelSampler;
 
     /// The directional albedo two ways: importance sampling (E[f cos / pdf]) and

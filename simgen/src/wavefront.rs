@@ -72,14 +72,13 @@ pub(crate) struct Wavefront {
     carried: Lanes3,
     has_shadow: Vec<bool>,
     /// BSDF sampling: the direction, weight and density, whether it gave one.
-    sin_cos: [Vec<f64>; 2],
     wi: Lanes3,
     weight: Lanes3,
     pdf: Vec<f64>,
     sampled: Vec<bool>,
     /// Scratch: ray origins off the surface, widened numbers, roulette's verdicts.
     origin_scratch: Lanes3,
-    u_scratch: Vec<f64>,
+    widened: [Vec<f64>; 2],
     roulette_scratch: Vec<f64>,
     survives: Vec<f64>,
     /// Shadow rays, the lane each belongs to, and whether it was blocked.
@@ -592,33 +591,25 @@ impl Wavefront {
         let blocks = n.div_ceil(W);
         let s = &self.surface;
         let [pick, u1, u2] = &self.numbers.bsdf;
-        // The azimuth's sine and cosine (libm, single precision as `bsdf::sample`).
-        let [sin, cos] = &mut self.sin_cos;
-        sin.resize(padded(n), 0.0);
-        cos.resize(padded(n), 0.0);
-        bsdf::unit_circles(&u2[..n], &mut sin[..n], &mut cos[..n]);
-        let mut u = vec![];
-        std::mem::swap(&mut u, &mut self.u_scratch);
-        u.clear();
-        u.extend(u1.iter().map(|x| f64::from(*x)));
-        u.resize(padded(n), 0.0);
+        let [a, b] = &mut self.widened;
+        for (wide, u) in [(&mut *a, u1), (&mut *b, u2)] {
+            wide.clear();
+            wide.extend(u[..n].iter().map(|x| f64::from(*x)));
+            wide.resize(padded(n), 0.0);
+        }
         for v in [&mut self.wi, &mut self.weight] {
             resize3(v, padded(n));
         }
         self.pdf.resize(padded(n), 0.0);
         for b in 0..blocks {
             let (nn, color) = (load3(&self.normal, b), load3(&s.color, b));
-            let (a, sin, cos) = (
-                load(&u, b),
-                load(&self.sin_cos[0], b),
-                load(&self.sin_cos[1], b),
-            );
+            let (a, azimuth) = (load(&self.widened[0], b), load(&self.widened[1], b));
             let (mut wi, mut pdf) = ([[0.0; W]; 3], [0.0; W]);
             for j in 0..W {
                 let nj = [nn[0][j], nn[1][j], nn[2][j]];
                 let (t, bt) = frame(nj);
-                let r = a[j].sqrt();
-                let l = [r * cos[j], r * sin[j], (1.0 - a[j]).max(0.0).sqrt()];
+                let (r, (sin, cos)) = (a[j].sqrt(), bsdf::unit_circle(azimuth[j]));
+                let l = [r * cos, r * sin, (1.0 - a[j]).max(0.0).sqrt()];
                 pdf[j] = l[2] / PI;
                 for k in 0..3 {
                     wi[k][j] = t[k] * l[0] + bt[k] * l[1] + nj[k] * l[2];
@@ -628,7 +619,6 @@ impl Wavefront {
             store3(&mut self.weight, b, color);
             store(&mut self.pdf, b, pdf);
         }
-        self.u_scratch = u;
         self.sampled.clear();
         self.sampled.extend(self.pdf[..n].iter().map(|p| *p > 0.0));
         for &i in &s.glossy {
