@@ -22,8 +22,35 @@ pub struct Lights {
     triangles: Vec<u32>,
     /// Per emitter: first corner, the two edges, the unit normal.
     geometry: Vec<[Vector3<f64>; 4]>,
+    /// The same, and the radiance, as arrays per coordinate (for SIMD gathers).
+    table: EmitterTable,
     cdf: Vec<f64>,
     total_area: f64,
+}
+
+/// The emitters as arrays per coordinate, indexed by [`Lights::pick`].
+#[derive(Default)]
+pub struct EmitterTable {
+    /// First corner.
+    pub corner: [Vec<f64>; 3],
+    /// Edge from the first to the second corner.
+    pub edge1: [Vec<f64>; 3],
+    /// Edge from the first to the third corner.
+    pub edge2: [Vec<f64>; 3],
+    /// Unit normal (the emitting side).
+    pub normal: [Vec<f64>; 3],
+    /// Emitted radiance.
+    pub radiance: [Vec<f64>; 3],
+}
+
+/// The point of barycentrics `(1 - su, w su, (1 - w) su)`, `su = sqrt(v)`, on the
+/// triangle of first corner `a` and edges `e1`, `e2`: uniform by area for uniform `v`,
+/// `w`.
+#[inline(always)]
+pub fn point_on(a: [f64; 3], e1: [f64; 3], e2: [f64; 3], v: f32, w: f32) -> [f64; 3] {
+    let su = f64::from(v).sqrt();
+    let (s1, s2) = (f64::from(w) * su, (1.0 - f64::from(w)) * su);
+    [0, 1, 2].map(|k| a[k] + e1[k] * s1 + e2[k] * s2)
 }
 
 /// Corners of triangle `i` in double precision.
@@ -54,9 +81,21 @@ impl Lights {
                 cdf.push(total);
             }
         }
+        let mut table = EmitterTable::default();
+        for (g, &tri) in geometry.iter().zip(&triangles) {
+            let e = scene.emission_of[tri as usize];
+            for k in 0..3 {
+                table.corner[k].push(g[0][k]);
+                table.edge1[k].push(g[1][k]);
+                table.edge2[k].push(g[2][k]);
+                table.normal[k].push(g[3][k]);
+                table.radiance[k].push(f64::from(e[k]));
+            }
+        }
         Lights {
             triangles,
             geometry,
+            table,
             cdf,
             total_area: total,
         }
@@ -72,26 +111,84 @@ impl Lights {
         1.0 / self.total_area
     }
 
+    /// Number of emitters.
+    pub fn len(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// The emitters' geometry and radiance by [`Lights::pick`]'s index.
+    pub fn table(&self) -> &EmitterTable {
+        &self.table
+    }
+
+    /// The emitter that uniform `u` picks, with probability proportional to its area
+    /// (the lights must not be empty).
+    #[inline]
+    pub fn pick(&self, u: f32) -> usize {
+        let target = f64::from(u) * self.total_area;
+        self.cdf
+            .partition_point(|c| *c <= target)
+            .min(self.triangles.len() - 1)
+    }
+
+    /// [`Lights::pick`] of `N` numbers at once, without branches: each emitter is the
+    /// count of cumulative areas up to its target, a loop over the emitters that SIMD
+    /// lanes run side by side (the binary search's branches are coin flips). For a few
+    /// dozen emitters at most; the result is not clamped to the last emitter.
+    #[inline(always)]
+    pub fn pick_by_count<const N: usize>(&self, u: [f32; N]) -> [u32; N] {
+        let target = u.map(|u| f64::from(u) * self.total_area);
+        let mut k = [0u32; N];
+        for c in &self.cdf {
+            for (k, t) in k.iter_mut().zip(&target) {
+                *k += u32::from(*c <= *t);
+            }
+        }
+        k
+    }
+
     /// A point uniform by area over all emitters, from three uniform numbers.
     pub fn sample(&self, scene: &Scene, u: f32, v: f32, w: f32) -> Option<LightSample> {
         if self.is_empty() {
             return None;
         }
-        let target = f64::from(u) * self.total_area;
-        let k = self
-            .cdf
-            .partition_point(|c| *c <= target)
-            .min(self.triangles.len() - 1);
+        let k = self.pick(u);
         let tri = self.triangles[k] as usize;
         let [a, e1, e2, normal] = self.geometry[k];
-        let su = f64::from(v).sqrt();
-        // Barycentrics (1 - su, w su, (1 - w) su) of (a, b, c), with b = a + e1, c = a + e2.
-        let point = a + e1 * (f64::from(w) * su) + e2 * ((1.0 - f64::from(w)) * su);
+        let point = point_on(a.into(), e1.into(), e2.into(), v, w);
         Some(LightSample {
-            point,
+            point: point.into(),
             normal,
             radiance: scene.emission_of[tri],
             pdf_area: self.pdf_area(),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counting_picks_the_emitters_the_binary_search_picks() {
+        // A sphere light: 2304 triangles of unequal areas.
+        let mut scene = Scene::default();
+        scene.add_sphere_light([0.0, 1.0, 0.0], 0.3, [5.0; 3], 1);
+        let lights = Lights::new(&scene);
+        assert!(lights.len() > 2000);
+        for b in 0..2000u32 {
+            let u: [f32; 8] =
+                std::array::from_fn(|j| ((b * 8 + j as u32) as f32 * 0.618_034).fract());
+            let counted = lights.pick_by_count(u);
+            for (u, k) in u.iter().zip(counted) {
+                assert_eq!((k as usize).min(lights.len() - 1), lights.pick(*u), "u {u}");
+            }
+        }
+        // The ends of the unit interval.
+        let k = lights.pick_by_count([0.0, 0.999_999_94]);
+        assert_eq!(
+            k.map(|k| (k as usize).min(lights.len() - 1)),
+            [0, lights.pick(0.999_999_94)]
+        );
     }
 }

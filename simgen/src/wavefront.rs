@@ -22,6 +22,7 @@ use std::f64::consts::PI;
 use crate::accel::{Hit, Ray, RayCaster, Traversal};
 use crate::bsdf;
 use crate::integrator::{Context, environment_radiance};
+use crate::lights::point_on;
 use crate::sampler::{PixelSampler, SamplerLanes};
 use crate::scene::Bsdf;
 use crate::trace::SurfacePoint;
@@ -110,6 +111,8 @@ struct Surfaces {
 /// One light sample per lane.
 #[derive(Default)]
 struct LightSamples {
+    /// The emitter's index in [`crate::lights::Lights::table`].
+    emitter: Vec<u32>,
     point: Lanes3,
     normal: Lanes3,
     radiance: Lanes3,
@@ -153,6 +156,11 @@ fn resize3(v: &mut Lanes3, n: usize) {
 fn lanes(v: &Lanes3) -> [&[f64]; 3] {
     let [x, y, z] = v;
     [x, y, z]
+}
+
+/// The first `m` elements of each array.
+fn columns(v: &Lanes3, m: usize) -> [&[f64]; 3] {
+    [&v[0][..m], &v[1][..m], &v[2][..m]]
 }
 
 fn lanes_mut(v: &mut Lanes3) -> [&mut [f64]; 3] {
@@ -419,7 +427,8 @@ impl Wavefront {
             }
             store3(&mut self.normal, b, out);
         }
-        // The light samples (scalar: the emitter table).
+        // The light samples: the emitter by its area (scalar search), then the point on
+        // it (lanes).
         let l = &mut self.light;
         for v in [&mut l.point, &mut l.normal, &mut l.radiance] {
             resize3(v, padded(n));
@@ -431,23 +440,52 @@ impl Wavefront {
             return;
         }
         let [which, u0, u1] = &self.numbers.light;
-        let (mut point, mut normal, mut radiance) = (
-            lanes_mut(&mut l.point),
-            lanes_mut(&mut l.normal),
-            lanes_mut(&mut l.radiance),
+        self.has_shadow[..n].copy_from_slice(&self.alive[..n]);
+        l.emitter.clear();
+        l.emitter.resize(padded(n), 0);
+        if ctx.lights.len() <= 64 {
+            for b in 0..blocks {
+                let k = ctx.lights.pick_by_count(load_f32(which, b));
+                l.emitter[b * W..b * W + W].copy_from_slice(&k);
+            }
+        } else {
+            for (e, u) in l.emitter.iter_mut().zip(&which[..n]) {
+                *e = ctx.lights.pick(*u) as u32;
+            }
+        }
+        l.pdf_area.fill(ctx.lights.pdf_area());
+        let table = ctx.lights.table();
+        let m = ctx.lights.len();
+        let (corner, edge1, edge2) = (
+            columns(&table.corner, m),
+            columns(&table.edge1, m),
+            columns(&table.edge2, m),
         );
-        let (pdf_area, has_shadow) = (&mut l.pdf_area[..n], &mut self.has_shadow[..n]);
-        for i in 0..n {
-            if !self.alive[i] {
-                continue;
+        let (emitter_normal, emitter_radiance) =
+            (columns(&table.normal, m), columns(&table.radiance, m));
+        for b in 0..blocks {
+            let (v, w) = (load_f32(u0, b), load_f32(u1, b));
+            let k: [u32; W] = l.emitter[b * W..b * W + W].try_into().expect("a block");
+            let (mut point, mut normal, mut radiance) =
+                ([[0.0; W]; 3], [[0.0; W]; 3], [[0.0; W]; 3]);
+            for j in 0..W {
+                let e = (k[j] as usize).min(m - 1);
+                let p = point_on(
+                    corner.map(|c| c[e]),
+                    edge1.map(|c| c[e]),
+                    edge2.map(|c| c[e]),
+                    v[j],
+                    w[j],
+                );
+                for c in 0..3 {
+                    point[c][j] = p[c];
+                    normal[c][j] = emitter_normal[c][e];
+                    radiance[c][j] = emitter_radiance[c][e];
+                }
             }
-            if let Some(ls) = ctx.lights.sample(ctx.scene, which[i], u0[i], u1[i]) {
-                set(&mut point, i, ls.point.into());
-                set(&mut normal, i, ls.normal.into());
-                set(&mut radiance, i, ls.radiance.map(f64::from));
-                pdf_area[i] = ls.pdf_area;
-                has_shadow[i] = true;
-            }
+            store3(&mut l.point, b, point);
+            store3(&mut l.normal, b, normal);
+            store3(&mut l.radiance, b, radiance);
         }
         // The direction to the light, the distance and both cosines; the Lambertian
         // BSDF value and density.
@@ -836,6 +874,16 @@ fn padded(n: usize) -> usize {
 #[inline(always)]
 fn load(v: &[f64], b: usize) -> [f64; W] {
     v[b * W..b * W + W].try_into().expect("a whole block")
+}
+
+/// Block `b` of `v`, zeros past its end.
+#[inline(always)]
+fn load_f32(v: &[f32], b: usize) -> [f32; W] {
+    let mut x = [0.0; W];
+    for (x, v) in x.iter_mut().zip(v.iter().skip(b * W)) {
+        *x = *v;
+    }
+    x
 }
 
 #[inline(always)]
