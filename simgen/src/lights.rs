@@ -22,25 +22,25 @@ pub struct Lights {
     triangles: Vec<u32>,
     /// Per emitter: first corner, the two edges, the unit normal.
     geometry: Vec<[Vector3<f64>; 4]>,
-    /// The same, and the radiance, as arrays per coordinate (for SIMD gathers).
-    table: EmitterTable,
+    /// The same with the radiance, as plain records (for SIMD gathers).
+    records: Vec<EmitterRecord>,
     cdf: Vec<f64>,
     total_area: f64,
 }
 
-/// The emitters as arrays per coordinate, indexed by [`Lights::pick`].
-#[derive(Default)]
-pub struct EmitterTable {
+/// An emitter's geometry and radiance, indexed by [`Lights::pick`].
+#[derive(Clone, Copy, Debug)]
+pub struct EmitterRecord {
     /// First corner.
-    pub corner: [Vec<f64>; 3],
+    pub corner: [f64; 3],
     /// Edge from the first to the second corner.
-    pub edge1: [Vec<f64>; 3],
+    pub edge1: [f64; 3],
     /// Edge from the first to the third corner.
-    pub edge2: [Vec<f64>; 3],
+    pub edge2: [f64; 3],
     /// Unit normal (the emitting side).
-    pub normal: [Vec<f64>; 3],
+    pub normal: [f64; 3],
     /// Emitted radiance.
-    pub radiance: [Vec<f64>; 3],
+    pub radiance: [f64; 3],
 }
 
 /// The point of barycentrics `(1 - su, w su, (1 - w) su)`, `su = sqrt(v)`, on the
@@ -81,21 +81,21 @@ impl Lights {
                 cdf.push(total);
             }
         }
-        let mut table = EmitterTable::default();
-        for (g, &tri) in geometry.iter().zip(&triangles) {
-            let e = scene.emission_of[tri as usize];
-            for k in 0..3 {
-                table.corner[k].push(g[0][k]);
-                table.edge1[k].push(g[1][k]);
-                table.edge2[k].push(g[2][k]);
-                table.normal[k].push(g[3][k]);
-                table.radiance[k].push(f64::from(e[k]));
-            }
-        }
+        let records = geometry
+            .iter()
+            .zip(&triangles)
+            .map(|(g, &tri)| EmitterRecord {
+                corner: g[0].into(),
+                edge1: g[1].into(),
+                edge2: g[2].into(),
+                normal: g[3].into(),
+                radiance: scene.emission_of[tri as usize].map(f64::from),
+            })
+            .collect();
         Lights {
             triangles,
             geometry,
-            table,
+            records,
             cdf,
             total_area: total,
         }
@@ -117,8 +117,8 @@ impl Lights {
     }
 
     /// The emitters' geometry and radiance by [`Lights::pick`]'s index.
-    pub fn table(&self) -> &EmitterTable {
-        &self.table
+    pub fn records(&self) -> &[EmitterRecord] {
+        &self.records
     }
 
     /// The emitter that uniform `u` picks, with probability proportional to its area

@@ -22,7 +22,7 @@ use std::f64::consts::PI;
 use crate::accel::{Hit, Ray, RayCaster, Traversal};
 use crate::bsdf;
 use crate::integrator::{Context, environment_radiance};
-use crate::lights::point_on;
+use crate::lights::{EmitterRecord, point_on};
 use crate::sampler::{PixelSampler, SamplerLanes};
 use crate::scene::Bsdf;
 use crate::trace::SurfacePoint;
@@ -61,17 +61,16 @@ pub(crate) struct Wavefront {
     surface: Surfaces,
     /// The view-facing shading normal.
     normal: Lanes3,
-    light: LightSamples,
-    /// Next-event estimation: the direction to the light sample, its distance, the two
-    /// cosines, then the BSDF value and density, and the contribution.
-    to_light: Lanes3,
-    distance: Vec<f64>,
-    cos_surface: Vec<f64>,
-    cos_light: Vec<f64>,
-    f: Lanes3,
-    pdf_bsdf: Vec<f64>,
-    carried: Lanes3,
+    /// The emitter each lane's light sample is on, and its record.
+    emitter: Vec<u32>,
+    emitter_records: Vec<EmitterRecord>,
+    /// Next-event estimation: whether the lane samples a light, then the shadow ray,
+    /// the contribution it carries, and whether it is cast (1) or not (0).
     has_shadow: Vec<bool>,
+    shadow_origin: Lanes3,
+    shadow_dir: Lanes3,
+    carried: Lanes3,
+    nee_mask: Vec<f64>,
     /// BSDF sampling: the direction, weight and density, whether it gave one.
     wi: Lanes3,
     weight: Lanes3,
@@ -106,17 +105,6 @@ struct Surfaces {
     uv: Vec<[f32; 2]>,
     /// The lanes whose BSDF is not Lambertian (scalar BSDF code).
     glossy: Vec<u32>,
-}
-
-/// One light sample per lane.
-#[derive(Default)]
-struct LightSamples {
-    /// The emitter's index in [`crate::lights::Lights::table`].
-    emitter: Vec<u32>,
-    point: Lanes3,
-    normal: Lanes3,
-    radiance: Lanes3,
-    pdf_area: Vec<f64>,
 }
 
 /// The numbers of one vertex of every path, by lane.
@@ -156,11 +144,6 @@ fn resize3(v: &mut Lanes3, n: usize) {
 fn lanes(v: &Lanes3) -> [&[f64]; 3] {
     let [x, y, z] = v;
     [x, y, z]
-}
-
-/// The first `m` elements of each array.
-fn columns(v: &Lanes3, m: usize) -> [&[f64]; 3] {
-    [&v[0][..m], &v[1][..m], &v[2][..m]]
 }
 
 fn lanes_mut(v: &mut Lanes3) -> [&mut [f64]; 3] {
@@ -427,13 +410,7 @@ impl Wavefront {
             }
             store3(&mut self.normal, b, out);
         }
-        // The light samples: the emitter by its area (scalar search), then the point on
-        // it (lanes).
-        let l = &mut self.light;
-        for v in [&mut l.point, &mut l.normal, &mut l.radiance] {
-            resize3(v, padded(n));
-        }
-        l.pdf_area.resize(padded(n), 0.0);
+        // The emitter of each light sample, by area.
         self.has_shadow.clear();
         self.has_shadow.resize(padded(n), false);
         if ctx.lights.is_empty() {
@@ -441,178 +418,117 @@ impl Wavefront {
         }
         let [which, u0, u1] = &self.numbers.light;
         self.has_shadow[..n].copy_from_slice(&self.alive[..n]);
-        l.emitter.clear();
-        l.emitter.resize(padded(n), 0);
+        let emitter = &mut self.emitter;
+        emitter.clear();
+        emitter.resize(padded(n), 0);
         if ctx.lights.len() <= 64 {
             for b in 0..blocks {
                 let k = ctx.lights.pick_by_count(load_f32(which, b));
-                l.emitter[b * W..b * W + W].copy_from_slice(&k);
+                emitter[b * W..b * W + W].copy_from_slice(&k);
             }
         } else {
-            for (e, u) in l.emitter.iter_mut().zip(&which[..n]) {
+            for (e, u) in emitter.iter_mut().zip(&which[..n]) {
                 *e = ctx.lights.pick(*u) as u32;
             }
         }
-        l.pdf_area.fill(ctx.lights.pdf_area());
-        let table = ctx.lights.table();
-        let m = ctx.lights.len();
-        let (corner, edge1, edge2) = (
-            columns(&table.corner, m),
-            columns(&table.edge1, m),
-            columns(&table.edge2, m),
+        // Each lane's emitter record (scalar: indexed loads), so that the pass below
+        // runs without bounds checks.
+        let records = ctx.lights.records();
+        self.emitter_records.clear();
+        self.emitter_records.extend(
+            emitter
+                .iter()
+                .map(|k| records[(*k as usize).min(records.len() - 1)]),
         );
-        let (emitter_normal, emitter_radiance) =
-            (columns(&table.normal, m), columns(&table.radiance, m));
-        for b in 0..blocks {
-            let (v, w) = (load_f32(u0, b), load_f32(u1, b));
-            let k: [u32; W] = l.emitter[b * W..b * W + W].try_into().expect("a block");
-            let (mut point, mut normal, mut radiance) =
-                ([[0.0; W]; 3], [[0.0; W]; 3], [[0.0; W]; 3]);
-            for j in 0..W {
-                let e = (k[j] as usize).min(m - 1);
-                let p = point_on(
-                    corner.map(|c| c[e]),
-                    edge1.map(|c| c[e]),
-                    edge2.map(|c| c[e]),
-                    v[j],
-                    w[j],
-                );
-                for c in 0..3 {
-                    point[c][j] = p[c];
-                    normal[c][j] = emitter_normal[c][e];
-                    radiance[c][j] = emitter_radiance[c][e];
-                }
-            }
-            store3(&mut l.point, b, point);
-            store3(&mut l.normal, b, normal);
-            store3(&mut l.radiance, b, radiance);
-        }
-        // The direction to the light, the distance and both cosines; the Lambertian
-        // BSDF value and density.
-        for v in [&mut self.to_light, &mut self.f] {
-            resize3(v, padded(n));
-        }
+        let pdf_area = ctx.lights.pdf_area();
+        // Light geometry, the Lambertian BSDF, the shadow ray and its contribution, all
+        // in one pass over the lanes.
         for v in [
-            &mut self.distance,
-            &mut self.cos_surface,
-            &mut self.cos_light,
-            &mut self.pdf_bsdf,
+            &mut self.carried,
+            &mut self.shadow_origin,
+            &mut self.shadow_dir,
         ] {
-            v.resize(padded(n), 0.0);
-        }
-        for b in 0..blocks {
-            let (p, lp, ln) = (
-                load3(&s.position, b),
-                load3(&l.point, b),
-                load3(&l.normal, b),
-            );
-            let (nn, color) = (load3(&self.normal, b), load3(&s.color, b));
-            let (mut wi, mut dist, mut cos_p, mut cos_l) =
-                ([[0.0; W]; 3], [0.0; W], [0.0; W], [0.0; W]);
-            let (mut f, mut pdf) = ([[0.0; W]; 3], [0.0; W]);
-            for j in 0..W {
-                let to = [lp[0][j] - p[0][j], lp[1][j] - p[1][j], lp[2][j] - p[2][j]];
-                let d = dot(to, to).sqrt();
-                let w = [to[0] / d, to[1] / d, to[2] / d];
-                let nj = [nn[0][j], nn[1][j], nn[2][j]];
-                let lnj = [ln[0][j], ln[1][j], ln[2][j]];
-                let cp = dot(nj, w);
-                cos_p[j] = cp;
-                cos_l[j] = dot(lnj, [-w[0], -w[1], -w[2]]);
-                dist[j] = d;
-                for k in 0..3 {
-                    wi[k][j] = w[k];
-                    f[k][j] = if cp <= 0.0 { 0.0 } else { color[k][j] / PI };
-                }
-                pdf[j] = if cp <= 0.0 { 0.0 } else { cp / PI };
-            }
-            store3(&mut self.to_light, b, wi);
-            store3(&mut self.f, b, f);
-            store(&mut self.distance, b, dist);
-            store(&mut self.cos_surface, b, cos_p);
-            store(&mut self.cos_light, b, cos_l);
-            store(&mut self.pdf_bsdf, b, pdf);
-        }
-        // Glossy lanes: the scalar BSDF.
-        for &i in &s.glossy {
-            let i = i as usize;
-            if !self.has_shadow[i] || self.cos_surface[i] <= 0.0 || self.cos_light[i] <= 0.0 {
-                continue;
-            }
-            let lobe = lobe(ctx, s, i);
-            let wo = at(&lanes(&self.dir), i).map(|x| -x);
-            let (f, pdf) = bsdf::eval(
-                &lobe,
-                &at(&lanes(&self.normal), i).into(),
-                &wo.into(),
-                &at(&lanes(&self.to_light), i).into(),
-            );
-            set(&mut lanes_mut(&mut self.f), i, f);
-            self.pdf_bsdf[i] = pdf;
-        }
-        // The shadow rays' origins and the contributions they carry.
-        for v in [&mut self.carried, &mut self.origin_scratch] {
             resize3(v, padded(n));
         }
+        self.nee_mask.resize(padded(n), 0.0);
         for b in 0..blocks {
-            let (p, ng, wi) = (
+            let (p, ng, nn) = (
                 load3(&s.position, b),
                 load3(&s.geometric_normal, b),
-                load3(&self.to_light, b),
+                load3(&self.normal, b),
             );
-            let (f, beta, rad) = (
-                load3(&self.f, b),
-                load3(&self.beta, b),
-                load3(&l.radiance, b),
-            );
-            let (dist, cos_p, cos_l, pdf_area, pdf_bsdf) = (
-                load(&self.distance, b),
-                load(&self.cos_surface, b),
-                load(&self.cos_light, b),
-                load(&l.pdf_area, b),
-                load(&self.pdf_bsdf, b),
-            );
-            let (mut o, mut c) = ([[0.0; W]; 3], [[0.0; W]; 3]);
+            let (color, beta) = (load3(&s.color, b), load3(&self.beta, b));
+            let (v, w) = (load_f32(u0, b), load_f32(u1, b));
+            let rec: &[EmitterRecord; W] = self.emitter_records[b * W..b * W + W]
+                .try_into()
+                .expect("a block");
+            let (mut o, mut d, mut c, mut mask) =
+                ([[0.0; W]; 3], [[0.0; W]; 3], [[0.0; W]; 3], [0.0; W]);
             for j in 0..W {
-                let pj = [p[0][j], p[1][j], p[2][j]];
-                let ngj = [ng[0][j], ng[1][j], ng[2][j]];
-                let wij = [wi[0][j], wi[1][j], wi[2][j]];
-                let side = if dot(ngj, wij) < 0.0 {
-                    ngj.map(|x| -x)
+                let (pj, nj) = (column(&p, j), column(&nn, j));
+                let light = EmitterPoint::new(&rec[j], v[j], w[j]);
+                let g = LightGeometry::new(pj, nj, &light);
+                let (f, pdf) = if g.cos_surface <= 0.0 {
+                    ([0.0; 3], 0.0)
                 } else {
-                    ngj
+                    (column(&color, j).map(|c| c / PI), g.cos_surface / PI)
                 };
-                let scale = offset_scale(pj);
-                let pdf_light = pdf_area[j] * dist[j] * dist[j] / cos_l[j];
-                let w = power_heuristic(pdf_light, pdf_bsdf[j]);
+                let nee = g.shadow(
+                    pj,
+                    column(&ng, j),
+                    &light,
+                    pdf_area,
+                    column(&beta, j),
+                    f,
+                    pdf,
+                );
                 for k in 0..3 {
-                    o[k][j] = pj[k] + side[k] * scale;
-                    c[k][j] = beta[k][j] * f[k][j] * rad[k][j] * cos_p[j] / pdf_light * w;
+                    o[k][j] = nee.origin[k];
+                    d[k][j] = nee.direction[k];
+                    c[k][j] = nee.carried[k];
                 }
+                mask[j] = if nee.valid { 1.0 } else { 0.0 };
             }
-            store3(&mut self.origin_scratch, b, o);
+            store3(&mut self.shadow_origin, b, o);
+            store3(&mut self.shadow_dir, b, d);
             store3(&mut self.carried, b, c);
+            store(&mut self.nee_mask, b, mask);
+        }
+        // Glossy lanes again with the scalar BSDF.
+        for &i in &s.glossy {
+            let i = i as usize;
+            if !self.has_shadow[i] {
+                continue;
+            }
+            let (p, nn) = (at(&lanes(&s.position), i), at(&lanes(&self.normal), i));
+            let light = EmitterPoint::new(&self.emitter_records[i], u0[i], u1[i]);
+            let g = LightGeometry::new(p, nn, &light);
+            let (f, pdf) = if g.cos_surface > 0.0 && g.cos_light > 0.0 {
+                let wo = at(&lanes(&self.dir), i).map(|x| -x);
+                bsdf::eval(&lobe(ctx, s, i), &nn.into(), &wo.into(), &g.wi.into())
+            } else {
+                ([0.0; 3], 0.0)
+            };
+            let (ng, beta) = (
+                at(&lanes(&s.geometric_normal), i),
+                at(&lanes(&self.beta), i),
+            );
+            let nee = g.shadow(p, ng, &light, pdf_area, beta, f, pdf);
+            set(&mut lanes_mut(&mut self.shadow_origin), i, nee.origin);
+            set(&mut lanes_mut(&mut self.shadow_dir), i, nee.direction);
+            set(&mut lanes_mut(&mut self.carried), i, nee.carried);
+            self.nee_mask[i] = if nee.valid { 1.0 } else { 0.0 };
         }
         // Shadow rays where both cosines are positive and the BSDF is not zero.
         self.shadows.clear();
         self.shadow_lane.clear();
-        let (f, origin, point) = (lanes(&self.f), lanes(&self.origin_scratch), lanes(&l.point));
-        let (has_shadow, cos_surface, cos_light) = (
-            &self.has_shadow[..n],
-            &self.cos_surface[..n],
-            &self.cos_light[..n],
-        );
+        let (origin, direction) = (lanes(&self.shadow_origin), lanes(&self.shadow_dir));
+        let (has_shadow, mask) = (&self.has_shadow[..n], &self.nee_mask[..n]);
         for i in 0..n {
-            if has_shadow[i]
-                && cos_surface[i] > 0.0
-                && cos_light[i] > 0.0
-                && at(&f, i).iter().any(|x| *x > 0.0)
-            {
-                let o = at(&origin, i);
-                let lp = at(&point, i);
+            if has_shadow[i] && mask[i] != 0.0 {
                 self.shadows.push(Ray {
-                    origin: o.map(|x| x as f32),
-                    direction: sub(lp, o).map(|x| x as f32),
+                    origin: at(&origin, i).map(|x| x as f32),
+                    direction: at(&direction, i).map(|x| x as f32),
                     tmin: 0.0,
                     tmax: 1.0 - 1e-4,
                 });
@@ -827,6 +743,99 @@ impl Wavefront {
 ))]
 fn trace(wave: &mut Wavefront, ctx: &Context) {
     wave.trace_rounds(ctx);
+}
+
+/// A point on an emitter.
+struct EmitterPoint {
+    point: [f64; 3],
+    normal: [f64; 3],
+    radiance: [f64; 3],
+}
+
+impl EmitterPoint {
+    /// The point of numbers `v`, `w` on the emitter of record `r`.
+    #[inline(always)]
+    fn new(r: &EmitterRecord, v: f32, w: f32) -> Self {
+        EmitterPoint {
+            point: point_on(r.corner, r.edge1, r.edge2, v, w),
+            normal: r.normal,
+            radiance: r.radiance,
+        }
+    }
+}
+
+/// From a surface point to a point on an emitter.
+struct LightGeometry {
+    /// Unit direction to the light.
+    wi: [f64; 3],
+    distance: f64,
+    /// Cosines at the surface (shading normal) and at the emitter.
+    cos_surface: f64,
+    cos_light: f64,
+}
+
+/// A next-event shadow ray and the contribution it carries if unblocked.
+struct ShadowRay {
+    origin: [f64; 3],
+    direction: [f64; 3],
+    carried: [f64; 3],
+    /// Both cosines positive and the BSDF not zero.
+    valid: bool,
+}
+
+impl LightGeometry {
+    #[inline(always)]
+    fn new(p: [f64; 3], n: [f64; 3], light: &EmitterPoint) -> Self {
+        let to = sub(light.point, p);
+        let d = dot(to, to).sqrt();
+        let wi = to.map(|x| x / d);
+        LightGeometry {
+            wi,
+            distance: d,
+            cos_surface: dot(n, wi),
+            cos_light: dot(light.normal, wi.map(|x| -x)),
+        }
+    }
+
+    /// The shadow ray from `p` (geometric normal `ng`) for BSDF value `f` and density
+    /// `pdf_bsdf`, weighted by the power heuristic against light sampling.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn shadow(
+        &self,
+        p: [f64; 3],
+        ng: [f64; 3],
+        light: &EmitterPoint,
+        pdf_area: f64,
+        beta: [f64; 3],
+        f: [f64; 3],
+        pdf_bsdf: f64,
+    ) -> ShadowRay {
+        let side = if dot(ng, self.wi) < 0.0 {
+            ng.map(|x| -x)
+        } else {
+            ng
+        };
+        let scale = offset_scale(p);
+        let origin = [0, 1, 2].map(|k| p[k] + side[k] * scale);
+        let pdf_light = pdf_area * self.distance * self.distance / self.cos_light;
+        let w = power_heuristic(pdf_light, pdf_bsdf);
+        ShadowRay {
+            origin,
+            direction: sub(light.point, origin),
+            carried: [0, 1, 2]
+                .map(|k| beta[k] * f[k] * light.radiance[k] * self.cos_surface / pdf_light * w),
+            valid: self.cos_surface > 0.0
+                && self.cos_light > 0.0
+                && (f[0] > 0.0 || f[1] > 0.0 || f[2] > 0.0),
+        }
+    }
+}
+
+/// Lane `j` of a block of three arrays.
+#[inline(always)]
+fn column(v: &[[f64; W]; 3], j: usize) -> [f64; 3] {
+    [v[0][j], v[1][j], v[2][j]]
 }
 
 /// The lobe of lane `i`'s material.
