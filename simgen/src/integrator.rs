@@ -20,11 +20,10 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use crate::accel::{Ray, RayCaster};
+use crate::accel::RayCaster;
 use crate::bsdf::CoatingCache;
-use crate::camera::PinholeCamera;
+use crate::camera::{PinholeCamera, RayGenerator};
 use crate::lights::Lights;
-use crate::sampler::PixelSampler;
 use crate::scene::{Bsdf, Scene};
 use crate::trace::{SceneCaster, SurfacePoint, SurfaceTables};
 use crate::wavefront::{PATHS_PER_WAVEFRONT, Wavefront};
@@ -144,13 +143,6 @@ impl Context<'_> {
     }
 }
 
-/// `ray` with a unit direction (path rays are unit, so shading needs no normalisation).
-fn unit(mut ray: Ray) -> Ray {
-    let d = v3(ray.direction).normalize();
-    ray.direction = f3(d);
-    ray
-}
-
 /// One pixel: colour, albedo, normal, instance id, depth.
 type PixelResult = ([f32; 3], [f32; 3], [f32; 3], u32, f32);
 
@@ -167,6 +159,7 @@ pub fn render(
     let camera_from_world = camera.world_from_camera.inverse();
     // Pixels of a row traced in one wavefront.
     let group = (PATHS_PER_WAVEFRONT / spp).max(1);
+    let rays = RayGenerator::new(camera);
     let rows: Vec<Vec<PixelResult>> = (0..h)
         .into_par_iter()
         .map_init(Wavefront::default, |wave, v| {
@@ -174,17 +167,7 @@ pub fn render(
             for first in (0..w).step_by(group as usize) {
                 let pixels = first..(first + group).min(w);
                 wave.clear();
-                for u in pixels.clone() {
-                    for s in 0..spp {
-                        let mut sampler = PixelSampler::new(ctx.settings.seed, u, v, s);
-                        let (dx, dy) = sampler.next_2d();
-                        let ray = unit(camera.ray(
-                            f64::from(u) - 0.5 + f64::from(dx),
-                            f64::from(v) - 0.5 + f64::from(dy),
-                        ));
-                        wave.push(&sampler, (u - first) * spp + s, ray);
-                    }
-                }
+                wave.push_pixels(&rays, ctx.settings.seed, v, pixels.clone(), spp);
                 wave.trace(&ctx);
                 // The box filter, summing each pixel's samples in sample order.
                 for samples in wave.radiance.chunks(spp as usize) {

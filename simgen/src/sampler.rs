@@ -242,6 +242,35 @@ impl SamplerLanes {
         self.index_reversed.push(sampler.index_reversed);
     }
 
+    /// Adds the `spp` samples of pixel `(u, v)` under `seed` as lanes (the samplers of
+    /// [`PixelSampler::new`] for indices `0..spp`) and appends each one's first two
+    /// numbers, the pixel position, to `x` and `y`.
+    pub fn push_pixel(
+        &mut self,
+        seed: u64,
+        (u, v): (u32, u32),
+        spp: u32,
+        x: &mut Vec<f32>,
+        y: &mut Vec<f32>,
+    ) {
+        let pixel = PixelSampler::new(seed, u, v, 0).pixel;
+        let start = self.len();
+        self.pixel.resize(start + spp as usize, pixel);
+        self.key.extend((0..spp).map(|s| mix(pixel ^ u64::from(s))));
+        self.index_reversed.extend((0..spp).map(u32::reverse_bits));
+        let at = x.len();
+        x.resize(at + spp as usize, 0.0);
+        y.resize(at + spp as usize, 0.0);
+        draw_2d_lanes(
+            &self.pixel[start..],
+            &self.key[start..],
+            &self.index_reversed[start..],
+            0,
+            &mut x[at..],
+            &mut y[at..],
+        );
+    }
+
     /// Moves lane `from` to lane `to` (for compacting the live lanes in order).
     pub fn move_lane(&mut self, from: usize, to: usize) {
         self.pixel[to] = self.pixel[from];
@@ -418,6 +447,21 @@ mod tests {
                 assert_eq!((a.to_bits(), b.to_bits()), (x.to_bits(), y.to_bits()));
             }
             d += 3;
+        }
+        // A pixel's samples pushed at once start with their pixel-position numbers.
+        let mut pixel = SamplerLanes::default();
+        let (mut px, mut py) = (Vec::new(), Vec::new());
+        pixel.push_pixel(4, (33, 21), 5, &mut px, &mut py);
+        for s in 0..5 {
+            let mut one = PixelSampler::new(4, 33, 21, s);
+            assert_eq!(one.next_2d(), (px[s as usize], py[s as usize]));
+            let mut lane = Vec::new();
+            pixel.draw_1d(9, &mut lane);
+            one.next_2d();
+            one.next_1d();
+            one.next_2d();
+            one.next_2d();
+            assert_eq!(one.next_1d(), lane[s as usize]);
         }
         // Compacting keeps each lane's numbers.
         lanes.move_lane(5, 0);

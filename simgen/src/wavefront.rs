@@ -18,12 +18,14 @@
 //! one pass ([`SamplerLanes`]).
 
 use std::f64::consts::PI;
+use std::ops::Range;
 
 use crate::accel::{Hit, Ray, RayCaster, Traversal};
 use crate::bsdf;
+use crate::camera::RayGenerator;
 use crate::integrator::{Context, environment_radiance};
 use crate::lights::{EmitterRecord, point_on};
-use crate::sampler::{PixelSampler, SamplerLanes};
+use crate::sampler::SamplerLanes;
 use crate::scene::Bsdf;
 use crate::trace::SurfacePoint;
 
@@ -79,6 +81,8 @@ pub(crate) struct Wavefront {
     /// Scratch: ray origins off the surface, widened numbers, roulette's verdicts.
     origin_scratch: Lanes3,
     widened: [Vec<f64>; 2],
+    widened_f32: [Vec<f32>; 2],
+    pixel_u: Vec<f64>,
     roulette_scratch: Vec<f64>,
     survives: Vec<f64>,
     /// Shadow rays, the lane each belongs to, and whether it was blocked.
@@ -89,7 +93,8 @@ pub(crate) struct Wavefront {
     keep: Vec<u32>,
 }
 
-/// The surface points of a round's hits, by lane (zeros on misses).
+/// The surface points of a round's hits, by lane (stale on misses and past the last
+/// lane: those lanes are dead, and every pass leaves their results unused).
 #[derive(Default)]
 struct Surfaces {
     hit: Vec<bool>,
@@ -208,21 +213,51 @@ impl Wavefront {
         self.alive.clear();
     }
 
-    /// Adds a camera path: its sampler (past the pixel position's two numbers), its
-    /// slot in [`Wavefront::radiance`] and its ray (unit direction).
-    pub(crate) fn push(&mut self, sampler: &PixelSampler, slot: u32, ray: Ray) {
-        debug_assert_eq!(sampler.dimension(), 2);
-        self.samplers.push(sampler);
-        self.slot.push(slot);
-        for k in 0..3 {
-            self.sum[k].push(0.0);
-            self.beta[k].push(1.0);
-            self.origin[k].push(f64::from(ray.origin[k]));
-            self.dir[k].push(f64::from(ray.direction[k]));
+    /// Adds the camera paths of pixels `pixels` of row `row`, `spp` samples each, in
+    /// that order (each path's radiance then goes to [`Wavefront::radiance`] at its
+    /// position): the samplers, the pixel positions they draw, and the unit rays through
+    /// them, on lanes.
+    pub(crate) fn push_pixels(
+        &mut self,
+        camera: &RayGenerator,
+        seed: u64,
+        row: u32,
+        pixels: Range<u32>,
+        spp: u32,
+    ) {
+        let start = self.slot.len();
+        let [dx, dy] = &mut self.widened_f32;
+        dx.clear();
+        dy.clear();
+        self.pixel_u.clear();
+        for u in pixels {
+            self.samplers.push_pixel(seed, (u, row), spp, dx, dy);
+            self.pixel_u
+                .extend(std::iter::repeat_n(f64::from(u), spp as usize));
         }
-        self.prev_pdf.push(0.0);
-        self.rays.push(ray);
-        self.alive.push(true);
+        let added = dx.len();
+        let y = f64::from(row) - 0.5;
+        let (origin, n_dir) = (camera.origin, start + added);
+        self.rays.resize(n_dir, Ray::new(origin, [0.0; 3]));
+        for (k, o) in origin.iter().enumerate() {
+            self.dir[k].resize(n_dir, 0.0);
+            self.origin[k].resize(n_dir, f64::from(*o));
+            self.sum[k].resize(n_dir, 0.0);
+            self.beta[k].resize(n_dir, 1.0);
+        }
+        for i in 0..added {
+            let d = camera.unit_direction(
+                self.pixel_u[i] - 0.5 + f64::from(dx[i]),
+                y + f64::from(dy[i]),
+            );
+            self.rays[start + i].direction = d;
+            for (dir, d) in self.dir.iter_mut().zip(d) {
+                dir[start + i] = f64::from(d);
+            }
+        }
+        self.slot.extend(start as u32..n_dir as u32);
+        self.prev_pdf.resize(n_dir, 0.0);
+        self.alive.resize(n_dir, true);
     }
 
     /// Traces the paths to the end, leaving each path's radiance in
@@ -231,6 +266,7 @@ impl Wavefront {
         trace(self, ctx);
     }
 
+    /// The rounds, inlined into the SIMD clones of [`trace`].
     #[inline(always)]
     fn trace_rounds(&mut self, ctx: &Context) {
         self.radiance.clear();
