@@ -89,7 +89,7 @@ pub(crate) struct Wavefront {
     shadows: Vec<Ray>,
     shadow_lane: Vec<u32>,
     occluded: Vec<bool>,
-    /// The lanes that live on after a round.
+    /// The lanes that live on after a round, from its first dead one on.
     keep: Vec<u32>,
 }
 
@@ -186,11 +186,13 @@ fn offset_scale(p: [f64; 3]) -> f64 {
 }
 
 /// Keeps the elements of `v` at the indices `keep` (ascending), in order.
-fn compact<T: Copy>(v: &mut Vec<T>, keep: &[u32]) {
+/// Keeps the first `start` elements of `v`, then those at the indices `keep`
+/// (ascending, from `start` on), in order.
+fn compact<T: Copy>(v: &mut Vec<T>, start: usize, keep: &[u32]) {
     for (to, &from) in keep.iter().enumerate() {
-        v[to] = v[from as usize];
+        v[start + to] = v[from as usize];
     }
-    v.truncate(keep.len());
+    v.truncate(start + keep.len());
 }
 
 impl Wavefront {
@@ -736,8 +738,10 @@ impl Wavefront {
     fn retire(&mut self) {
         let n = self.slot.len();
         let sum = lanes(&self.sum);
+        // The lanes before the first dead one stay where they are.
+        let start = self.alive[..n].iter().position(|a| !a).unwrap_or(n);
         self.keep.clear();
-        for i in 0..n {
+        for i in start..n {
             if self.alive[i] {
                 self.keep.push(i as u32);
             } else {
@@ -748,12 +752,12 @@ impl Wavefront {
         }
         let keep = &self.keep;
         for (to, &from) in keep.iter().enumerate() {
-            self.samplers.move_lane(from as usize, to);
+            self.samplers.move_lane(from as usize, start + to);
         }
-        self.samplers.truncate(keep.len());
-        compact(&mut self.slot, keep);
-        compact(&mut self.prev_pdf, keep);
-        compact(&mut self.rays, keep);
+        self.samplers.truncate(start + keep.len());
+        compact(&mut self.slot, start, keep);
+        compact(&mut self.prev_pdf, start, keep);
+        compact(&mut self.rays, start, keep);
         for v in [
             &mut self.sum,
             &mut self.beta,
@@ -761,11 +765,11 @@ impl Wavefront {
             &mut self.dir,
         ] {
             for c in v {
-                compact(c, keep);
+                compact(c, start, keep);
             }
         }
         self.alive.clear();
-        self.alive.resize(keep.len(), true);
+        self.alive.resize(start + keep.len(), true);
     }
 }
 
