@@ -20,9 +20,7 @@ pub struct LightSample {
 /// The emissive triangles with a cumulative area table.
 pub struct Lights {
     triangles: Vec<u32>,
-    /// Per emitter: first corner, the two edges, the unit normal.
-    geometry: Vec<[Vector3<f64>; 4]>,
-    /// The same with the radiance, as plain records (for SIMD gathers).
+    /// Per emitter: first corner, the two edges, the unit normal, the radiance.
     records: Vec<EmitterRecord>,
     cdf: Vec<f64>,
     total_area: f64,
@@ -65,7 +63,7 @@ impl Lights {
     /// Collects the emitters of `scene` (zero-area ones are ignored).
     pub fn new(scene: &Scene) -> Self {
         let mut triangles = Vec::new();
-        let mut geometry = Vec::new();
+        let mut records = Vec::new();
         let mut cdf = Vec::new();
         let mut total = 0.0;
         for (i, e) in scene.emission_of.iter().enumerate() {
@@ -77,24 +75,18 @@ impl Lights {
             if area > 0.0 {
                 total += area;
                 triangles.push(i as u32);
-                geometry.push([a, b - a, c - a, (b - a).cross(&(c - a)).normalize()]);
+                records.push(EmitterRecord {
+                    corner: a.into(),
+                    edge1: (b - a).into(),
+                    edge2: (c - a).into(),
+                    normal: (b - a).cross(&(c - a)).normalize().into(),
+                    radiance: e.map(f64::from),
+                });
                 cdf.push(total);
             }
         }
-        let records = geometry
-            .iter()
-            .zip(&triangles)
-            .map(|(g, &tri)| EmitterRecord {
-                corner: g[0].into(),
-                edge1: g[1].into(),
-                edge2: g[2].into(),
-                normal: g[3].into(),
-                radiance: scene.emission_of[tri as usize].map(f64::from),
-            })
-            .collect();
         Lights {
             triangles,
-            geometry,
             records,
             cdf,
             total_area: total,
@@ -154,11 +146,10 @@ impl Lights {
         }
         let k = self.pick(u);
         let tri = self.triangles[k] as usize;
-        let [a, e1, e2, normal] = self.geometry[k];
-        let point = point_on(a.into(), e1.into(), e2.into(), v, w);
+        let r = &self.records[k];
         Some(LightSample {
-            point: point.into(),
-            normal,
+            point: point_on(r.corner, r.edge1, r.edge2, v, w).into(),
+            normal: r.normal.into(),
             radiance: scene.emission_of[tri],
             pdf_area: self.pdf_area(),
         })

@@ -78,7 +78,8 @@ pub(crate) struct Wavefront {
     weight: Lanes3,
     pdf: Vec<f64>,
     sampled: Vec<bool>,
-    /// Scratch: ray origins off the surface, widened numbers, roulette's verdicts.
+    /// Scratch: ray origins off the surface, widened numbers, the camera paths' pixel
+    /// positions and columns, roulette's verdicts.
     origin_scratch: Lanes3,
     widened: [Vec<f64>; 2],
     widened_f32: [Vec<f32>; 2],
