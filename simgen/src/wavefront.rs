@@ -16,6 +16,10 @@
 //! Every live path is at the same vertex and sampler dimension in a round (they all
 //! draw the same numbers per vertex), so the round's numbers are drawn for all lanes in
 //! one pass ([`SamplerLanes`]).
+//!
+//! Shading is two-sided: the shading normal is turned towards the viewer, and rays
+//! leave on the geometric side of the direction they take (an origin offset that grows
+//! with the coordinates' magnitude).
 
 use std::f64::consts::PI;
 use std::ops::Range;
