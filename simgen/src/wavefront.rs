@@ -201,19 +201,23 @@ fn compact<T: Copy>(v: &mut Vec<T>, start: usize, keep: &[u32]) {
 }
 
 impl Wavefront {
-    /// Removes all paths.
-    pub(crate) fn clear(&mut self) {
-        self.slot.clear();
-        self.samplers.clear();
-        for v in [
+    /// The path state's per-channel arrays: radiance, throughput, ray origin and
+    /// direction.
+    fn path_channels(&mut self) -> [&mut Lanes3; 4] {
+        [
             &mut self.sum,
             &mut self.beta,
             &mut self.origin,
             &mut self.dir,
-        ] {
-            for c in v {
-                c.clear();
-            }
+        ]
+    }
+
+    /// Removes all paths.
+    pub(crate) fn clear(&mut self) {
+        self.slot.clear();
+        self.samplers.clear();
+        for c in self.path_channels().into_iter().flatten() {
+            c.clear();
         }
         self.prev_pdf.clear();
         self.rays.clear();
@@ -755,26 +759,20 @@ impl Wavefront {
                     l.map(|x| if x.is_finite() { x as f32 } else { 0.0 });
             }
         }
-        let keep = &self.keep;
+        let keep = std::mem::take(&mut self.keep);
         for (to, &from) in keep.iter().enumerate() {
             self.samplers.move_lane(from as usize, start + to);
         }
         self.samplers.truncate(start + keep.len());
-        compact(&mut self.slot, start, keep);
-        compact(&mut self.prev_pdf, start, keep);
-        compact(&mut self.rays, start, keep);
-        for v in [
-            &mut self.sum,
-            &mut self.beta,
-            &mut self.origin,
-            &mut self.dir,
-        ] {
-            for c in v {
-                compact(c, start, keep);
-            }
+        compact(&mut self.slot, start, &keep);
+        compact(&mut self.prev_pdf, start, &keep);
+        compact(&mut self.rays, start, &keep);
+        for c in self.path_channels().into_iter().flatten() {
+            compact(c, start, &keep);
         }
         self.alive.clear();
         self.alive.resize(start + keep.len(), true);
+        self.keep = keep;
     }
 }
 
