@@ -4,22 +4,8 @@ use nalgebra::Vector3;
 
 use crate::scene::Scene;
 
-/// A sampled point on a light.
-#[derive(Clone, Copy, Debug)]
-pub struct LightSample {
-    /// World position.
-    pub point: Vector3<f64>,
-    /// Unit geometric normal (the emitting side).
-    pub normal: Vector3<f64>,
-    /// Emitted radiance.
-    pub radiance: [f32; 3],
-    /// Density of having picked this point, per unit area.
-    pub pdf_area: f64,
-}
-
 /// The emissive triangles with a cumulative area table.
 pub struct Lights {
-    triangles: Vec<u32>,
     /// Per emitter: first corner, the two edges, the unit normal, the radiance.
     records: Vec<EmitterRecord>,
     cdf: Vec<f64>,
@@ -62,7 +48,6 @@ pub fn corners(scene: &Scene, i: usize) -> [Vector3<f64>; 3] {
 impl Lights {
     /// Collects the emitters of `scene` (zero-area ones are ignored).
     pub fn new(scene: &Scene) -> Self {
-        let mut triangles = Vec::new();
         let mut records = Vec::new();
         let mut cdf = Vec::new();
         let mut total = 0.0;
@@ -74,7 +59,6 @@ impl Lights {
             let area = 0.5 * (b - a).cross(&(c - a)).norm();
             if area > 0.0 {
                 total += area;
-                triangles.push(i as u32);
                 records.push(EmitterRecord {
                     corner: a.into(),
                     edge1: (b - a).into(),
@@ -86,7 +70,6 @@ impl Lights {
             }
         }
         Lights {
-            triangles,
             records,
             cdf,
             total_area: total,
@@ -95,7 +78,7 @@ impl Lights {
 
     /// True when the scene has area lights.
     pub fn is_empty(&self) -> bool {
-        self.triangles.is_empty()
+        self.records.is_empty()
     }
 
     /// Area density of light sampling at any emitter point (uniform by area).
@@ -105,7 +88,7 @@ impl Lights {
 
     /// Number of emitters.
     pub fn len(&self) -> usize {
-        self.triangles.len()
+        self.records.len()
     }
 
     /// The emitters' geometry and radiance by [`Lights::pick`]'s index.
@@ -120,7 +103,7 @@ impl Lights {
         let target = f64::from(u) * self.total_area;
         self.cdf
             .partition_point(|c| *c <= target)
-            .min(self.triangles.len() - 1)
+            .min(self.records.len() - 1)
     }
 
     /// [`Lights::pick`] of `N` numbers at once, without branches: each emitter is the
@@ -137,22 +120,6 @@ impl Lights {
             }
         }
         k
-    }
-
-    /// A point uniform by area over all emitters, from three uniform numbers.
-    pub fn sample(&self, scene: &Scene, u: f32, v: f32, w: f32) -> Option<LightSample> {
-        if self.is_empty() {
-            return None;
-        }
-        let k = self.pick(u);
-        let tri = self.triangles[k] as usize;
-        let r = &self.records[k];
-        Some(LightSample {
-            point: point_on(r.corner, r.edge1, r.edge2, v, w).into(),
-            normal: r.normal.into(),
-            radiance: scene.emission_of[tri],
-            pdf_area: self.pdf_area(),
-        })
     }
 }
 

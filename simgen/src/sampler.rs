@@ -127,11 +127,6 @@ impl PixelSampler {
         }
     }
 
-    /// The dimension the next draw takes.
-    pub fn dimension(&self) -> u32 {
-        self.dimension
-    }
-
     /// The scramble seeds of dimension `d`.
     #[cfg(test)]
     fn seeds(&self, d: u32) -> (u32, u32, u32) {
