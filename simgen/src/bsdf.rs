@@ -195,6 +195,30 @@ pub(crate) fn unit_circle(v: f64) -> (f64, f64) {
     (s, c)
 }
 
+/// [`unit_circle`] in single precision (the wavefront's lanes): the same quarter-turn
+/// reduction, then polynomials to the ninth and tenth power (the first left-out terms
+/// are below 3e-8); error below 4e-7.
+#[inline(always)]
+pub(crate) fn unit_circle_f32(v: f32) -> (f32, f32) {
+    let x = 4.0 * v;
+    let quarter = x.round();
+    let t = (x - quarter) * std::f32::consts::FRAC_PI_2;
+    let t2 = t * t;
+    let sin = t
+        * (1.0
+            - t2 * (1.0 / 6.0 - t2 * (1.0 / 120.0 - t2 * (1.0 / 5040.0 - t2 * (1.0 / 362_880.0)))));
+    let cos = 1.0
+        - t2 * (1.0 / 2.0
+            - t2 * (1.0 / 24.0
+                - t2 * (1.0 / 720.0 - t2 * (1.0 / 40_320.0 - t2 * (1.0 / 3_628_800.0)))));
+    let k = quarter - 4.0 * (quarter * 0.25).floor();
+    let odd = k == 1.0 || k == 3.0;
+    let (s, c) = if odd { (cos, sin) } else { (sin, cos) };
+    let s = if k >= 2.0 { -s } else { s };
+    let c = if k == 1.0 || k == 2.0 { -c } else { c };
+    (s, c)
+}
+
 impl Coating {
     /// Computes the tables by stratified quadrature over GGX half vectors (32 x 32
     /// strata per direction); the integrals are Mitsuba's `eval_reflectance` and
@@ -488,6 +512,22 @@ mod tests {
             worst = worst.max((a - s).abs()).max((b - c).abs());
         }
         assert!(worst < 1e-15, "largest error {worst:e}");
+    }
+
+    #[test]
+    fn the_single_precision_unit_circle_is_within_4e_7() {
+        let mut worst = 0.0f64;
+        for i in 0..=100_000 {
+            let v = i as f32 / 100_000.0;
+            let (s, c) = (std::f64::consts::TAU * f64::from(v)).sin_cos();
+            let (a, b) = unit_circle_f32(v);
+            worst = worst
+                .max((f64::from(a) - s).abs())
+                .max((f64::from(b) - c).abs());
+        }
+        assert!(worst < 4e-7, "largest error {worst:e}");
+        assert_eq!(unit_circle_f32(0.25), (1.0, 0.0));
+        assert_eq!(unit_circle_f32(0.5), (0.0, -1.0));
     }
     use crate::sampler::PixelSampler;
 

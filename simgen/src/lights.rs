@@ -3,6 +3,7 @@
 use nalgebra::Vector3;
 
 use crate::scene::Scene;
+use crate::trace::single;
 
 /// The emissive triangles with a cumulative area table.
 pub struct Lights {
@@ -12,28 +13,29 @@ pub struct Lights {
     total_area: f64,
 }
 
-/// An emitter's geometry and radiance, indexed by [`Lights::pick`].
+/// An emitter's geometry and radiance, indexed by [`Lights::pick`], in single
+/// precision (the wavefront's lanes; computed in double precision).
 #[derive(Clone, Copy, Debug)]
 pub struct EmitterRecord {
     /// First corner.
-    pub corner: [f64; 3],
+    pub corner: [f32; 3],
     /// Edge from the first to the second corner.
-    pub edge1: [f64; 3],
+    pub edge1: [f32; 3],
     /// Edge from the first to the third corner.
-    pub edge2: [f64; 3],
+    pub edge2: [f32; 3],
     /// Unit normal (the emitting side).
-    pub normal: [f64; 3],
+    pub normal: [f32; 3],
     /// Emitted radiance.
-    pub radiance: [f64; 3],
+    pub radiance: [f32; 3],
 }
 
 /// The point of barycentrics `(1 - su, w su, (1 - w) su)`, `su = sqrt(v)`, on the
 /// triangle of first corner `a` and edges `e1`, `e2`: uniform by area for uniform `v`,
 /// `w`.
 #[inline(always)]
-pub fn point_on(a: [f64; 3], e1: [f64; 3], e2: [f64; 3], v: f32, w: f32) -> [f64; 3] {
-    let su = f64::from(v).sqrt();
-    let (s1, s2) = (f64::from(w) * su, (1.0 - f64::from(w)) * su);
+pub fn point_on(a: [f32; 3], e1: [f32; 3], e2: [f32; 3], v: f32, w: f32) -> [f32; 3] {
+    let su = v.sqrt();
+    let (s1, s2) = (w * su, (1.0 - w) * su);
     [0, 1, 2].map(|k| a[k] + e1[k] * s1 + e2[k] * s2)
 }
 
@@ -60,11 +62,11 @@ impl Lights {
             if area > 0.0 {
                 total += area;
                 records.push(EmitterRecord {
-                    corner: a.into(),
-                    edge1: (b - a).into(),
-                    edge2: (c - a).into(),
-                    normal: (b - a).cross(&(c - a)).normalize().into(),
-                    radiance: e.map(f64::from),
+                    corner: single(a),
+                    edge1: single(b - a),
+                    edge2: single(c - a),
+                    normal: single((b - a).cross(&(c - a)).normalize()),
+                    radiance: *e,
                 });
                 cdf.push(total);
             }

@@ -132,6 +132,11 @@ fn v3(p: [f32; 3]) -> Vector3<f64> {
     Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))
 }
 
+/// A double-precision vector rounded to single precision.
+pub(crate) fn single(v: Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
 /// Everything [`SurfacePoint::from_hit`] reads of one triangle, in one cache line: a
 /// hit costs one memory access instead of one per array (index, normals, UVs,
 /// material, emission), which matters on scenes far larger than the caches.

@@ -5,13 +5,14 @@
 //!
 //! Shading runs as passes over lanes (one lane per path) instead of one path at a
 //! time: the per-lane arithmetic of Lambertian surfaces, light geometry, MIS weights,
-//! throughput and ray set-up are straight loops over `f64` arrays that the compiler
-//! turns into SIMD code, compiled for AVX-512 and AVX2 besides the baseline and picked
-//! at run time (`multiversion`). Glossy lanes call the scalar [`crate::bsdf`] code;
-//! lookups (surface records, textures, emitters, the environment) stay scalar. Each
-//! lane's arithmetic is the one-path-at-a-time formula's, operation for operation, in
-//! IEEE operations only (no fused multiply-adds), so the SIMD clones give the baseline
-//! build's bits, and the image is the same for any thread count.
+//! throughput and ray set-up are straight loops over single-precision arrays (the
+//! precision of the rays Embree traces) that the compiler turns into SIMD code,
+//! compiled for AVX-512 and AVX2 besides the baseline and picked at run time
+//! (`multiversion`). Glossy lanes call the scalar [`crate::bsdf`] code (double
+//! precision); lookups (surface records, textures, emitters, the environment) stay
+//! scalar. The lanes use IEEE operations only (no fused multiply-adds, no approximate
+//! reciprocals), so the SIMD clones give the baseline build's bits, and each lane's
+//! numbers depend on its own path only: the image is the same for any thread count.
 //!
 //! Every live path is at the same vertex and sampler dimension in a round (they all
 //! draw the same numbers per vertex), so the round's numbers are drawn for all lanes in
@@ -21,7 +22,7 @@
 //! leave on the geometric side of the direction they take (an origin offset that grows
 //! with the coordinates' magnitude).
 
-use std::f64::consts::PI;
+use std::f32::consts::FRAC_1_PI;
 use std::ops::Range;
 
 use crate::accel::{Hit, Ray, RayCaster, Traversal};
@@ -31,10 +32,10 @@ use crate::integrator::{Context, environment_radiance};
 use crate::lights::{EmitterRecord, point_on};
 use crate::sampler::SamplerLanes;
 use crate::scene::Bsdf;
-use crate::trace::SurfacePoint;
+use crate::trace::{SurfacePoint, single};
 
 /// Three arrays, one per coordinate or colour channel.
-type Lanes3 = [Vec<f64>; 3];
+type Lanes3 = [Vec<f32>; 3];
 
 /// Paths traced together in one wavefront (about 1 MB of lane arrays).
 pub(crate) const PATHS_PER_WAVEFRONT: u32 = 2048;
@@ -53,8 +54,8 @@ pub(crate) struct Wavefront {
     /// Throughput.
     beta: Lanes3,
     /// Solid-angle density of the BSDF sample that made the ray (unused for camera rays).
-    prev_pdf: Vec<f64>,
-    /// The ray to trace next, and its origin and (unit) direction in double precision.
+    prev_pdf: Vec<f32>,
+    /// The ray to trace next, and its origin and (unit) direction as lanes.
     rays: Vec<Ray>,
     origin: Lanes3,
     dir: Lanes3,
@@ -76,20 +77,18 @@ pub(crate) struct Wavefront {
     shadow_origin: Lanes3,
     shadow_dir: Lanes3,
     carried: Lanes3,
-    nee_mask: Vec<f64>,
+    nee_mask: Vec<f32>,
     /// BSDF sampling: the direction, weight and density, whether it gave one.
     wi: Lanes3,
     weight: Lanes3,
-    pdf: Vec<f64>,
+    pdf: Vec<f32>,
     sampled: Vec<bool>,
-    /// Scratch: ray origins off the surface, widened numbers, the camera paths' pixel
-    /// positions and columns, roulette's verdicts.
+    /// Scratch: ray origins off the surface, the camera paths' pixel offsets and
+    /// columns, roulette's verdicts.
     origin_scratch: Lanes3,
-    widened: [Vec<f64>; 2],
-    widened_f32: [Vec<f32>; 2],
+    pixel_offset: [Vec<f32>; 2],
     pixel_u: Vec<f64>,
-    roulette_scratch: Vec<f64>,
-    survives: Vec<f64>,
+    survives: Vec<f32>,
     /// Shadow rays, the lane each belongs to, and whether it was blocked.
     shadows: Vec<Ray>,
     shadow_lane: Vec<u32>,
@@ -129,7 +128,8 @@ struct RoundNumbers {
 }
 
 impl RoundNumbers {
-    /// Draws every lane's numbers from sampler dimension `d` on.
+    /// Draws every lane's numbers from sampler dimension `d` on (zeros past the last
+    /// lane, to whole blocks).
     fn draw(&mut self, samplers: &SamplerLanes, d: u32, roulette: bool) {
         let [which, l0, l1] = &mut self.light;
         samplers.draw_1d(d, which);
@@ -140,6 +140,11 @@ impl RoundNumbers {
         if roulette {
             samplers.draw_1d(d + 6, &mut self.roulette);
         }
+        let n = padded(samplers.len());
+        for v in self.light.iter_mut().chain(&mut self.bsdf) {
+            v.resize(n, 0.0);
+        }
+        self.roulette.resize(n, 0.0);
     }
 }
 
@@ -151,42 +156,50 @@ fn resize3(v: &mut Lanes3, n: usize) {
 
 /// The three arrays as slices, for scalar loops (their pointers then stay in
 /// registers instead of being reloaded after every store).
-fn lanes(v: &Lanes3) -> [&[f64]; 3] {
+fn lanes(v: &Lanes3) -> [&[f32]; 3] {
     let [x, y, z] = v;
     [x, y, z]
 }
 
-fn lanes_mut(v: &mut Lanes3) -> [&mut [f64]; 3] {
+fn lanes_mut(v: &mut Lanes3) -> [&mut [f32]; 3] {
     let [x, y, z] = v;
     [x, y, z]
 }
 
 #[inline(always)]
-fn at(v: &[&[f64]; 3], i: usize) -> [f64; 3] {
+fn at(v: &[&[f32]; 3], i: usize) -> [f32; 3] {
     [v[0][i], v[1][i], v[2][i]]
 }
 
 #[inline(always)]
-fn set(v: &mut [&mut [f64]; 3], i: usize, x: [f64; 3]) {
+fn set(v: &mut [&mut [f32]; 3], i: usize, x: [f32; 3]) {
     for (c, x) in v.iter_mut().zip(x) {
         c[i] = x;
     }
 }
 
-/// `a . b`, summed as nalgebra does: `(x + y) + z`.
-#[inline]
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+/// `a . b`.
+#[inline(always)]
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
-fn power_heuristic(a: f64, b: f64) -> f64 {
-    let (a2, b2) = (a * a, b * b);
-    if a2 + b2 == 0.0 { 0.0 } else { a2 / (a2 + b2) }
+/// The power heuristic's weight `a^2 / (a^2 + b^2)` of densities `a` and `b`, as
+/// `1 / (1 + (b/a)^2)`: squares of single-precision densities overflow where the ratio
+/// does not (0 where `a` is 0).
+#[inline(always)]
+fn power_heuristic(a: f32, b: f32) -> f32 {
+    if a > 0.0 {
+        let b_over_a = b / a;
+        1.0 / (1.0 + b_over_a * b_over_a)
+    } else {
+        0.0
+    }
 }
 
 /// The scale of a ray origin's offset off a surface at `p`.
-#[inline]
-fn offset_scale(p: [f64; 3]) -> f64 {
+#[inline(always)]
+fn offset_scale(p: [f32; 3]) -> f32 {
     1e-4 * (1.0 + p[0].abs().max(p[1].abs()).max(p[2].abs()))
 }
 
@@ -237,7 +250,7 @@ impl Wavefront {
         spp: u32,
     ) {
         let start = self.slot.len();
-        let [dx, dy] = &mut self.widened_f32;
+        let [dx, dy] = &mut self.pixel_offset;
         dx.clear();
         dy.clear();
         self.pixel_u.clear();
@@ -252,7 +265,7 @@ impl Wavefront {
         self.rays.resize(n_dir, Ray::new(origin, [0.0; 3]));
         for (k, o) in origin.iter().enumerate() {
             self.dir[k].resize(n_dir, 0.0);
-            self.origin[k].resize(n_dir, f64::from(*o));
+            self.origin[k].resize(n_dir, *o);
             self.sum[k].resize(n_dir, 0.0);
             self.beta[k].resize(n_dir, 1.0);
         }
@@ -263,7 +276,7 @@ impl Wavefront {
             );
             self.rays[start + i].direction = d;
             for (dir, d) in self.dir.iter_mut().zip(d) {
-                dir[start + i] = f64::from(d);
+                dir[start + i] = d;
             }
         }
         self.slot.extend(start as u32..n_dir as u32);
@@ -369,9 +382,9 @@ impl Wavefront {
                     .prefetch_color(&ctx.scene.textures, sp.uv);
             }
             is_hit[i] = true;
-            set(&mut position, i, sp.position.into());
-            set(&mut geometric_normal, i, sp.geometric_normal.into());
-            set(&mut shading_normal, i, sp.shading_normal.into());
+            set(&mut position, i, single(sp.position));
+            set(&mut geometric_normal, i, single(sp.geometric_normal));
+            set(&mut shading_normal, i, single(sp.shading_normal));
             material[i] = sp.material;
             emissive[i] = sp.emissive;
             primitive[i] = hit.primitive;
@@ -389,7 +402,7 @@ impl Wavefront {
             let material = &ctx.scene.materials[s.material[i] as usize];
             let c = material.color_at(&ctx.scene.textures, s.uv[i]);
             *color32 = c;
-            set(&mut color, i, c.map(f64::from));
+            set(&mut color, i, c);
             if material.bsdf != Bsdf::Diffuse {
                 s.glossy.push(i as u32);
             }
@@ -413,7 +426,7 @@ impl Wavefront {
             }
             let (beta, dir) = (at(&beta, i), at(&dir, i));
             if !s.hit[i] {
-                let env = environment_radiance(ctx.scene, &dir.into());
+                let env = environment_radiance(ctx.scene, &dir.map(f64::from).into());
                 gather(&mut sum, i, beta, env, 1.0);
                 alive[i] = false;
                 continue;
@@ -425,7 +438,7 @@ impl Wavefront {
                     1.0
                 } else {
                     let d = sub(p, at(&origin, i));
-                    let pdf_light = ctx.lights.pdf_area() * dot(d, d) / cos;
+                    let pdf_light = ctx.lights.pdf_area() as f32 * dot(d, d) / cos;
                     power_heuristic(prev_pdf[i], pdf_light)
                 };
                 let e = ctx.scene.emission_of[s.primitive[i] as usize];
@@ -470,7 +483,7 @@ impl Wavefront {
         emitter.resize(padded(n), 0);
         if ctx.lights.len() <= 64 {
             for b in 0..blocks {
-                let k = ctx.lights.pick_by_count(load_f32(which, b));
+                let k = ctx.lights.pick_by_count(load(which, b));
                 emitter[b * W..b * W + W].copy_from_slice(&k);
             }
         } else {
@@ -487,7 +500,7 @@ impl Wavefront {
                 .iter()
                 .map(|k| records[(*k as usize).min(records.len() - 1)]),
         );
-        let pdf_area = ctx.lights.pdf_area();
+        let pdf_area = ctx.lights.pdf_area() as f32;
         // Light geometry, the Lambertian BSDF, the shadow ray and its contribution, all
         // in one pass over the lanes.
         for v in [
@@ -505,7 +518,7 @@ impl Wavefront {
                 load3(&self.normal, b),
             );
             let (color, beta) = (load3(&s.color, b), load3(&self.beta, b));
-            let (v, w) = (load_f32(u0, b), load_f32(u1, b));
+            let (v, w) = (load(u0, b), load(u1, b));
             let rec: &[EmitterRecord; W] = self.emitter_records[b * W..b * W + W]
                 .try_into()
                 .expect("a block");
@@ -518,7 +531,10 @@ impl Wavefront {
                 let (f, pdf) = if g.cos_surface <= 0.0 {
                     ([0.0; 3], 0.0)
                 } else {
-                    (column(&color, j).map(|c| c / PI), g.cos_surface / PI)
+                    (
+                        column(&color, j).map(|c| c * FRAC_1_PI),
+                        g.cos_surface * FRAC_1_PI,
+                    )
                 };
                 let nee = g.shadow(
                     pj,
@@ -551,8 +567,14 @@ impl Wavefront {
             let light = EmitterPoint::new(&self.emitter_records[i], u0[i], u1[i]);
             let g = LightGeometry::new(p, nn, &light);
             let (f, pdf) = if g.cos_surface > 0.0 && g.cos_light > 0.0 {
-                let wo = at(&lanes(&self.dir), i).map(|x| -x);
-                bsdf::eval(&lobe(ctx, s, i), &nn.into(), &wo.into(), &g.wi.into())
+                let wo = at(&lanes(&self.dir), i).map(|x| -f64::from(x));
+                let (f, pdf) = bsdf::eval(
+                    &lobe(ctx, s, i),
+                    &nn.map(f64::from).into(),
+                    &wo.into(),
+                    &g.wi.map(f64::from).into(),
+                );
+                (f.map(|x| x as f32), pdf as f32)
             } else {
                 ([0.0; 3], 0.0)
             };
@@ -574,8 +596,8 @@ impl Wavefront {
         for i in 0..n {
             if has_shadow[i] && mask[i] != 0.0 {
                 self.shadows.push(Ray {
-                    origin: at(&origin, i).map(|x| x as f32),
-                    direction: at(&direction, i).map(|x| x as f32),
+                    origin: at(&origin, i),
+                    direction: at(&direction, i),
                     tmin: 0.0,
                     tmax: 1.0 - 1e-4,
                 });
@@ -592,26 +614,20 @@ impl Wavefront {
         let blocks = n.div_ceil(W);
         let s = &self.surface;
         let [pick, u1, u2] = &self.numbers.bsdf;
-        let [a, b] = &mut self.widened;
-        for (wide, u) in [(&mut *a, u1), (&mut *b, u2)] {
-            wide.clear();
-            wide.extend(u[..n].iter().map(|x| f64::from(*x)));
-            wide.resize(padded(n), 0.0);
-        }
         for v in [&mut self.wi, &mut self.weight] {
             resize3(v, padded(n));
         }
         self.pdf.resize(padded(n), 0.0);
         for b in 0..blocks {
             let (nn, color) = (load3(&self.normal, b), load3(&s.color, b));
-            let (a, azimuth) = (load(&self.widened[0], b), load(&self.widened[1], b));
+            let (a, azimuth) = (load(u1, b), load(u2, b));
             let (mut wi, mut pdf) = ([[0.0; W]; 3], [0.0; W]);
             for j in 0..W {
                 let nj = [nn[0][j], nn[1][j], nn[2][j]];
                 let (t, bt) = frame(nj);
-                let (r, (sin, cos)) = (a[j].sqrt(), bsdf::unit_circle(azimuth[j]));
+                let (r, (sin, cos)) = (a[j].sqrt(), bsdf::unit_circle_f32(azimuth[j]));
                 let l = [r * cos, r * sin, (1.0 - a[j]).max(0.0).sqrt()];
-                pdf[j] = l[2] / PI;
+                pdf[j] = l[2] * FRAC_1_PI;
                 for k in 0..3 {
                     wi[k][j] = t[k] * l[0] + bt[k] * l[1] + nj[k] * l[2];
                 }
@@ -628,14 +644,19 @@ impl Wavefront {
                 continue;
             }
             let lobe = lobe(ctx, s, i);
-            let wo = at(&lanes(&self.dir), i).map(|x| -x);
+            let wo = at(&lanes(&self.dir), i).map(|x| -f64::from(x));
+            let nn = at(&lanes(&self.normal), i).map(f64::from);
             let u = [pick[i], u1[i], u2[i]];
-            match bsdf::sample(&lobe, &at(&lanes(&self.normal), i).into(), &wo.into(), u) {
+            match bsdf::sample(&lobe, &nn.into(), &wo.into(), u) {
                 None => self.sampled[i] = false,
                 Some(bs) => {
-                    set(&mut lanes_mut(&mut self.wi), i, bs.wi.into());
-                    set(&mut lanes_mut(&mut self.weight), i, bs.weight);
-                    self.pdf[i] = bs.pdf;
+                    set(&mut lanes_mut(&mut self.wi), i, single(bs.wi));
+                    set(
+                        &mut lanes_mut(&mut self.weight),
+                        i,
+                        bs.weight.map(|x| x as f32),
+                    );
+                    self.pdf[i] = bs.pdf as f32;
                     self.sampled[i] = true;
                 }
             }
@@ -649,10 +670,6 @@ impl Wavefront {
         let n = self.slot.len();
         let blocks = n.div_ceil(W);
         let s = &self.surface;
-        self.roulette_scratch.clear();
-        self.roulette_scratch
-            .extend(self.numbers.roulette.iter().take(n).map(|x| f64::from(*x)));
-        self.roulette_scratch.resize(padded(n), 0.0);
         self.survives.resize(padded(n), 0.0);
         resize3(&mut self.origin_scratch, padded(n));
         for b in 0..blocks {
@@ -664,7 +681,7 @@ impl Wavefront {
             let (mut beta, weight, rr) = (
                 load3(&self.beta, b),
                 load3(&self.weight, b),
-                load(&self.roulette_scratch, b),
+                load(&self.numbers.roulette, b),
             );
             let (mut o, mut survives) = ([[0.0; W]; 3], [0.0; W]);
             for j in 0..W {
@@ -673,14 +690,15 @@ impl Wavefront {
                 }
                 let mut live = true;
                 if roulette {
-                    let q = 0.0f64
+                    let q = 0.0f32
                         .max(beta[0][j])
                         .max(beta[1][j])
                         .max(beta[2][j])
                         .min(0.95);
                     live = rr[j] < q;
+                    let inv_q = 1.0 / q;
                     for b in &mut beta {
-                        b[j] /= q;
+                        b[j] *= inv_q;
                     }
                 }
                 live &= !(beta[0][j] == 0.0 && beta[1][j] == 0.0 && beta[2][j] == 0.0);
@@ -716,9 +734,9 @@ impl Wavefront {
                 continue;
             }
             prev_pdf[i] = pdf[i];
-            let ray = Ray::new(at(&o, i).map(|x| x as f32), at(&wi, i).map(|x| x as f32));
-            set(&mut origin, i, ray.origin.map(f64::from));
-            set(&mut dir, i, ray.direction.map(f64::from));
+            let ray = Ray::new(at(&o, i), at(&wi, i));
+            set(&mut origin, i, ray.origin);
+            set(&mut dir, i, ray.direction);
             rays[i] = ray;
         }
     }
@@ -756,7 +774,7 @@ impl Wavefront {
             } else {
                 let l = at(&sum, i);
                 self.radiance[self.slot[i] as usize] =
-                    l.map(|x| if x.is_finite() { x as f32 } else { 0.0 });
+                    l.map(|x| if x.is_finite() { x } else { 0.0 });
             }
         }
         let keep = std::mem::take(&mut self.keep);
@@ -790,9 +808,9 @@ fn trace(wave: &mut Wavefront, ctx: &Context) {
 
 /// A point on an emitter.
 struct EmitterPoint {
-    point: [f64; 3],
-    normal: [f64; 3],
-    radiance: [f64; 3],
+    point: [f32; 3],
+    normal: [f32; 3],
+    radiance: [f32; 3],
 }
 
 impl EmitterPoint {
@@ -810,49 +828,52 @@ impl EmitterPoint {
 /// From a surface point to a point on an emitter.
 struct LightGeometry {
     /// Unit direction to the light.
-    wi: [f64; 3],
-    distance: f64,
+    wi: [f32; 3],
+    /// Squared distance to the light.
+    distance2: f32,
     /// Cosines at the surface (shading normal) and at the emitter.
-    cos_surface: f64,
-    cos_light: f64,
+    cos_surface: f32,
+    cos_light: f32,
 }
 
 /// A next-event shadow ray and the contribution it carries if unblocked.
 struct ShadowRay {
-    origin: [f64; 3],
-    direction: [f64; 3],
-    carried: [f64; 3],
+    origin: [f32; 3],
+    direction: [f32; 3],
+    carried: [f32; 3],
     /// Both cosines positive and the BSDF not zero.
     valid: bool,
 }
 
 impl LightGeometry {
     #[inline(always)]
-    fn new(p: [f64; 3], n: [f64; 3], light: &EmitterPoint) -> Self {
+    fn new(p: [f32; 3], n: [f32; 3], light: &EmitterPoint) -> Self {
         let to = sub(light.point, p);
-        let d = dot(to, to).sqrt();
-        let wi = to.map(|x| x / d);
+        let distance2 = dot(to, to);
+        let inv_d = 1.0 / distance2.sqrt();
+        let wi = to.map(|x| x * inv_d);
         LightGeometry {
             wi,
-            distance: d,
+            distance2,
             cos_surface: dot(n, wi),
-            cos_light: dot(light.normal, wi.map(|x| -x)),
+            cos_light: -dot(light.normal, wi),
         }
     }
 
     /// The shadow ray from `p` (geometric normal `ng`) for BSDF value `f` and density
-    /// `pdf_bsdf`, weighted by the power heuristic against light sampling.
+    /// `pdf_bsdf`, weighted by the power heuristic against light sampling (of solid
+    /// angle density `pdf_area d^2 / cos_light`).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn shadow(
         &self,
-        p: [f64; 3],
-        ng: [f64; 3],
+        p: [f32; 3],
+        ng: [f32; 3],
         light: &EmitterPoint,
-        pdf_area: f64,
-        beta: [f64; 3],
-        f: [f64; 3],
-        pdf_bsdf: f64,
+        pdf_area: f32,
+        beta: [f32; 3],
+        f: [f32; 3],
+        pdf_bsdf: f32,
     ) -> ShadowRay {
         let side = if dot(ng, self.wi) < 0.0 {
             ng.map(|x| -x)
@@ -861,13 +882,15 @@ impl LightGeometry {
         };
         let scale = offset_scale(p);
         let origin = [0, 1, 2].map(|k| p[k] + side[k] * scale);
-        let pdf_light = pdf_area * self.distance * self.distance / self.cos_light;
-        let w = power_heuristic(pdf_light, pdf_bsdf);
+        // The light's density is positive wherever the ray is valid.
+        let inv_pdf_light = self.cos_light / (pdf_area * self.distance2);
+        let bsdf_over_light = pdf_bsdf * inv_pdf_light;
+        let w = 1.0 / (1.0 + bsdf_over_light * bsdf_over_light);
+        let scale = self.cos_surface * inv_pdf_light * w;
         ShadowRay {
             origin,
             direction: sub(light.point, origin),
-            carried: [0, 1, 2]
-                .map(|k| beta[k] * f[k] * light.radiance[k] * self.cos_surface / pdf_light * w),
+            carried: [0, 1, 2].map(|k| beta[k] * f[k] * light.radiance[k] * scale),
             valid: self.cos_surface > 0.0
                 && self.cos_light > 0.0
                 && (f[0] > 0.0 || f[1] > 0.0 || f[2] > 0.0),
@@ -877,7 +900,7 @@ impl LightGeometry {
 
 /// Lane `j` of a block of three arrays.
 #[inline(always)]
-fn column(v: &[[f64; W]; 3], j: usize) -> [f64; 3] {
+fn column(v: &[[f32; W]; 3], j: usize) -> [f32; 3] {
     [v[0][j], v[1][j], v[2][j]]
 }
 
@@ -893,20 +916,20 @@ fn lobe<'a>(ctx: &'a Context, s: &Surfaces, i: usize) -> bsdf::Lobe<'a> {
 }
 
 /// Adds radiance `e` arriving along lane `i`'s ray, times the weight `w`.
-fn gather(sum: &mut [&mut [f64]; 3], i: usize, beta: [f64; 3], e: [f32; 3], w: f64) {
+fn gather(sum: &mut [&mut [f32]; 3], i: usize, beta: [f32; 3], e: [f32; 3], w: f32) {
     for k in 0..3 {
-        sum[k][i] += beta[k] * f64::from(e[k]) * w;
+        sum[k][i] += beta[k] * e[k] * w;
     }
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
 /// The tangent and bitangent of [`bsdf`]'s frame around unit `n`.
 #[inline(always)]
-fn frame(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
-    let sign = 1.0f64.copysign(n[2]);
+fn frame(n: [f32; 3]) -> ([f32; 3], [f32; 3]) {
+    let sign = 1.0f32.copysign(n[2]);
     let a = -1.0 / (sign + n[2]);
     let b = n[0] * n[1] * a;
     (
@@ -916,7 +939,7 @@ fn frame(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
 }
 
 /// Lanes per block of the SIMD passes.
-const W: usize = 8;
+const W: usize = 16;
 
 /// `n` rounded up to whole blocks.
 fn padded(n: usize) -> usize {
@@ -924,32 +947,22 @@ fn padded(n: usize) -> usize {
 }
 
 #[inline(always)]
-fn load(v: &[f64], b: usize) -> [f64; W] {
+fn load(v: &[f32], b: usize) -> [f32; W] {
     v[b * W..b * W + W].try_into().expect("a whole block")
 }
 
-/// Block `b` of `v`, zeros past its end.
 #[inline(always)]
-fn load_f32(v: &[f32], b: usize) -> [f32; W] {
-    let mut x = [0.0; W];
-    for (x, v) in x.iter_mut().zip(v.iter().skip(b * W)) {
-        *x = *v;
-    }
-    x
-}
-
-#[inline(always)]
-fn load3(v: &Lanes3, b: usize) -> [[f64; W]; 3] {
+fn load3(v: &Lanes3, b: usize) -> [[f32; W]; 3] {
     [load(&v[0], b), load(&v[1], b), load(&v[2], b)]
 }
 
 #[inline(always)]
-fn store(v: &mut [f64], b: usize, x: [f64; W]) {
+fn store(v: &mut [f32], b: usize, x: [f32; W]) {
     v[b * W..b * W + W].copy_from_slice(&x);
 }
 
 #[inline(always)]
-fn store3(v: &mut Lanes3, b: usize, x: [[f64; W]; 3]) {
+fn store3(v: &mut Lanes3, b: usize, x: [[f32; W]; 3]) {
     for (v, x) in v.iter_mut().zip(x) {
         store(v, b, x);
     }
