@@ -128,7 +128,7 @@ impl CoatingCache {
     }
 
     /// A prepared coating (panics when [`CoatingCache::prepare`] did not cover it).
-    pub fn computed(&self, alpha: f32, ior: f32) -> &Coating {
+    pub fn computed(&self, alpha: f32, ior: f32) -> &Arc<Coating> {
         &self.map[&(alpha.to_bits(), ior.to_bits())]
     }
 }
@@ -294,14 +294,15 @@ impl Coating {
     }
 }
 
-/// The lobe of a material's BSDF with base colour `color`; `coatings` must hold the
-/// coating of a plastic's (alpha, ior), and `color_mean` is the material's mean base
-/// colour (over its texture) that balances the plastic's two lobes.
+/// The lobe of a material's BSDF with base colour `color`; `coating` is a plastic's
+/// coating (of its alpha and ior; panics on a plastic without one), and `color_mean`
+/// is the material's mean base colour (over its texture) that balances the plastic's
+/// two lobes.
 pub fn lobe<'a>(
     bsdf: &Bsdf,
     color: [f32; 3],
     color_mean: f64,
-    coatings: &'a CoatingCache,
+    coating: Option<&'a Coating>,
 ) -> Lobe<'a> {
     let color = color.map(f64::from);
     match *bsdf {
@@ -310,9 +311,9 @@ pub fn lobe<'a>(
             color,
             alpha: f64::from(alpha),
         },
-        Bsdf::RoughPlastic { alpha, ior } => Lobe::Plastic {
+        Bsdf::RoughPlastic { .. } => Lobe::Plastic {
             color,
-            coat: coatings.computed(alpha, ior),
+            coat: coating.expect("the plastic's coating"),
             specular_weight: 1.0 / (1.0 + color_mean),
         },
     }

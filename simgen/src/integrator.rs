@@ -17,11 +17,13 @@
 //! [`Traversal::Fast`]: crate::accel::Traversal::Fast
 //! [`Traversal::FastCoherent`]: crate::accel::Traversal::FastCoherent
 
+use std::sync::Arc;
+
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use crate::accel::RayCaster;
-use crate::bsdf::CoatingCache;
+use crate::bsdf::{Coating, CoatingCache};
 use crate::camera::{PinholeCamera, RayGenerator};
 use crate::lights::Lights;
 use crate::scene::{Bsdf, Scene};
@@ -98,7 +100,8 @@ pub(crate) struct Context<'a> {
     pub(crate) caster: SceneCaster<'a>,
     pub(crate) surfaces: SurfaceTables,
     pub(crate) lights: Lights,
-    pub(crate) coatings: CoatingCache,
+    /// The coating of each material (plastics only), looked up once per render.
+    pub(crate) coatings: Vec<Option<Arc<Coating>>>,
     /// Mean base colour of each material (over its texture).
     pub(crate) color_means: Vec<f64>,
     pub(crate) settings: RenderSettings,
@@ -120,6 +123,16 @@ impl Context<'_> {
             })
             .collect();
         coatings.prepare(&plastics);
+        let coatings = scene
+            .materials
+            .iter()
+            .map(|m| match m.bsdf {
+                Bsdf::RoughPlastic { alpha, ior } => {
+                    Some(Arc::clone(coatings.computed(alpha, ior)))
+                }
+                _ => None,
+            })
+            .collect();
         let mut color_means = Vec::with_capacity(scene.materials.len());
         for m in &scene.materials {
             let tex = m

@@ -911,7 +911,7 @@ fn lobe<'a>(ctx: &'a Context, s: &Surfaces, i: usize) -> bsdf::Lobe<'a> {
         &ctx.scene.materials[m].bsdf,
         s.color32[i],
         ctx.color_means[m],
-        &ctx.coatings,
+        ctx.coatings[m].as_deref(),
     )
 }
 
