@@ -292,6 +292,16 @@ impl Coating {
     pub fn internal_reflectance(&self) -> f64 {
         self.internal_reflectance
     }
+
+    /// GGX roughness.
+    pub fn alpha(&self) -> f64 {
+        self.alpha
+    }
+
+    /// Relative index of refraction.
+    pub fn eta(&self) -> f64 {
+        self.eta
+    }
 }
 
 /// The lobe of a material's BSDF with base colour `color`; `coating` is a plastic's

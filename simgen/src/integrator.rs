@@ -25,6 +25,7 @@ use rayon::prelude::*;
 use crate::accel::RayCaster;
 use crate::bsdf::{Coating, CoatingCache};
 use crate::camera::{PinholeCamera, RayGenerator};
+use crate::glossy_lanes::GlossyMaterial;
 use crate::lights::Lights;
 use crate::scene::{Bsdf, Scene};
 use crate::trace::{SceneCaster, SurfacePoint, SurfaceTables};
@@ -102,8 +103,8 @@ pub(crate) struct Context<'a> {
     pub(crate) lights: Lights,
     /// The coating of each material (plastics only), looked up once per render.
     pub(crate) coatings: Vec<Option<Arc<Coating>>>,
-    /// Mean base colour of each material (over its texture).
-    pub(crate) color_means: Vec<f64>,
+    /// Each material's BSDF as the glossy lanes read it (None: Lambertian).
+    pub(crate) glossy_materials: Vec<Option<GlossyMaterial>>,
     pub(crate) settings: RenderSettings,
 }
 
@@ -123,7 +124,7 @@ impl Context<'_> {
             })
             .collect();
         coatings.prepare(&plastics);
-        let coatings = scene
+        let coatings: Vec<Option<Arc<Coating>>> = scene
             .materials
             .iter()
             .map(|m| match m.bsdf {
@@ -140,13 +141,20 @@ impl Context<'_> {
                 .map_or([1.0; 3], |t| scene.textures[t as usize].mean_rgb());
             color_means.push((0..3).map(|k| f64::from(m.color[k] * tex[k])).sum::<f64>() / 3.0);
         }
+        let glossy_materials = scene
+            .materials
+            .iter()
+            .zip(&coatings)
+            .zip(&color_means)
+            .map(|((m, c), mean)| GlossyMaterial::new(&m.bsdf, *mean, c.as_deref()))
+            .collect();
         Context {
             scene,
             caster: SceneCaster::new(scene, caster),
             surfaces: SurfaceTables::new(scene),
             lights: Lights::new(scene),
             coatings,
-            color_means,
+            glossy_materials,
             settings: RenderSettings {
                 max_depth: settings.max_depth.max(1),
                 spp: settings.spp.max(1),

@@ -28,14 +28,16 @@ use std::ops::Range;
 use crate::accel::{Hit, Ray, RayCaster, Traversal};
 use crate::bsdf;
 use crate::camera::RayGenerator;
+use crate::glossy_lanes::GlossyLanes;
 use crate::integrator::{Context, environment_radiance};
+use crate::lanes::{
+    Lanes3, W, at, column, dot, frame, lanes, lanes_mut, load, load3, padded, resize3, set, store,
+    store3, sub,
+};
 use crate::lights::{EmitterRecord, point_on};
 use crate::sampler::SamplerLanes;
 use crate::scene::Bsdf;
 use crate::trace::{SurfacePoint, single};
-
-/// Three arrays, one per coordinate or colour channel.
-type Lanes3 = [Vec<f32>; 3];
 
 /// Paths traced together in one wavefront (about 1 MB of lane arrays).
 pub(crate) const PATHS_PER_WAVEFRONT: u32 = 2048;
@@ -89,6 +91,10 @@ pub(crate) struct Wavefront {
     pixel_offset: [Vec<f32>; 2],
     pixel_u: Vec<f64>,
     survives: Vec<f32>,
+    /// The live glossy lanes of a round, their BSDF's lanes and their numbers.
+    glossy_live: Vec<u32>,
+    glossy: GlossyLanes,
+    glossy_numbers: [Vec<f32>; 3],
     /// Shadow rays, the lane each belongs to, and whether it was blocked.
     shadows: Vec<Ray>,
     shadow_lane: Vec<u32>,
@@ -146,42 +152,6 @@ impl RoundNumbers {
         }
         self.roulette.resize(n, 0.0);
     }
-}
-
-fn resize3(v: &mut Lanes3, n: usize) {
-    for c in v {
-        c.resize(n, 0.0);
-    }
-}
-
-/// The three arrays as slices, for scalar loops (their pointers then stay in
-/// registers instead of being reloaded after every store).
-fn lanes(v: &Lanes3) -> [&[f32]; 3] {
-    let [x, y, z] = v;
-    [x, y, z]
-}
-
-fn lanes_mut(v: &mut Lanes3) -> [&mut [f32]; 3] {
-    let [x, y, z] = v;
-    [x, y, z]
-}
-
-#[inline(always)]
-fn at(v: &[&[f32]; 3], i: usize) -> [f32; 3] {
-    [v[0][i], v[1][i], v[2][i]]
-}
-
-#[inline(always)]
-fn set(v: &mut [&mut [f32]; 3], i: usize, x: [f32; 3]) {
-    for (c, x) in v.iter_mut().zip(x) {
-        c[i] = x;
-    }
-}
-
-/// `a . b`.
-#[inline(always)]
-fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// The power heuristic's weight `a^2 / (a^2 + b^2)` of densities `a` and `b`, as
@@ -470,6 +440,19 @@ impl Wavefront {
             }
             store3(&mut self.normal, b, out);
         }
+        // The live glossy lanes, packed for their BSDF's passes.
+        self.glossy_live.clear();
+        self.glossy_live
+            .extend(s.glossy.iter().filter(|&&i| self.alive[i as usize]));
+        self.glossy.load(
+            &self.glossy_live,
+            &self.normal,
+            &self.dir,
+            &s.color,
+            &s.material,
+            &ctx.glossy_materials,
+            &ctx.coatings,
+        );
         // The emitter of each light sample, by area.
         self.has_shadow.clear();
         self.has_shadow.resize(padded(n), false);
@@ -557,36 +540,45 @@ impl Wavefront {
             store3(&mut self.carried, b, c);
             store(&mut self.nee_mask, b, mask);
         }
-        // Glossy lanes again with the scalar BSDF.
-        for &i in &s.glossy {
-            let i = i as usize;
-            if !self.has_shadow[i] {
-                continue;
+        // Glossy lanes again: their BSDF on the glossy lanes' own passes, then the
+        // shadow ray with it.
+        let g = &mut self.glossy;
+        if g.len() > 0 {
+            let records = &self.emitter_records;
+            let (position, normal) = (lanes(&s.position), lanes(&self.normal));
+            for (gi, &i) in g.lane.iter().enumerate() {
+                let i = i as usize;
+                let light = EmitterPoint::new(&records[i], u0[i], u1[i]);
+                let wi = LightGeometry::new(at(&position, i), at(&normal, i), &light).wi;
+                set(&mut lanes_mut(&mut g.wi), gi, wi);
             }
-            let (p, nn) = (at(&lanes(&s.position), i), at(&lanes(&self.normal), i));
-            let light = EmitterPoint::new(&self.emitter_records[i], u0[i], u1[i]);
-            let g = LightGeometry::new(p, nn, &light);
-            let (f, pdf) = if g.cos_surface > 0.0 && g.cos_light > 0.0 {
-                let wo = at(&lanes(&self.dir), i).map(|x| -f64::from(x));
-                let (f, pdf) = bsdf::eval(
-                    &lobe(ctx, s, i),
-                    &nn.map(f64::from).into(),
-                    &wo.into(),
-                    &g.wi.map(f64::from).into(),
-                );
-                (f.map(|x| x as f32), pdf as f32)
-            } else {
-                ([0.0; 3], 0.0)
-            };
-            let (ng, beta) = (
-                at(&lanes(&s.geometric_normal), i),
-                at(&lanes(&self.beta), i),
+            g.eval(&ctx.coatings);
+            let (geometric_normal, beta) = (lanes(&s.geometric_normal), lanes(&self.beta));
+            let (mut o, mut d, mut c) = (
+                lanes_mut(&mut self.shadow_origin),
+                lanes_mut(&mut self.shadow_dir),
+                lanes_mut(&mut self.carried),
             );
-            let nee = g.shadow(p, ng, &light, pdf_area, beta, f, pdf);
-            set(&mut lanes_mut(&mut self.shadow_origin), i, nee.origin);
-            set(&mut lanes_mut(&mut self.shadow_dir), i, nee.direction);
-            set(&mut lanes_mut(&mut self.carried), i, nee.carried);
-            self.nee_mask[i] = if nee.valid { 1.0 } else { 0.0 };
+            for (gi, &i) in g.lane.iter().enumerate() {
+                let i = i as usize;
+                let p = at(&position, i);
+                let light = EmitterPoint::new(&records[i], u0[i], u1[i]);
+                let geometry = LightGeometry::new(p, at(&normal, i), &light);
+                let f = [g.f[0][gi], g.f[1][gi], g.f[2][gi]];
+                let nee = geometry.shadow(
+                    p,
+                    at(&geometric_normal, i),
+                    &light,
+                    pdf_area,
+                    at(&beta, i),
+                    f,
+                    g.pdf[gi],
+                );
+                set(&mut o, i, nee.origin);
+                set(&mut d, i, nee.direction);
+                set(&mut c, i, nee.carried);
+                self.nee_mask[i] = if nee.valid { 1.0 } else { 0.0 };
+            }
         }
         // Shadow rays where both cosines are positive and the BSDF is not zero.
         self.shadows.clear();
@@ -638,27 +630,22 @@ impl Wavefront {
         }
         self.sampled.clear();
         self.sampled.extend(self.pdf[..n].iter().map(|p| *p > 0.0));
-        for &i in &s.glossy {
-            let i = i as usize;
-            if !self.alive[i] {
-                continue;
+        let g = &mut self.glossy;
+        if g.len() > 0 {
+            let u = &mut self.glossy_numbers;
+            for (u, from) in u.iter_mut().zip([pick, u1, u2]) {
+                u.clear();
+                u.extend(g.lane.iter().map(|&i| from[i as usize]));
+                u.resize(padded(g.len()), 0.0);
             }
-            let lobe = lobe(ctx, s, i);
-            let wo = at(&lanes(&self.dir), i).map(|x| -f64::from(x));
-            let nn = at(&lanes(&self.normal), i).map(f64::from);
-            let u = [pick[i], u1[i], u2[i]];
-            match bsdf::sample(&lobe, &nn.into(), &wo.into(), u) {
-                None => self.sampled[i] = false,
-                Some(bs) => {
-                    set(&mut lanes_mut(&mut self.wi), i, single(bs.wi));
-                    set(
-                        &mut lanes_mut(&mut self.weight),
-                        i,
-                        bs.weight.map(|x| x as f32),
-                    );
-                    self.pdf[i] = bs.pdf as f32;
-                    self.sampled[i] = true;
-                }
+            g.sample([&u[0], &u[1], &u[2]], &ctx.coatings);
+            let (mut wi, mut weight) = (lanes_mut(&mut self.wi), lanes_mut(&mut self.weight));
+            for (gi, &i) in g.lane.iter().enumerate() {
+                let i = i as usize;
+                set(&mut wi, i, [g.wi[0][gi], g.wi[1][gi], g.wi[2][gi]]);
+                set(&mut weight, i, [g.f[0][gi], g.f[1][gi], g.f[2][gi]]);
+                self.pdf[i] = g.pdf[gi];
+                self.sampled[i] = g.pdf[gi] > 0.0;
             }
         }
     }
@@ -898,72 +885,9 @@ impl LightGeometry {
     }
 }
 
-/// Lane `j` of a block of three arrays.
-#[inline(always)]
-fn column(v: &[[f32; W]; 3], j: usize) -> [f32; 3] {
-    [v[0][j], v[1][j], v[2][j]]
-}
-
-/// The lobe of lane `i`'s material.
-fn lobe<'a>(ctx: &'a Context, s: &Surfaces, i: usize) -> bsdf::Lobe<'a> {
-    let m = s.material[i] as usize;
-    bsdf::lobe(
-        &ctx.scene.materials[m].bsdf,
-        s.color32[i],
-        ctx.color_means[m],
-        ctx.coatings[m].as_deref(),
-    )
-}
-
 /// Adds radiance `e` arriving along lane `i`'s ray, times the weight `w`.
 fn gather(sum: &mut [&mut [f32]; 3], i: usize, beta: [f32; 3], e: [f32; 3], w: f32) {
     for k in 0..3 {
         sum[k][i] += beta[k] * e[k] * w;
-    }
-}
-
-fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-/// The tangent and bitangent of [`bsdf`]'s frame around unit `n`.
-#[inline(always)]
-fn frame(n: [f32; 3]) -> ([f32; 3], [f32; 3]) {
-    let sign = 1.0f32.copysign(n[2]);
-    let a = -1.0 / (sign + n[2]);
-    let b = n[0] * n[1] * a;
-    (
-        [1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]],
-        [b, sign + n[1] * n[1] * a, -n[1]],
-    )
-}
-
-/// Lanes per block of the SIMD passes.
-const W: usize = 16;
-
-/// `n` rounded up to whole blocks.
-fn padded(n: usize) -> usize {
-    n.div_ceil(W) * W
-}
-
-#[inline(always)]
-fn load(v: &[f32], b: usize) -> [f32; W] {
-    v[b * W..b * W + W].try_into().expect("a whole block")
-}
-
-#[inline(always)]
-fn load3(v: &Lanes3, b: usize) -> [[f32; W]; 3] {
-    [load(&v[0], b), load(&v[1], b), load(&v[2], b)]
-}
-
-#[inline(always)]
-fn store(v: &mut [f32], b: usize, x: [f32; W]) {
-    v[b * W..b * W + W].copy_from_slice(&x);
-}
-
-#[inline(always)]
-fn store3(v: &mut Lanes3, b: usize, x: [[f32; W]; 3]) {
-    for (v, x) in v.iter_mut().zip(x) {
-        store(v, b, x);
     }
 }

@@ -1,0 +1,623 @@
+//! The glossy BSDFs, GGX rough conductor and rough plastic, on SIMD lanes in single
+//! precision: [`crate::bsdf`]'s formulas (its double-precision code is the reference
+//! the tests compare with), for the wavefront's glossy lanes.
+//!
+//! The lanes are the glossy paths of a round, packed densely ([`GlossyLanes::load`]):
+//! a pass over them is a loop over blocks of [`W`] lanes without branches (both
+//! lobes of a plastic are computed and one is selected), so that the compiler
+//! vectorises it; the coating's transmittance tables are the only scalar lookups, in
+//! passes of their own between the SIMD passes. A conductor is the plastic formula
+//! with the specular lobe alone, tinted, and a Fresnel factor of 1. The passes are
+//! inlined into the wavefront's SIMD clones (`#[inline(always)]`), which compile
+//! them for the CPU's vector width.
+//!
+//! Directions: `wo` points to the viewer, `wi` to the light (unit, world space); `n`
+//! is the shading normal on the side of `wo`.
+
+use std::f32::consts::{FRAC_1_PI, PI};
+
+use crate::bsdf::{Coating, unit_circle_f32};
+use crate::lanes::{Lanes3, W, column, dot, frame, load, load3, padded, set_column, store, store3};
+use crate::scene::Bsdf;
+
+/// One glossy material as the lanes read it.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct GlossyMaterial {
+    alpha: f32,
+    /// 1 for a plastic, 0 for a conductor.
+    plastic: f32,
+    eta: f32,
+    /// The plastic's diffuse factor `1 / (pi eta^2 (1 - R_internal))`.
+    diffuse_scale: f32,
+    specular_weight: f32,
+}
+
+impl GlossyMaterial {
+    /// The lanes' form of `bsdf` (None for a Lambertian one); `color_mean` balances a
+    /// plastic's lobes and `coating` is its coating.
+    pub(crate) fn new(bsdf: &Bsdf, color_mean: f64, coating: Option<&Coating>) -> Option<Self> {
+        match *bsdf {
+            Bsdf::Diffuse => None,
+            Bsdf::RoughConductor { alpha } => Some(GlossyMaterial {
+                alpha,
+                plastic: 0.0,
+                eta: 1.0,
+                diffuse_scale: 0.0,
+                specular_weight: 1.0,
+            }),
+            Bsdf::RoughPlastic { .. } => {
+                let coat = coating.expect("the plastic's coating");
+                let eta = coat.eta();
+                Some(GlossyMaterial {
+                    alpha: coat.alpha() as f32,
+                    plastic: 1.0,
+                    eta: eta as f32,
+                    diffuse_scale: (1.0
+                        / (std::f64::consts::PI * eta * eta * (1.0 - coat.internal_reflectance())))
+                        as f32,
+                    specular_weight: (1.0 / (1.0 + color_mean)) as f32,
+                })
+            }
+        }
+    }
+}
+
+/// The glossy lanes of one round and their per-lane arrays (reused round to round).
+#[derive(Default)]
+pub(crate) struct GlossyLanes {
+    /// The wavefront lane of each glossy lane.
+    pub(crate) lane: Vec<u32>,
+    /// Each lane's material index (for its coating table).
+    material: Vec<u32>,
+    /// The shading frame: tangent, bitangent, normal.
+    frame: [Lanes3; 3],
+    wo_local: Lanes3,
+    color: Lanes3,
+    alpha: Vec<f32>,
+    plastic: Vec<f32>,
+    eta: Vec<f32>,
+    diffuse_scale: Vec<f32>,
+    specular_weight: Vec<f32>,
+    /// The coating's transmittance towards the viewer (0 for conductors).
+    t_o: Vec<f32>,
+    /// Per query: the local incident direction and its transmittance.
+    wi_local: Lanes3,
+    t_i: Vec<f32>,
+    /// Results: `f` (or the sample's weight `f cos / pdf`), the density, and (for
+    /// samples) the world direction.
+    pub(crate) f: Lanes3,
+    pub(crate) pdf: Vec<f32>,
+    pub(crate) wi: Lanes3,
+}
+
+/// Unpolarised Fresnel reflectance of the coating ([`bsdf::fresnel_dielectric`]).
+#[inline(always)]
+fn fresnel_dielectric(cos_i: f32, eta: f32) -> f32 {
+    let sin_t2 = (1.0 - cos_i * cos_i).max(0.0) / (eta * eta);
+    let cos_t = (1.0 - sin_t2).max(0.0).sqrt();
+    let rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t);
+    let rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t);
+    if sin_t2 >= 1.0 {
+        1.0
+    } else {
+        0.5 * (rs * rs + rp * rp)
+    }
+}
+
+/// Smith's masking for GGX, one direction of local cosine `c` (positive).
+#[inline(always)]
+fn smith_g1(c: f32, a2: f32) -> f32 {
+    let c2 = c * c;
+    let tan2 = (1.0 - c2).max(0.0) / c2;
+    2.0 / (1.0 + (1.0 + a2 * tan2).sqrt())
+}
+
+/// The probability of a plastic's specular lobe ([`bsdf`]'s).
+#[inline(always)]
+fn specular_probability(t_o: f32, specular_weight: f32) -> f32 {
+    let s = (1.0 - t_o) * specular_weight;
+    let d = t_o * (1.0 - specular_weight);
+    if s + d > 0.0 { s / (s + d) } else { 0.0 }
+}
+
+/// The lobes of a block of lanes.
+struct Lobes {
+    color: [[f32; W]; 3],
+    alpha: [f32; W],
+    plastic: [f32; W],
+    eta: [f32; W],
+    diffuse_scale: [f32; W],
+    p_spec: [f32; W],
+    t_o: [f32; W],
+}
+
+impl Lobes {
+    /// Lane `j`'s.
+    #[inline(always)]
+    fn lane(&self, j: usize) -> Lobe {
+        Lobe {
+            color: column(&self.color, j),
+            alpha: self.alpha[j],
+            plastic: self.plastic[j] != 0.0,
+            eta: self.eta[j],
+            diffuse_scale: self.diffuse_scale[j],
+            p_spec: self.p_spec[j],
+            t_o: self.t_o[j],
+        }
+    }
+}
+
+/// Lane values of one material and query.
+struct Lobe {
+    color: [f32; 3],
+    alpha: f32,
+    plastic: bool,
+    eta: f32,
+    diffuse_scale: f32,
+    p_spec: f32,
+    t_o: f32,
+}
+
+/// `f` (without the cosine) and the density of local directions `wo`, `wi` with the
+/// incident transmittance `t_i`: [`bsdf`]'s `eval_local`.
+#[inline(always)]
+fn eval_local(l: &Lobe, wo: [f32; 3], wi: [f32; 3], t_i: f32) -> ([f32; 3], f32) {
+    let a2 = l.alpha * l.alpha;
+    let sum = [wo[0] + wi[0], wo[1] + wi[1], wo[2] + wi[2]];
+    let inv_len = 1.0 / dot(sum, sum).sqrt();
+    let h = sum.map(|x| x * inv_len);
+    let d = h[2] * h[2] * (a2 - 1.0) + 1.0;
+    let distribution = a2 / (PI * d * d);
+    let g = smith_g1(wo[2], a2) * smith_g1(wi[2], a2);
+    let c = dot(wo, h).abs();
+    let spec_f = distribution * g / (4.0 * wo[2] * wi[2]);
+    let pdf_spec = distribution * h[2] / (4.0 * c);
+    let fresnel = if l.plastic {
+        fresnel_dielectric(c, l.eta)
+    } else {
+        1.0
+    };
+    let spec = fresnel * spec_f;
+    let diffuse = l.t_o * t_i * l.diffuse_scale;
+    let f = l.color.map(|k| {
+        if l.plastic {
+            spec + k * diffuse
+        } else {
+            k * spec_f
+        }
+    });
+    let pdf = l.p_spec * pdf_spec + (1.0 - l.p_spec) * wi[2] * FRAC_1_PI;
+    if wo[2] > 0.0 && wi[2] > 0.0 {
+        (f, pdf)
+    } else {
+        ([0.0; 3], 0.0)
+    }
+}
+
+impl GlossyLanes {
+    /// Packs the glossy lanes `lanes` of the wavefront: their view-facing normals `n`,
+    /// ray directions `dir` (towards the surface), base colours and materials
+    /// (`materials[k]` is material k's lanes form, `coatings[k]` its coating).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub(crate) fn load(
+        &mut self,
+        lanes: &[u32],
+        n: &Lanes3,
+        dir: &Lanes3,
+        color: &Lanes3,
+        material_of: &[u32],
+        materials: &[Option<GlossyMaterial>],
+        coatings: &[Option<std::sync::Arc<Coating>>],
+    ) {
+        let count = lanes.len();
+        let p = padded(count);
+        self.lane.clear();
+        self.lane.extend_from_slice(lanes);
+        self.material.clear();
+        self.material
+            .extend(lanes.iter().map(|&i| material_of[i as usize]));
+        for v in [&mut self.color, &mut self.wo_local, &mut self.wi_local]
+            .into_iter()
+            .chain(&mut self.frame)
+            .chain([&mut self.f, &mut self.wi])
+        {
+            for c in v {
+                c.clear();
+                c.resize(p, 0.0);
+            }
+        }
+        for v in [
+            &mut self.alpha,
+            &mut self.plastic,
+            &mut self.eta,
+            &mut self.diffuse_scale,
+            &mut self.specular_weight,
+            &mut self.t_o,
+            &mut self.t_i,
+            &mut self.pdf,
+        ] {
+            v.clear();
+            v.resize(p, 0.0);
+        }
+        for (g, &i) in lanes.iter().enumerate() {
+            let i = i as usize;
+            for k in 0..3 {
+                // The normal and the view direction, in the frame's last row and in the
+                // local view direction until the frames are made.
+                self.frame[2][k][g] = n[k][i];
+                self.wo_local[k][g] = -dir[k][i];
+                self.color[k][g] = color[k][i];
+            }
+            let m = materials[material_of[i] as usize].unwrap_or_default();
+            self.alpha[g] = m.alpha;
+            self.plastic[g] = m.plastic;
+            self.eta[g] = m.eta;
+            self.diffuse_scale[g] = m.diffuse_scale;
+            self.specular_weight[g] = m.specular_weight;
+        }
+        // The frames and the local view directions.
+        for b in 0..p / W {
+            let (nn, w) = (load3(&self.frame[2], b), load3(&self.wo_local, b));
+            let (mut t, mut bt, mut local) = ([[0.0; W]; 3], [[0.0; W]; 3], [[0.0; W]; 3]);
+            for j in 0..W {
+                let nj = column(&nn, j);
+                let (tj, bj) = frame(nj);
+                let wj = column(&w, j);
+                let l = [dot(wj, tj), dot(wj, bj), dot(wj, nj)];
+                for k in 0..3 {
+                    t[k][j] = tj[k];
+                    bt[k][j] = bj[k];
+                    local[k][j] = l[k];
+                }
+            }
+            store3(&mut self.frame[0], b, t);
+            store3(&mut self.frame[1], b, bt);
+            store3(&mut self.wo_local, b, local);
+        }
+        // The view side's transmittance (scalar: table lookups).
+        for g in 0..count {
+            if let Some(coat) = &coatings[self.material[g] as usize] {
+                self.t_o[g] = coat.transmittance(f64::from(self.wo_local[2][g])) as f32;
+            }
+        }
+    }
+
+    /// Number of glossy lanes.
+    #[inline(always)]
+    pub(crate) fn len(&self) -> usize {
+        self.lane.len()
+    }
+
+    /// The incident directions' transmittances (scalar: table lookups).
+    #[inline(always)]
+    fn incident_transmittance(&mut self, coatings: &[Option<std::sync::Arc<Coating>>]) {
+        for g in 0..self.len() {
+            self.t_i[g] = match &coatings[self.material[g] as usize] {
+                Some(coat) => coat.transmittance(f64::from(self.wi_local[2][g])) as f32,
+                None => 0.0,
+            };
+        }
+    }
+
+    /// The lobes of block `b` (whole blocks loaded at once, so that the passes index
+    /// only fixed-size arrays and vectorise).
+    #[inline(always)]
+    fn lobes(&self, b: usize) -> Lobes {
+        let (t_o, weight, plastic) = (
+            load(&self.t_o, b),
+            load(&self.specular_weight, b),
+            load(&self.plastic, b),
+        );
+        let mut p_spec = [1.0; W];
+        for j in 0..W {
+            if plastic[j] != 0.0 {
+                p_spec[j] = specular_probability(t_o[j], weight[j]);
+            }
+        }
+        Lobes {
+            color: load3(&self.color, b),
+            alpha: load(&self.alpha, b),
+            plastic,
+            eta: load(&self.eta, b),
+            diffuse_scale: load(&self.diffuse_scale, b),
+            p_spec,
+            t_o,
+        }
+    }
+
+    /// `f` and the density of incident world directions `wi` (one per glossy lane, in
+    /// [`GlossyLanes::wi`]), into [`GlossyLanes::f`] and [`GlossyLanes::pdf`].
+    #[inline(always)]
+    pub(crate) fn eval(&mut self, coatings: &[Option<std::sync::Arc<Coating>>]) {
+        let blocks = self.len().div_ceil(W);
+        for b in 0..blocks {
+            let (t, bt, nn, wi) = (
+                load3(&self.frame[0], b),
+                load3(&self.frame[1], b),
+                load3(&self.frame[2], b),
+                load3(&self.wi, b),
+            );
+            let mut local = [[0.0; W]; 3];
+            for j in 0..W {
+                let w = column(&wi, j);
+                let l = [
+                    dot(w, column(&t, j)),
+                    dot(w, column(&bt, j)),
+                    dot(w, column(&nn, j)),
+                ];
+                set_column(&mut local, j, l);
+            }
+            store3(&mut self.wi_local, b, local);
+        }
+        self.incident_transmittance(coatings);
+        for b in 0..blocks {
+            let (wo, wi, t_i) = (
+                load3(&self.wo_local, b),
+                load3(&self.wi_local, b),
+                load(&self.t_i, b),
+            );
+            let (mut f, mut pdf) = ([[0.0; W]; 3], [0.0; W]);
+            let lobes = self.lobes(b);
+            for j in 0..W {
+                let (fj, pj) = eval_local(&lobes.lane(j), column(&wo, j), column(&wi, j), t_i[j]);
+                for k in 0..3 {
+                    f[k][j] = fj[k];
+                }
+                pdf[j] = pj;
+            }
+            store3(&mut self.f, b, f);
+            store(&mut self.pdf, b, pdf);
+        }
+    }
+
+    /// Samples an incident direction per glossy lane from its numbers `u` (the lobe
+    /// pick, then two for the direction; indexed by glossy lane): the world direction
+    /// into [`GlossyLanes::wi`], the weight `f cos / pdf` into [`GlossyLanes::f`] and
+    /// the density into [`GlossyLanes::pdf`] (0 where no direction was sampled).
+    #[inline(always)]
+    pub(crate) fn sample(&mut self, u: [&[f32]; 3], coatings: &[Option<std::sync::Arc<Coating>>]) {
+        let blocks = self.len().div_ceil(W);
+        for b in 0..blocks {
+            let (wo, pick, u1, u2) = (
+                load3(&self.wo_local, b),
+                load(u[0], b),
+                load(u[1], b),
+                load(u[2], b),
+            );
+            let mut local = [[0.0; W]; 3];
+            let lobes = self.lobes(b);
+            for j in 0..W {
+                let l = lobes.lane(j);
+                let (a, v) = (u1[j], u2[j]);
+                let (sin_phi, cos_phi) = unit_circle_f32(v);
+                // GGX half vector, density D(h) cos(theta_h), and its reflection.
+                let tan2 = l.alpha * l.alpha * a / (1.0 - a).max(1e-12);
+                let cos_h = 1.0 / (1.0 + tan2).sqrt();
+                let sin_h = (1.0 - cos_h * cos_h).max(0.0).sqrt();
+                let h = [sin_h * cos_phi, sin_h * sin_phi, cos_h];
+                let woj = column(&wo, j);
+                let twice = 2.0 * dot(woj, h);
+                let reflected = [0, 1, 2].map(|k| h[k] * twice - woj[k]);
+                // Cosine-weighted.
+                let r = a.sqrt();
+                let cosine = [r * cos_phi, r * sin_phi, (1.0 - a).max(0.0).sqrt()];
+                let w = if pick[j] < l.p_spec {
+                    reflected
+                } else {
+                    cosine
+                };
+                for k in 0..3 {
+                    local[k][j] = w[k];
+                }
+            }
+            store3(&mut self.wi_local, b, local);
+        }
+        self.incident_transmittance(coatings);
+        for b in 0..blocks {
+            let (t, bt, nn) = (
+                load3(&self.frame[0], b),
+                load3(&self.frame[1], b),
+                load3(&self.frame[2], b),
+            );
+            let (wo, wi, t_i) = (
+                load3(&self.wo_local, b),
+                load3(&self.wi_local, b),
+                load(&self.t_i, b),
+            );
+            let (mut weight, mut pdf, mut world) = ([[0.0; W]; 3], [0.0; W], [[0.0; W]; 3]);
+            let lobes = self.lobes(b);
+            for j in 0..W {
+                let l = column(&wi, j);
+                let (f, p) = eval_local(&lobes.lane(j), column(&wo, j), l, t_i[j]);
+                let ok = p > 0.0 && wo[2][j] > 0.0 && l[2] > 0.0;
+                let scale = l[2] / p;
+                for k in 0..3 {
+                    weight[k][j] = if ok { f[k] * scale } else { 0.0 };
+                    world[k][j] = t[k][j] * l[0] + bt[k][j] * l[1] + nn[k][j] * l[2];
+                }
+                pdf[j] = if ok { p } else { 0.0 };
+            }
+            store3(&mut self.f, b, weight);
+            store(&mut self.pdf, b, pdf);
+            store3(&mut self.wi, b, world);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bsdf::{self, CoatingCache};
+    use crate::lanes::{lanes_mut, set};
+    use crate::trace;
+    use nalgebra::Vector3;
+
+    fn unit(v: [f64; 3]) -> Vector3<f64> {
+        Vector3::from(v).normalize()
+    }
+
+    /// Random unit vectors from a fixed sequence.
+    fn directions(count: usize) -> Vec<Vector3<f64>> {
+        let mut s = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        (0..count).map(|_| unit([next(), next(), next()])).collect()
+    }
+
+    fn close(a: f64, b: f64, rel: f64) -> bool {
+        (a - b).abs() <= rel * b.abs().max(1e-3)
+    }
+
+    /// Evaluations and samples on lanes agree with the double-precision BSDFs.
+    #[test]
+    fn the_lanes_agree_with_the_scalar_bsdfs() {
+        let bsdfs = [
+            Bsdf::RoughConductor { alpha: 0.2 },
+            Bsdf::RoughPlastic {
+                alpha: 0.15,
+                ior: 1.5,
+            },
+            Bsdf::RoughConductor { alpha: 0.6 },
+            Bsdf::RoughPlastic {
+                alpha: 0.4,
+                ior: 1.45,
+            },
+        ];
+        let mut cache = CoatingCache::default();
+        cache.prepare(&[(0.15, 1.5), (0.4, 1.45)]);
+        let coatings: Vec<Option<std::sync::Arc<Coating>>> = bsdfs
+            .iter()
+            .map(|b| match *b {
+                Bsdf::RoughPlastic { alpha, ior } => Some(cache.computed(alpha, ior).clone()),
+                _ => None,
+            })
+            .collect();
+        let color_mean = 0.45;
+        let materials: Vec<_> = bsdfs
+            .iter()
+            .zip(&coatings)
+            .map(|(b, c)| GlossyMaterial::new(b, color_mean, c.as_deref()))
+            .collect();
+        let count = 4000;
+        let (normals, views, lights) = (directions(count), directions(count), directions(count));
+        let color = [0.8f32, 0.5, 0.2];
+        let p = padded(count);
+        let mut n = [vec![0.0; p], vec![0.0; p], vec![0.0; p]];
+        let mut dir = [vec![0.0; p], vec![0.0; p], vec![0.0; p]];
+        let colors = [vec![color[0]; p], vec![color[1]; p], vec![color[2]; p]];
+        let material_of: Vec<u32> = (0..count as u32).map(|i| i % 4).collect();
+        // View directions on the normal's side.
+        let views: Vec<Vector3<f64>> = views
+            .iter()
+            .zip(&normals)
+            .map(|(v, nn)| if v.dot(nn) < 0.0 { -v } else { *v })
+            .collect();
+        for i in 0..count {
+            for k in 0..3 {
+                n[k][i] = normals[i][k] as f32;
+                dir[k][i] = -views[i][k] as f32;
+            }
+        }
+        // The lanes' inputs are single precision: the reference gets the same numbers.
+        let single = |v: [f32; 3]| unit(v.map(f64::from));
+        let lanes: Vec<u32> = (0..count as u32).collect();
+        let mut g = GlossyLanes::default();
+        g.load(
+            &lanes,
+            &n,
+            &dir,
+            &colors,
+            &material_of,
+            &materials,
+            &coatings,
+        );
+        for (i, l) in lights.iter().enumerate() {
+            set(&mut lanes_mut(&mut g.wi), i, trace::single(*l));
+        }
+        g.eval(&coatings);
+        let lobe_of = |i: usize| {
+            bsdf::lobe(
+                &bsdfs[material_of[i] as usize],
+                color,
+                color_mean,
+                coatings[material_of[i] as usize].as_deref(),
+            )
+        };
+        let (mut checked, mut worst) = (0, 0.0f64);
+        for i in 0..count {
+            let nn = single([n[0][i], n[1][i], n[2][i]]);
+            let wo = single([-dir[0][i], -dir[1][i], -dir[2][i]]);
+            let wi = single(lights[i].map(|x| x as f32).into());
+            // Away from grazing angles, where single precision loses the cosines.
+            if nn.dot(&wo) < 0.05 || nn.dot(&wi).abs() < 0.05 {
+                continue;
+            }
+            let (f, pdf) = bsdf::eval(&lobe_of(i), &nn, &wo, &wi);
+            for (lane, f) in g.f.iter().zip(f) {
+                worst = worst.max((f64::from(lane[i]) - f).abs() / f.abs().max(1e-3));
+            }
+            assert!(
+                close(f64::from(g.pdf[i]), pdf, 1e-3),
+                "lane {i}: pdf {} vs {pdf}",
+                g.pdf[i]
+            );
+            checked += 1;
+        }
+        assert!(checked > 1000, "{checked} evaluations checked");
+        assert!(worst < 1e-3, "largest relative error of f {worst:e}");
+        // Samples.
+        let u: [Vec<f32>; 3] = std::array::from_fn(|d| {
+            (0..p)
+                .map(|i| ((i * 7 + d * 3) as f32 * 0.618_034 + 0.1 * d as f32).fract())
+                .collect()
+        });
+        g.sample([&u[0], &u[1], &u[2]], &coatings);
+        let (mut sampled, mut elsewhere) = (0, 0);
+        for i in 0..count {
+            let nn = single([n[0][i], n[1][i], n[2][i]]);
+            let wo = single([-dir[0][i], -dir[1][i], -dir[2][i]]);
+            if nn.dot(&wo) < 0.05 {
+                continue;
+            }
+            let reference = bsdf::sample(&lobe_of(i), &nn, &wo, [u[0][i], u[1][i], u[2][i]]);
+            let Some(r) = reference else {
+                continue;
+            };
+            // Away from the lobe pick's threshold and from grazing samples.
+            if r.wi.dot(&nn) < 0.05 || g.pdf[i] == 0.0 {
+                continue;
+            }
+            let wi = Vector3::new(g.wi[0][i], g.wi[1][i], g.wi[2][i]).map(f64::from);
+            if (wi - r.wi).norm() > 1e-3 {
+                // The other lobe, for a pick within rounding of its threshold.
+                elsewhere += 1;
+                continue;
+            }
+            assert!(
+                close(f64::from(g.pdf[i]), r.pdf, 2e-3),
+                "lane {i}: pdf {} vs {}",
+                g.pdf[i],
+                r.pdf
+            );
+            for k in 0..3 {
+                assert!(
+                    close(f64::from(g.f[k][i]), r.weight[k], 2e-3),
+                    "lane {i}: weight {} vs {}",
+                    g.f[k][i],
+                    r.weight[k]
+                );
+            }
+            sampled += 1;
+        }
+        assert!(sampled > 1000, "{sampled} samples checked");
+        assert!(
+            elsewhere * 200 < sampled,
+            "{elsewhere} samples went elsewhere"
+        );
+    }
+}
