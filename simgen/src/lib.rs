@@ -13,7 +13,8 @@
 //! pixel-centre z-depth ([`camera`], [`depth`]); the scene description with materials,
 //! textures, cut-outs, instances, lights and environments ([`scene`], [`texture`],
 //! [`trace`], [`lights`]); the path tracer ([`integrator`], its wavefront of SIMD lanes
-//! in the private `wavefront` module, [`bsdf`], [`sampler`], with cache hints from
+//! in the private `wavefront` module with the glossy BSDFs' lanes in `glossy_lanes` and
+//! the block helpers in `lanes`, [`bsdf`], [`sampler`], with cache hints from
 //! [`prefetch`]); outputs ([`output`]); the Mitsuba exporter and
 //! dataset layouts ([`export`]); the Sim-RGBD generator: objects ([`objects`]), the
 //! scene recipe ([`recipe`]), camera poses ([`poses`]), the run with its layout and
