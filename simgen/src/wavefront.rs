@@ -8,9 +8,9 @@
 //! throughput and ray set-up are straight loops over single-precision arrays (the
 //! precision of the rays Embree traces) that the compiler turns into SIMD code,
 //! compiled for AVX-512 and AVX2 besides the baseline and picked at run time
-//! (`multiversion`). Glossy lanes call the scalar [`crate::bsdf`] code (double
-//! precision); lookups (surface records, textures, emitters, the environment) stay
-//! scalar. The lanes use IEEE operations only (no fused multiply-adds, no approximate
+//! (`multiversion`). Glossy lanes are packed for the glossy BSDFs' own lane passes
+//! (`glossy_lanes`); lookups (surface records, textures, emitters, the environment)
+//! stay scalar. The lanes use IEEE operations only (no fused multiply-adds, no approximate
 //! reciprocals), so the SIMD clones give the baseline build's bits, and each lane's
 //! numbers depend on its own path only: the image is the same for any thread count.
 //!
@@ -111,8 +111,7 @@ struct Surfaces {
     position: Lanes3,
     geometric_normal: Lanes3,
     shading_normal: Lanes3,
-    /// Base colour as found (single precision) and widened.
-    color32: Vec<[f32; 3]>,
+    /// Base colour.
     color: Lanes3,
     material: Vec<u32>,
     emissive: Vec<bool>,
@@ -314,7 +313,6 @@ impl Wavefront {
         s.emissive.resize(n, false);
         s.primitive.resize(n, 0);
         s.uv.resize(n, [0.0; 2]);
-        s.color32.resize(n, [0.0; 3]);
         for v in [
             &mut s.position,
             &mut s.geometric_normal,
@@ -365,14 +363,12 @@ impl Wavefront {
             return;
         }
         let mut color = lanes_mut(&mut s.color);
-        for (i, color32) in s.color32[..n].iter_mut().enumerate() {
-            if !s.hit[i] {
+        for (i, (&hit, uv)) in s.hit[..n].iter().zip(&s.uv).enumerate() {
+            if !hit {
                 continue;
             }
             let material = &ctx.scene.materials[s.material[i] as usize];
-            let c = material.color_at(&ctx.scene.textures, s.uv[i]);
-            *color32 = c;
-            set(&mut color, i, c);
+            set(&mut color, i, material.color_at(&ctx.scene.textures, *uv));
             if material.bsdf != Bsdf::Diffuse {
                 s.glossy.push(i as u32);
             }
