@@ -186,12 +186,17 @@ pub(crate) fn unit_circle(v: f64) -> (f64, f64) {
                             - t2 * (1.0 / 479_001_600.0
                                 - t2 * (1.0 / 87_178_291_200.0
                                     - t2 * (1.0 / 20_922_789_888_000.0))))))));
-    // Turn by `quarter` quarter turns (0 to 4).
-    let k = quarter - 4.0 * (quarter * 0.25).floor();
-    let odd = k == 1.0 || k == 3.0;
-    let (s, c) = if odd { (cos, sin) } else { (sin, cos) };
-    let s = if k >= 2.0 { -s } else { s };
-    let c = if k == 1.0 || k == 2.0 { -c } else { c };
+    quarter_turns(quarter as i32, sin, cos)
+}
+
+/// `(sin, cos)` of an angle `k` quarter turns (modulo 4) past one of sine `sin` and
+/// cosine `cos`: [`unit_circle`]'s last step in either precision.
+#[inline(always)]
+fn quarter_turns<T: Copy + std::ops::Neg<Output = T>>(k: i32, sin: T, cos: T) -> (T, T) {
+    let k = k & 3;
+    let (s, c) = if k & 1 == 1 { (cos, sin) } else { (sin, cos) };
+    let s = if k >= 2 { -s } else { s };
+    let c = if k == 1 || k == 2 { -c } else { c };
     (s, c)
 }
 
@@ -211,12 +216,7 @@ pub(crate) fn unit_circle_f32(v: f32) -> (f32, f32) {
         - t2 * (1.0 / 2.0
             - t2 * (1.0 / 24.0
                 - t2 * (1.0 / 720.0 - t2 * (1.0 / 40_320.0 - t2 * (1.0 / 3_628_800.0)))));
-    let k = quarter - 4.0 * (quarter * 0.25).floor();
-    let odd = k == 1.0 || k == 3.0;
-    let (s, c) = if odd { (cos, sin) } else { (sin, cos) };
-    let s = if k >= 2.0 { -s } else { s };
-    let c = if k == 1.0 || k == 2.0 { -c } else { c };
-    (s, c)
+    quarter_turns(quarter as i32, sin, cos)
 }
 
 impl Coating {
