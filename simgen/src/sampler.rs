@@ -183,6 +183,12 @@ fn shuffled_index(index_reversed: u32, shuffle: u32) -> u32 {
 #[inline]
 fn stratified_1d(pixel: u64, index_reversed: u32, d: u32) -> f32 {
     let (shuffle, sx, _) = seeds(pixel, d);
+    scrambled_1d(index_reversed, shuffle, sx)
+}
+
+/// [`stratified_1d`] from the dimension's scramble seeds.
+#[inline]
+fn scrambled_1d(index_reversed: u32, shuffle: u32, sx: u32) -> f32 {
     let i = shuffled_index(index_reversed, shuffle);
     // owen_scramble(sobol_0(i), sx) with the reversals that cancel left out.
     unit(laine_karras(i, sx).reverse_bits())
@@ -192,6 +198,12 @@ fn stratified_1d(pixel: u64, index_reversed: u32, d: u32) -> f32 {
 #[inline]
 fn stratified_2d(pixel: u64, index_reversed: u32, d: u32) -> (f32, f32) {
     let (shuffle, sx, sy) = seeds(pixel, d);
+    scrambled_2d(index_reversed, shuffle, sx, sy)
+}
+
+/// [`stratified_2d`] from the dimensions' scramble seeds.
+#[inline]
+fn scrambled_2d(index_reversed: u32, shuffle: u32, sx: u32, sy: u32) -> (f32, f32) {
     let i = shuffled_index(index_reversed, shuffle);
     // owen_scramble(sobol_0(i), sx) and owen_scramble(sobol_1(i), sy) with the
     // reversals that cancel left out (the reversed Sobol point from its own
@@ -294,6 +306,47 @@ impl SamplerLanes {
     }
 }
 
+/// Lanes whose scramble seeds [`RunSeeds`] looks up together.
+const SEED_CHUNK: usize = 64;
+
+/// The scramble seeds of one stratified dimension for a chunk of lanes. A pixel's
+/// samples are adjacent lanes, so the seeds (two 64-bit hashes, emulated on AVX2) are
+/// computed once per run of lanes of one pixel instead of once per lane.
+struct RunSeeds {
+    dimension: u32,
+    /// The pixel hash of the last lane filled, and its seeds.
+    last: Option<(u64, (u32, u32, u32))>,
+    shuffle: [u32; SEED_CHUNK],
+    sx: [u32; SEED_CHUNK],
+    sy: [u32; SEED_CHUNK],
+}
+
+impl RunSeeds {
+    #[inline(always)]
+    fn new(dimension: u32) -> Self {
+        RunSeeds {
+            dimension,
+            last: None,
+            shuffle: [0; SEED_CHUNK],
+            sx: [0; SEED_CHUNK],
+            sy: [0; SEED_CHUNK],
+        }
+    }
+
+    /// The seeds of the lanes of pixel hashes `pixels` (at most [`SEED_CHUNK`]).
+    #[inline(always)]
+    fn fill(&mut self, pixels: &[u64]) {
+        let lanes = self.shuffle.iter_mut().zip(&mut self.sx).zip(&mut self.sy);
+        for (((shuffle, sx), sy), &p) in lanes.zip(pixels) {
+            let (_, s) = match self.last {
+                Some(last) if last.0 == p => last,
+                _ => *self.last.insert((p, seeds(p, self.dimension))),
+            };
+            (*shuffle, *sx, *sy) = s;
+        }
+    }
+}
+
 // The lane loops are compiled for AVX-512 and AVX2 besides the baseline, and the best
 // the CPU runs is picked at run time. Integer arithmetic only: every clone draws the
 // same numbers. The dimension's kind (stratified or hashed) is decided once per loop.
@@ -309,8 +362,16 @@ fn draw_1d_lanes(pixel: &[u64], key: &[u64], index_reversed: &[u32], d: u32, out
             *o = unit(hashed(*k, d));
         }
     } else {
-        for ((o, p), i) in out.iter_mut().zip(pixel).zip(index_reversed) {
-            *o = stratified_1d(*p, *i, d);
+        let mut run = RunSeeds::new(d);
+        for ((o, p), i) in out
+            .chunks_mut(SEED_CHUNK)
+            .zip(pixel.chunks(SEED_CHUNK))
+            .zip(index_reversed.chunks(SEED_CHUNK))
+        {
+            run.fill(p);
+            for (((o, i), shuffle), sx) in o.iter_mut().zip(i).zip(&run.shuffle).zip(&run.sx) {
+                *o = scrambled_1d(*i, *shuffle, *sx);
+            }
         }
     }
 }
@@ -333,13 +394,18 @@ fn draw_2d_lanes(
             (*x, *y) = (unit(hashed(*k, d)), unit(hashed(*k, d + 1)));
         }
     } else {
+        let mut run = RunSeeds::new(d);
         for (((x, y), p), i) in x
-            .iter_mut()
-            .zip(y.iter_mut())
-            .zip(pixel)
-            .zip(index_reversed)
+            .chunks_mut(SEED_CHUNK)
+            .zip(y.chunks_mut(SEED_CHUNK))
+            .zip(pixel.chunks(SEED_CHUNK))
+            .zip(index_reversed.chunks(SEED_CHUNK))
         {
-            (*x, *y) = stratified_2d(*p, *i, d);
+            run.fill(p);
+            let seeds = run.shuffle.iter().zip(&run.sx).zip(&run.sy);
+            for (((x, y), i), ((shuffle, sx), sy)) in x.iter_mut().zip(y).zip(i).zip(seeds) {
+                (*x, *y) = scrambled_2d(*i, *shuffle, *sx, *sy);
+            }
         }
     }
 }
@@ -463,6 +529,31 @@ mod tests {
         lanes.truncate(1);
         lanes.draw_1d(d, &mut x);
         assert_eq!(x, [scalar[5].next_1d()]);
+    }
+
+    #[test]
+    fn runs_of_a_pixels_lanes_draw_their_own_numbers_across_seed_chunks() {
+        // Pixels of 50, 1, 90 and 30 samples: runs that start and end inside and across
+        // the chunks whose seeds are looked up together, and a pixel seen again later.
+        let pixels = [((3, 4), 50), ((4, 4), 1), ((9, 2), 90), ((3, 4), 30)];
+        let (mut lanes, mut scalar) = (SamplerLanes::default(), Vec::new());
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        for ((u, v), spp) in pixels {
+            lanes.push_pixel(11, (u, v), spp, &mut x, &mut y);
+            scalar.extend((0..spp).map(|s| PixelSampler::new(11, u, v, s)));
+        }
+        assert!(lanes.len() > 2 * SEED_CHUNK);
+        for (s, (x, y)) in scalar.iter_mut().zip(x.iter().zip(&y)) {
+            assert_eq!(s.next_2d(), (*x, *y));
+        }
+        for d in (2..STRATIFIED_DIMENSIONS + 3).step_by(3) {
+            lanes.draw_1d(d, &mut x);
+            lanes.draw_2d(d + 1, &mut y, &mut x.clone());
+            for (i, s) in scalar.iter_mut().enumerate() {
+                assert_eq!(s.next_1d().to_bits(), x[i].to_bits(), "lane {i}, dim {d}");
+                assert_eq!(s.next_2d().0.to_bits(), y[i].to_bits(), "lane {i}, dim {d}");
+            }
+        }
     }
 
     #[test]
