@@ -7,7 +7,7 @@
 
 use nalgebra::Vector3;
 
-use crate::accel::{Hit, Ray, RayCaster, Traversal};
+use crate::accel::{Hit, Ray, RayCaster, RayLanes, Traversal};
 use crate::scene::Scene;
 
 /// Cut-outs skipped along one ray before giving up (a stack of this many transparent
@@ -91,6 +91,24 @@ impl RayCaster for SceneCaster<'_> {
             }
         } else {
             self.inner.occluded_batch(rays, occluded, traversal);
+        }
+    }
+
+    fn intersect_lanes(&self, rays: RayLanes<'_>, hits: &mut [Option<Hit>], traversal: Traversal) {
+        self.inner.intersect_lanes(rays, hits, traversal);
+        if self.cutouts {
+            for (i, hit) in hits.iter_mut().enumerate() {
+                *hit = self.past_cutouts(&rays.ray(i), *hit);
+            }
+        }
+    }
+
+    /// With cut-outs, [`RayCaster::occluded_batch`] on the lanes as [`Ray`]s.
+    fn occluded_lanes(&self, rays: RayLanes<'_>, occluded: &mut [bool], traversal: Traversal) {
+        if self.cutouts {
+            self.occluded_batch(&rays.to_rays(), occluded, traversal);
+        } else {
+            self.inner.occluded_lanes(rays, occluded, traversal);
         }
     }
 }
@@ -254,6 +272,38 @@ impl SurfacePoint {
     /// [`SurfacePoint::new`] from the packed tables (vertex normals rounded to 16 bits).
     #[inline]
     pub fn from_hit(tables: &SurfaceTables, ray: &Ray, hit: &Hit) -> Self {
+        let s = TriangleShading::of_hit(tables, hit);
+        SurfacePoint {
+            position: v3(ray.origin) + v3(ray.direction) * f64::from(hit.t),
+            geometric_normal: s.geometric_normal,
+            shading_normal: s.shading_normal,
+            uv: s.uv,
+            material: s.material,
+            emissive: s.emissive,
+        }
+    }
+}
+
+/// A [`SurfacePoint`] but its position: what a hit's triangle alone gives (for the
+/// wavefront, which computes positions on lanes, [`ray_point`]).
+#[derive(Clone, Copy, Debug)]
+pub struct TriangleShading {
+    /// As [`SurfacePoint::geometric_normal`].
+    pub geometric_normal: Vector3<f64>,
+    /// As [`SurfacePoint::shading_normal`].
+    pub shading_normal: Vector3<f64>,
+    /// Texture coordinates.
+    pub uv: [f32; 2],
+    /// Index of the triangle's material.
+    pub material: u32,
+    /// Whether the triangle is an area light.
+    pub emissive: bool,
+}
+
+impl TriangleShading {
+    /// The shading of `hit` from the packed tables.
+    #[inline]
+    pub fn of_hit(tables: &SurfaceTables, hit: &Hit) -> Self {
         let t = &tables.triangles[hit.primitive as usize];
         let ng = v3(t.normal);
         let shading = if t.material & SMOOTH == 0 {
@@ -264,8 +314,7 @@ impl SurfacePoint {
                 .map(|n| Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2])) / 32767.0);
             interpolate_normal(n, hit, &ng)
         };
-        SurfacePoint {
-            position: v3(ray.origin) + v3(ray.direction) * f64::from(hit.t),
+        TriangleShading {
             geometric_normal: ng,
             shading_normal: shading,
             uv: barycentric_uv(t.uv, hit),
@@ -273,6 +322,13 @@ impl SurfacePoint {
             emissive: t.material & EMISSIVE != 0,
         }
     }
+}
+
+/// One coordinate of [`SurfacePoint::position`] rounded to single precision: `origin +
+/// t direction` in double precision.
+#[inline(always)]
+pub(crate) fn ray_point(origin: f32, direction: f32, t: f32) -> f32 {
+    (f64::from(origin) + f64::from(direction) * f64::from(t)) as f32
 }
 
 /// The unit interpolation of vertex normals `n` at the hit's barycentrics, turned to
@@ -353,6 +409,23 @@ mod tests {
             inner.occluded(&short),
             "the raw caster does not know about alpha"
         );
+        // The same rays on lanes: the four quadrants, whole and as shadow segments.
+        let (x, y) = ([-0.5, 0.5, -0.5, 0.5], [-0.5, -0.5, 0.5, 0.5]);
+        let (z, dz) = ([0.0; 4], [1.0; 4]);
+        let mut hits = [None; 4];
+        let whole = RayLanes {
+            origin: [&x, &y, &z],
+            direction: [&z, &z, &dz],
+            tmin: 0.0,
+            tmax: f32::INFINITY,
+        };
+        caster.intersect_lanes(whole, &mut hits, Traversal::Fast);
+        let depths = hits.map(|h| h.map(|h| h.t));
+        assert_eq!(depths, [Some(2.0), Some(1.0), Some(1.0), Some(2.0)]);
+        let mut occluded = [false; 4];
+        let segments = RayLanes { tmax: 1.5, ..whole };
+        caster.occluded_lanes(segments, &mut occluded, Traversal::Fast);
+        assert_eq!(occluded, [false, true, true, false]);
     }
 
     #[test]
@@ -380,6 +453,8 @@ mod tests {
                 SurfacePoint::from_hit(&tables, &ray, &hit),
             );
             assert_eq!(full.position, packed.position);
+            let on_lanes = [0, 1, 2].map(|k| ray_point(ray.origin[k], ray.direction[k], hit.t));
+            assert_eq!(single(packed.position), on_lanes);
             assert!((full.geometric_normal - packed.geometric_normal).norm() < 1e-6);
             let dn = (full.shading_normal - packed.shading_normal).norm();
             assert!(dn < 1e-4, "shading normals differ by {dn}");

@@ -25,7 +25,7 @@
 use std::f32::consts::FRAC_1_PI;
 use std::ops::Range;
 
-use crate::accel::{Hit, Ray, RayCaster, Traversal};
+use crate::accel::{Hit, RayCaster, RayLanes, Traversal};
 use crate::bsdf;
 use crate::camera::RayGenerator;
 use crate::glossy_lanes::GlossyLanes;
@@ -37,7 +37,7 @@ use crate::lanes::{
 use crate::lights::{EmitterRecord, point_on};
 use crate::sampler::SamplerLanes;
 use crate::scene::Bsdf;
-use crate::trace::{SurfacePoint, single};
+use crate::trace::{TriangleShading, ray_point, single};
 
 /// Paths traced together in one wavefront (about 1 MB of lane arrays).
 pub(crate) const PATHS_PER_WAVEFRONT: u32 = 2048;
@@ -57,8 +57,7 @@ pub(crate) struct Wavefront {
     beta: Lanes3,
     /// Solid-angle density of the BSDF sample that made the ray (unused for camera rays).
     prev_pdf: Vec<f32>,
-    /// The ray to trace next, and its origin and (unit) direction as lanes.
-    rays: Vec<Ray>,
+    /// The ray to trace next: its origin and (unit) direction.
     origin: Lanes3,
     dir: Lanes3,
     alive: Vec<bool>,
@@ -95,8 +94,10 @@ pub(crate) struct Wavefront {
     glossy_live: Vec<u32>,
     glossy: GlossyLanes,
     glossy_numbers: [Vec<f32>; 3],
-    /// Shadow rays, the lane each belongs to, and whether it was blocked.
-    shadows: Vec<Ray>,
+    /// The shadow rays cast (origins and directions, packed), the lane each belongs
+    /// to, and whether it was blocked.
+    cast_origin: Lanes3,
+    cast_dir: Lanes3,
     shadow_lane: Vec<u32>,
     occluded: Vec<bool>,
     /// The lanes that live on after a round, from its first dead one on.
@@ -108,6 +109,8 @@ pub(crate) struct Wavefront {
 #[derive(Default)]
 struct Surfaces {
     hit: Vec<bool>,
+    /// The hit's ray parameter (0 on misses).
+    t: Vec<f32>,
     position: Lanes3,
     geometric_normal: Lanes3,
     shading_normal: Lanes3,
@@ -202,7 +205,6 @@ impl Wavefront {
             c.clear();
         }
         self.prev_pdf.clear();
-        self.rays.clear();
         self.alive.clear();
     }
 
@@ -231,7 +233,6 @@ impl Wavefront {
         let added = dx.len();
         let y = f64::from(row) - 0.5;
         let (origin, n_dir) = (camera.origin, start + added);
-        self.rays.resize(n_dir, Ray::new(origin, [0.0; 3]));
         for (k, o) in origin.iter().enumerate() {
             self.dir[k].resize(n_dir, 0.0);
             self.origin[k].resize(n_dir, *o);
@@ -243,7 +244,6 @@ impl Wavefront {
                 self.pixel_u[i] - 0.5 + f64::from(dx[i]),
                 y + f64::from(dy[i]),
             );
-            self.rays[start + i].direction = d;
             for (dir, d) in self.dir.iter_mut().zip(d) {
                 dir[start + i] = d;
             }
@@ -271,11 +271,12 @@ impl Wavefront {
         while !self.slot.is_empty() {
             let n = self.slot.len();
             resize3(&mut self.beta, padded(n));
+            resize3(&mut self.origin, padded(n));
             resize3(&mut self.dir, padded(n));
             self.hits.clear();
             self.hits.resize(n, None);
             ctx.caster
-                .intersect_batch(&self.rays, &mut self.hits, traversal);
+                .intersect_lanes(rays(&self.origin, &self.dir, n), &mut self.hits, traversal);
             traversal = Traversal::Fast;
             let last = vertex >= ctx.settings.max_depth;
             self.gather(ctx, !last);
@@ -325,8 +326,7 @@ impl Wavefront {
         for hit in hits.iter().take(AHEAD).flatten() {
             ctx.surfaces.prefetch(hit.primitive);
         }
-        let (mut position, mut geometric_normal, mut shading_normal) = (
-            lanes_mut(&mut s.position),
+        let (mut geometric_normal, mut shading_normal) = (
             lanes_mut(&mut s.geometric_normal),
             lanes_mut(&mut s.shading_normal),
         );
@@ -337,6 +337,9 @@ impl Wavefront {
             &mut s.primitive[..n],
             &mut s.uv[..n],
         );
+        let t = &mut s.t;
+        t.clear();
+        t.resize(padded(n), 0.0);
         for i in 0..n {
             if let Some(Some(ahead)) = hits.get(i + AHEAD) {
                 ctx.surfaces.prefetch(ahead.primitive);
@@ -344,19 +347,30 @@ impl Wavefront {
             let Some(hit) = &hits[i] else {
                 continue;
             };
-            let sp = SurfacePoint::from_hit(&ctx.surfaces, &self.rays[i], hit);
+            let sp = TriangleShading::of_hit(&ctx.surfaces, hit);
             if with_color {
                 ctx.scene.materials[sp.material as usize]
                     .prefetch_color(&ctx.scene.textures, sp.uv);
             }
             is_hit[i] = true;
-            set(&mut position, i, single(sp.position));
+            t[i] = hit.t;
             set(&mut geometric_normal, i, single(sp.geometric_normal));
             set(&mut shading_normal, i, single(sp.shading_normal));
             material[i] = sp.material;
             emissive[i] = sp.emissive;
             primitive[i] = hit.primitive;
             uv[i] = sp.uv;
+        }
+        // The positions on lanes (0 along the ray where it missed).
+        for b in 0..n.div_ceil(W) {
+            let (o, d, t) = (load3(&self.origin, b), load3(&self.dir, b), load(t, b));
+            let mut p = [[0.0; W]; 3];
+            for k in 0..3 {
+                for j in 0..W {
+                    p[k][j] = ray_point(o[k][j], d[k][j], t[j]);
+                }
+            }
+            store3(&mut s.position, b, p);
         }
         s.glossy.clear();
         if !with_color {
@@ -577,19 +591,17 @@ impl Wavefront {
             }
         }
         // Shadow rays where both cosines are positive and the BSDF is not zero.
-        self.shadows.clear();
         self.shadow_lane.clear();
-        let (origin, direction) = (lanes(&self.shadow_origin), lanes(&self.shadow_dir));
         let (has_shadow, mask) = (&self.has_shadow[..n], &self.nee_mask[..n]);
-        for i in 0..n {
-            if has_shadow[i] && mask[i] != 0.0 {
-                self.shadows.push(Ray {
-                    origin: at(&origin, i),
-                    direction: at(&direction, i),
-                    tmin: 0.0,
-                    tmax: 1.0 - 1e-4,
-                });
-                self.shadow_lane.push(i as u32);
+        self.shadow_lane
+            .extend((0..n as u32).filter(|&i| has_shadow[i as usize] && mask[i as usize] != 0.0));
+        for (cast, from) in [
+            (&mut self.cast_origin, &self.shadow_origin),
+            (&mut self.cast_dir, &self.shadow_dir),
+        ] {
+            for (cast, from) in cast.iter_mut().zip(from) {
+                cast.clear();
+                cast.extend(self.shadow_lane.iter().map(|&i| from[i as usize]));
             }
         }
     }
@@ -705,11 +717,7 @@ impl Wavefront {
         }
         let (o, wi) = (lanes(&self.origin_scratch), lanes(&self.wi));
         let (mut origin, mut dir) = (lanes_mut(&mut self.origin), lanes_mut(&mut self.dir));
-        let (alive, prev_pdf, rays) = (
-            &mut self.alive[..n],
-            &mut self.prev_pdf[..n],
-            &mut self.rays[..n],
-        );
+        let (alive, prev_pdf) = (&mut self.alive[..n], &mut self.prev_pdf[..n]);
         let (sampled, survives, pdf) = (&self.sampled[..n], &self.survives[..n], &self.pdf[..n]);
         for i in 0..n {
             alive[i] &= sampled[i] && survives[i] != 0.0;
@@ -717,10 +725,8 @@ impl Wavefront {
                 continue;
             }
             prev_pdf[i] = pdf[i];
-            let ray = Ray::new(at(&o, i), at(&wi, i));
-            set(&mut origin, i, ray.origin);
-            set(&mut dir, i, ray.direction);
-            rays[i] = ray;
+            set(&mut origin, i, at(&o, i));
+            set(&mut dir, i, at(&wi, i));
         }
     }
 
@@ -729,9 +735,15 @@ impl Wavefront {
     #[inline(always)]
     fn test_shadows(&mut self, ctx: &Context) {
         self.occluded.clear();
-        self.occluded.resize(self.shadows.len(), false);
+        self.occluded.resize(self.shadow_lane.len(), false);
+        let shadows = RayLanes {
+            origin: lanes(&self.cast_origin),
+            direction: lanes(&self.cast_dir),
+            tmin: 0.0,
+            tmax: 1.0 - 1e-4,
+        };
         ctx.caster
-            .occluded_batch(&self.shadows, &mut self.occluded, Traversal::Fast);
+            .occluded_lanes(shadows, &mut self.occluded, Traversal::Fast);
         let (sum, carried) = (lanes_mut(&mut self.sum), lanes(&self.carried));
         for (&i, blocked) in self.shadow_lane.iter().zip(&self.occluded) {
             if !blocked {
@@ -767,7 +779,6 @@ impl Wavefront {
         self.samplers.truncate(start + keep.len());
         compact(&mut self.slot, start, &keep);
         compact(&mut self.prev_pdf, start, &keep);
-        compact(&mut self.rays, start, &keep);
         for c in self.path_channels().into_iter().flatten() {
             compact(c, start, &keep);
         }
@@ -787,6 +798,16 @@ impl Wavefront {
 ))]
 fn trace(wave: &mut Wavefront, ctx: &Context) {
     wave.trace_rounds(ctx);
+}
+
+/// The rays of `n` lanes from `origin` along `dir`.
+fn rays<'a>(origin: &'a Lanes3, dir: &'a Lanes3, n: usize) -> RayLanes<'a> {
+    RayLanes {
+        origin: lanes(origin).map(|c| &c[..n]),
+        direction: lanes(dir).map(|c| &c[..n]),
+        tmin: 0.0,
+        tmax: f32::INFINITY,
+    }
 }
 
 /// A point on an emitter.

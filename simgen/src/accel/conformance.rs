@@ -5,12 +5,13 @@
 //! t)`; the primitive must match unless the brute-force distances of the two primitives
 //! are within that tolerance (a tie); barycentrics match to 1e-3; `occluded` agrees
 //! with `intersect` exactly, ray by ray, on each backend. Single queries and both
-//! batch traversals ([`Traversal`]) are held to these tolerances.
+//! batch traversals ([`Traversal`]) are held to these tolerances, and queries on
+//! [`RayLanes`] give the batches' answers exactly.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::{Backend, Hit, Ray, Traversal, TriangleMesh, build};
+use super::{Backend, Hit, Layered, Ray, RayCaster, RayLanes, Traversal, TriangleMesh, build};
 
 fn random_scene(seed: u64, n: usize) -> TriangleMesh {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -250,6 +251,81 @@ fn watertight_batches_equal_single_queries() {
             assert_eq!(hits[i], c.intersect(r));
             assert_eq!(occ[i], c.occluded(r));
         }
+    }
+}
+
+/// Rays in lanes, owned.
+struct OwnedLanes {
+    origin: [Vec<f32>; 3],
+    direction: [Vec<f32>; 3],
+    interval: (f32, f32),
+}
+
+impl OwnedLanes {
+    /// The rays' origins and directions over the one interval `[tmin, tmax]`, and the
+    /// same rays as [`Ray`]s.
+    fn new(rays: &[Ray], (tmin, tmax): (f32, f32)) -> (Self, Vec<Ray>) {
+        let column = |f: &dyn Fn(&Ray) -> f32| rays.iter().map(f).collect::<Vec<_>>();
+        let lanes = OwnedLanes {
+            origin: [0, 1, 2].map(|k| column(&|r| r.origin[k])),
+            direction: [0, 1, 2].map(|k| column(&|r| r.direction[k])),
+            interval: (tmin, tmax),
+        };
+        let rays = rays.iter().map(|r| Ray { tmin, tmax, ..*r }).collect();
+        (lanes, rays)
+    }
+
+    fn view(&self) -> RayLanes<'_> {
+        RayLanes {
+            origin: [&self.origin[0], &self.origin[1], &self.origin[2]],
+            direction: [&self.direction[0], &self.direction[1], &self.direction[2]],
+            tmin: self.interval.0,
+            tmax: self.interval.1,
+        }
+    }
+}
+
+/// `caster`'s lane queries give exactly its batch answers, in every mode, for whole
+/// rays and for segments.
+fn check_lanes(caster: &dyn RayCaster, rays: &[Ray]) {
+    for interval in [(0.0, f32::INFINITY), (0.05, 0.7)] {
+        let (lanes, rays) = OwnedLanes::new(rays, interval);
+        assert_eq!(lanes.view().len(), rays.len());
+        for mode in MODES.into_iter().flatten() {
+            let n = rays.len();
+            let (mut want, mut got) = (vec![None; n], vec![None; n]);
+            caster.intersect_batch(&rays, &mut want, mode);
+            caster.intersect_lanes(lanes.view(), &mut got, mode);
+            assert_eq!(want, got, "{} {mode:?} {interval:?}", caster.name());
+            assert!(got.iter().filter(|h| h.is_some()).count() > n / 10);
+            let (mut want, mut got) = (vec![false; n], vec![true; n]);
+            caster.occluded_batch(&rays, &mut want, mode);
+            caster.occluded_lanes(lanes.view(), &mut got, mode);
+            assert_eq!(want, got, "{} {mode:?} {interval:?}", caster.name());
+        }
+    }
+}
+
+#[test]
+fn lane_queries_give_the_batches_answers() {
+    let mesh = random_scene(12, 800);
+    // Not a multiple of 16: the last packet is partial.
+    let rays = random_rays(13, &mesh, 1001);
+    let mut backends = vec![Backend::Obvhs];
+    if cfg!(feature = "embree") {
+        backends.push(Backend::Embree);
+    }
+    for b in backends {
+        let base = build(b, &mesh).unwrap();
+        check_lanes(base.as_ref(), &rays);
+        // Layered over the same backend, with a small overlay among the scene.
+        let overlay = random_scene(14, 20);
+        let layered = Layered {
+            base: base.as_ref(),
+            overlay: build(b, &overlay).unwrap(),
+            overlay_offset: mesh.triangles.len() as u32,
+        };
+        check_lanes(&layered, &rays);
     }
 }
 

@@ -13,7 +13,7 @@ use embree3::{
     Ray as EmRay, Ray16, RayHit as EmRayHit, RayHit16, Scene, SceneFlags, ValidMask, ValidMaskN,
 };
 
-use super::{AccelError, Backend, Hit, Ray, RayCaster, Traversal, TriangleMesh};
+use super::{AccelError, Backend, Hit, Ray, RayCaster, RayLanes, Traversal, TriangleMesh};
 
 /// The packet width of fast batches.
 const LANES: usize = 16;
@@ -146,6 +146,43 @@ impl EmbreeCaster {
         }
         (p, Lanes(ValidMaskN::new(valid)))
     }
+
+    /// Loads rays `start..start + m` of `rays` (`m` at most 16) into packet `p` by
+    /// copying whole lanes, with the mask of the lanes in use. The lanes past `m` keep
+    /// what they held and are masked off.
+    #[inline]
+    fn load_lanes(p: &mut Ray16, rays: &RayLanes<'_>, start: usize, m: usize) -> Lanes {
+        let [ox, oy, oz] = rays.origin.map(|c| &c[start..start + m]);
+        let [dx, dy, dz] = rays.direction.map(|c| &c[start..start + m]);
+        p.org_x[..m].copy_from_slice(ox);
+        p.org_y[..m].copy_from_slice(oy);
+        p.org_z[..m].copy_from_slice(oz);
+        p.dir_x[..m].copy_from_slice(dx);
+        p.dir_y[..m].copy_from_slice(dy);
+        p.dir_z[..m].copy_from_slice(dz);
+        p.tnear = [rays.tmin; LANES];
+        p.tfar = [rays.tmax; LANES];
+        Lanes(ValidMaskN::new(std::array::from_fn(|i| {
+            if i < m {
+                ValidMask::Valid
+            } else {
+                ValidMask::Invalid
+            }
+        })))
+    }
+
+    /// The packet's closest hits, into `hits` (one per lane in use).
+    #[inline]
+    fn unload_hits(p: &RayHit16, hits: &mut [Option<Hit>]) {
+        for (i, h) in hits.iter_mut().enumerate() {
+            *h = (p.hit.geomID[i] != u32::MAX).then(|| Hit {
+                t: p.ray.tfar[i],
+                primitive: p.hit.primID[i],
+                u: p.hit.u[i],
+                v: p.hit.v[i],
+            });
+        }
+    }
 }
 
 impl RayCaster for EmbreeCaster {
@@ -187,14 +224,7 @@ impl RayCaster for EmbreeCaster {
                 hit: Hit16::new(),
             };
             scene.intersect16(&mut ctx, &mut p, &valid.0);
-            for (i, h) in hits.iter_mut().enumerate() {
-                *h = (p.hit.geomID[i] != u32::MAX).then(|| Hit {
-                    t: p.ray.tfar[i],
-                    primitive: p.hit.primID[i],
-                    u: p.hit.u[i],
-                    v: p.hit.v[i],
-                });
-            }
+            Self::unload_hits(&p, hits);
         }
     }
 
@@ -212,6 +242,41 @@ impl RayCaster for EmbreeCaster {
             scene.occluded16(&mut ctx, &mut p, &valid.0);
             for (i, o) in occluded.iter_mut().enumerate() {
                 *o = p.tfar[i] == f32::NEG_INFINITY;
+            }
+        }
+    }
+
+    /// Packets filled lane by lane from the arrays, one packet reused throughout.
+    fn intersect_lanes(&self, rays: RayLanes<'_>, hits: &mut [Option<Hit>], traversal: Traversal) {
+        if traversal == Traversal::Watertight || self.geometry.is_none() {
+            return self.intersect_batch(&rays.to_rays(), hits, traversal);
+        }
+        let scene = self.fast_scene();
+        let mut ctx = Self::context(traversal);
+        let mut p = RayHit16 {
+            ray: Ray16::empty(),
+            hit: Hit16::new(),
+        };
+        for (k, hits) in hits[..rays.len()].chunks_mut(LANES).enumerate() {
+            let valid = Self::load_lanes(&mut p.ray, &rays, k * LANES, hits.len());
+            p.hit.geomID = [u32::MAX; LANES];
+            scene.intersect16(&mut ctx, &mut p, &valid.0);
+            Self::unload_hits(&p, hits);
+        }
+    }
+
+    fn occluded_lanes(&self, rays: RayLanes<'_>, occluded: &mut [bool], traversal: Traversal) {
+        if traversal == Traversal::Watertight || self.geometry.is_none() {
+            return self.occluded_batch(&rays.to_rays(), occluded, traversal);
+        }
+        let scene = self.fast_scene();
+        let mut ctx = Self::context(traversal);
+        let mut p = Ray16::empty();
+        for (k, occluded) in occluded[..rays.len()].chunks_mut(LANES).enumerate() {
+            let valid = Self::load_lanes(&mut p, &rays, k * LANES, occluded.len());
+            scene.occluded16(&mut ctx, &mut p, &valid.0);
+            for (o, tfar) in occluded.iter_mut().zip(p.tfar) {
+                *o = tfar == f32::NEG_INFINITY;
             }
         }
     }

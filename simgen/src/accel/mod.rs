@@ -41,6 +41,49 @@ impl Ray {
     }
 }
 
+/// Rays in structure-of-arrays form over one interval `[tmin, tmax]`: the layout of a
+/// wavefront's lanes and of Embree's packets, which a backend can then fill by copying
+/// whole blocks instead of transposing [`Ray`]s.
+#[derive(Clone, Copy, Debug)]
+pub struct RayLanes<'a> {
+    /// Origins' x, y and z, one element per ray (all of one length).
+    pub origin: [&'a [f32]; 3],
+    /// Directions' x, y and z, as long as `origin`.
+    pub direction: [&'a [f32]; 3],
+    /// Nearest accepted `t` of every ray.
+    pub tmin: f32,
+    /// Farthest accepted `t` of every ray.
+    pub tmax: f32,
+}
+
+impl RayLanes<'_> {
+    /// Number of rays.
+    pub fn len(&self) -> usize {
+        self.origin[0].len()
+    }
+
+    /// True without rays.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Ray `i`.
+    #[inline]
+    pub fn ray(&self, i: usize) -> Ray {
+        Ray {
+            origin: self.origin.map(|c| c[i]),
+            direction: self.direction.map(|c| c[i]),
+            tmin: self.tmin,
+            tmax: self.tmax,
+        }
+    }
+
+    /// The rays as [`Ray`]s.
+    pub fn to_rays(&self) -> Vec<Ray> {
+        (0..self.len()).map(|i| self.ray(i)).collect()
+    }
+}
+
 /// The closest intersection of a ray.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Hit {
@@ -140,6 +183,17 @@ pub trait RayCaster: Send + Sync {
             *o = self.occluded(r);
         }
     }
+
+    /// [`RayCaster::intersect_batch`] on rays in lanes, with the same answers (the
+    /// default converts the lanes to [`Ray`]s).
+    fn intersect_lanes(&self, rays: RayLanes<'_>, hits: &mut [Option<Hit>], traversal: Traversal) {
+        self.intersect_batch(&rays.to_rays(), hits, traversal);
+    }
+
+    /// [`RayCaster::occluded_batch`] on rays in lanes, with the same answers.
+    fn occluded_lanes(&self, rays: RayLanes<'_>, occluded: &mut [bool], traversal: Traversal) {
+        self.occluded_batch(&rays.to_rays(), occluded, traversal);
+    }
 }
 
 /// What a batch query may trade for speed.
@@ -196,8 +250,31 @@ impl RayCaster for Layered<'_> {
 
     fn intersect_batch(&self, rays: &[Ray], hits: &mut [Option<Hit>], traversal: Traversal) {
         self.base.intersect_batch(rays, hits, traversal);
-        for (ray, hit) in rays.iter().zip(hits.iter_mut()) {
-            let mut r = *ray;
+        self.overlay_hits(|i| rays[i], hits);
+    }
+
+    fn occluded_batch(&self, rays: &[Ray], occluded: &mut [bool], traversal: Traversal) {
+        self.base.occluded_batch(rays, occluded, traversal);
+        self.overlay_occluded(|i| rays[i], occluded);
+    }
+
+    fn intersect_lanes(&self, rays: RayLanes<'_>, hits: &mut [Option<Hit>], traversal: Traversal) {
+        self.base.intersect_lanes(rays, hits, traversal);
+        self.overlay_hits(|i| rays.ray(i), hits);
+    }
+
+    fn occluded_lanes(&self, rays: RayLanes<'_>, occluded: &mut [bool], traversal: Traversal) {
+        self.base.occluded_lanes(rays, occluded, traversal);
+        self.overlay_occluded(|i| rays.ray(i), occluded);
+    }
+}
+
+impl Layered<'_> {
+    /// Replaces the base's closest hits `hits` of the rays `ray(i)` by the overlay's
+    /// where those are closer.
+    fn overlay_hits(&self, ray: impl Fn(usize) -> Ray, hits: &mut [Option<Hit>]) {
+        for (i, hit) in hits.iter_mut().enumerate() {
+            let mut r = ray(i);
             if let Some(h) = hit {
                 r.tmax = h.t;
             }
@@ -210,10 +287,10 @@ impl RayCaster for Layered<'_> {
         }
     }
 
-    fn occluded_batch(&self, rays: &[Ray], occluded: &mut [bool], traversal: Traversal) {
-        self.base.occluded_batch(rays, occluded, traversal);
-        for (ray, o) in rays.iter().zip(occluded.iter_mut()) {
-            *o = *o || self.overlay.occluded(ray);
+    /// Adds the overlay's occlusion of the rays `ray(i)` to the base's, `occluded`.
+    fn overlay_occluded(&self, ray: impl Fn(usize) -> Ray, occluded: &mut [bool]) {
+        for (i, o) in occluded.iter_mut().enumerate() {
+            *o = *o || self.overlay.occluded(&ray(i));
         }
     }
 }
