@@ -94,6 +94,9 @@ pub(crate) struct Wavefront {
     glossy_live: Vec<u32>,
     glossy: GlossyLanes,
     glossy_numbers: [Vec<f32>; 3],
+    /// The glossy lanes' light samples, kept from their BSDF's direction to their
+    /// shadow ray.
+    glossy_lights: Vec<(EmitterPoint, LightGeometry)>,
     /// The shadow rays cast (origins and directions, packed), the lane each belongs
     /// to, and whether it was blocked.
     cast_origin: Lanes3,
@@ -556,11 +559,14 @@ impl Wavefront {
         if g.len() > 0 {
             let records = &self.emitter_records;
             let (position, normal) = (lanes(&s.position), lanes(&self.normal));
+            let lights = &mut self.glossy_lights;
+            lights.clear();
             for (gi, &i) in g.lane.iter().enumerate() {
                 let i = i as usize;
                 let light = EmitterPoint::new(&records[i], u0[i], u1[i]);
-                let wi = LightGeometry::new(at(&position, i), at(&normal, i), &light).wi;
-                set(&mut lanes_mut(&mut g.wi), gi, wi);
+                let geometry = LightGeometry::new(at(&position, i), at(&normal, i), &light);
+                set(&mut lanes_mut(&mut g.wi), gi, geometry.wi);
+                lights.push((light, geometry));
             }
             g.eval(&ctx.coatings);
             let (geometric_normal, beta) = (lanes(&s.geometric_normal), lanes(&self.beta));
@@ -569,16 +575,14 @@ impl Wavefront {
                 lanes_mut(&mut self.shadow_dir),
                 lanes_mut(&mut self.carried),
             );
-            for (gi, &i) in g.lane.iter().enumerate() {
+            for (gi, (&i, (light, geometry))) in g.lane.iter().zip(lights.iter()).enumerate() {
                 let i = i as usize;
                 let p = at(&position, i);
-                let light = EmitterPoint::new(&records[i], u0[i], u1[i]);
-                let geometry = LightGeometry::new(p, at(&normal, i), &light);
                 let f = [g.f[0][gi], g.f[1][gi], g.f[2][gi]];
                 let nee = geometry.shadow(
                     p,
                     at(&geometric_normal, i),
-                    &light,
+                    light,
                     pdf_area,
                     at(&beta, i),
                     f,
