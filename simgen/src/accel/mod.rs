@@ -6,6 +6,9 @@
 //! once from it and is `Send + Sync`, shared by reference across rayon threads.
 //! Directions need not be unit length: `t` is in units of the direction, so a camera
 //! ray whose camera-frame z component is 1 has `t` = z-depth.
+//!
+//! Batches come as [`Ray`]s or as [`RayLanes`] (structure-of-arrays rays over one
+//! interval, the path tracer's layout), with the same answers either way.
 
 pub mod brute;
 #[cfg(test)]
