@@ -233,15 +233,20 @@ fn embree_matches_brute_force() {
     }
 }
 
-#[test]
-fn watertight_batches_equal_single_queries() {
-    let mesh = random_scene(9, 500);
-    let rays = random_rays(10, &mesh, 500);
+/// The backends besides brute force that this build has.
+fn accelerated_backends() -> Vec<Backend> {
     let mut backends = vec![Backend::Obvhs];
     if cfg!(feature = "embree") {
         backends.push(Backend::Embree);
     }
-    for b in backends {
+    backends
+}
+
+#[test]
+fn watertight_batches_equal_single_queries() {
+    let mesh = random_scene(9, 500);
+    let rays = random_rays(10, &mesh, 500);
+    for b in accelerated_backends() {
         let c = build(b, &mesh).unwrap();
         let mut hits = vec![None; rays.len()];
         let mut occ = vec![false; rays.len()];
@@ -311,11 +316,7 @@ fn lane_queries_give_the_batches_answers() {
     let mesh = random_scene(12, 800);
     // Not a multiple of 16: the last packet is partial.
     let rays = random_rays(13, &mesh, 1001);
-    let mut backends = vec![Backend::Obvhs];
-    if cfg!(feature = "embree") {
-        backends.push(Backend::Embree);
-    }
-    for b in backends {
+    for b in accelerated_backends() {
         let base = build(b, &mesh).unwrap();
         check_lanes(base.as_ref(), &rays);
         // Layered over the same backend, with a small overlay among the scene.
