@@ -178,7 +178,6 @@ fn offset_scale(p: [f32; 3]) -> f32 {
     1e-4 * (1.0 + p[0].abs().max(p[1].abs()).max(p[2].abs()))
 }
 
-/// Keeps the elements of `v` at the indices `keep` (ascending), in order.
 /// Keeps the first `start` elements of `v`, then those at the indices `keep`
 /// (ascending, from `start` on), in order.
 fn compact<T: Copy>(v: &mut Vec<T>, start: usize, keep: &[u32]) {
