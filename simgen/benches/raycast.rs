@@ -1,20 +1,24 @@
 //! Ray-casting throughput on a Sim-RGBD-like scene (~970k triangles: the clutter scene
 //! of `simgen::clutter`, 400 objects), primary / diffuse-bounce / shadow rays from 4
 //! paper-style cameras at 640x480, for every backend next to raw Embree calls on the
-//! same rays. Prints Mrays/s (best of 5 rounds, rayon over chunks of 1024 rays); the
-//! Embree backend and the raw calls alternate inside each round, so machine noise hits
-//! both alike and their ratio is meaningful. "fast batches" rows are the backends'
-//! `Traversal::Fast` batch queries (what the path tracer uses; for Embree 16-wide
-//! packets over a non-robust scene), next to their watertight single queries.
+//! same rays. Prints Mrays/s (best of 5 rounds, rayon over chunks of 1024 rays); all
+//! rows alternate inside each round, so machine noise hits them alike and their ratios
+//! are meaningful. Rows per backend: watertight single queries; `Traversal::Fast`
+//! batches of [`Ray`]s, plain and coherent (for Embree 16-wide packets over a
+//! non-robust scene); fast [`RayLanes`] (structure-of-arrays rays, the path tracer's
+//! queries). The references: raw single `embree3` calls on a robust scene (for the
+//! single queries) and raw 16-wide packets filled from the same structure-of-arrays
+//! rays on a non-robust scene (for the batches and lanes).
 //!
 //!     cargo bench -p simgen --bench raycast
 
+use std::ops::Range;
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use simgen::accel::{Backend, Ray, RayCaster, Traversal, TriangleMesh, build};
+use simgen::accel::{Backend, Ray, RayCaster, RayLanes, Traversal, TriangleMesh, build};
 use simgen::clutter::{cameras, clutter_scene};
 
 fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
@@ -68,27 +72,68 @@ fn secondary(mesh: &TriangleMesh, primary: &[Ray], caster: &dyn RayCaster) -> (V
     (bounce, shadow)
 }
 
-/// A batch query: rays in, number of hits out.
-type Query<'a> = dyn Fn(&[Ray]) -> usize + Sync + 'a;
+/// A batch query: a chunk of the ray set (by index) in, number of hits out.
+type Query<'a> = dyn Fn(Range<usize>) -> usize + Sync + 'a;
 
-/// One timed pass: Mrays/s and the number of hits.
-fn mrays_per_s(rays: &[Ray], f: &Query) -> (f64, usize) {
+/// Rays per chunk, the unit of rayon's work.
+const CHUNK: usize = 1024;
+
+/// One timed pass over `n` rays: Mrays/s and the number of hits.
+fn mrays_per_s(n: usize, f: &Query) -> (f64, usize) {
     let t0 = Instant::now();
-    let count = rays.par_chunks(1024).map(f).sum();
-    (rays.len() as f64 / t0.elapsed().as_secs_f64() / 1e6, count)
+    let count = (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| f(c * CHUNK..n.min((c + 1) * CHUNK)))
+        .sum();
+    (n as f64 / t0.elapsed().as_secs_f64() / 1e6, count)
 }
 
 const ROUNDS: usize = 5;
 
 /// Best Mrays/s of each query over `ROUNDS` rounds, the queries alternating in each.
-fn best_of(rays: &[Ray], queries: &[&Query]) -> Vec<f64> {
+fn best_of(n: usize, queries: &[&Query]) -> Vec<f64> {
     let mut best = vec![0.0f64; queries.len()];
     for _ in 0..ROUNDS {
         for (b, q) in best.iter_mut().zip(queries) {
-            *b = b.max(mrays_per_s(rays, *q).0);
+            *b = b.max(mrays_per_s(n, *q).0);
         }
     }
     best
+}
+
+/// A ray set in structure-of-arrays form (the path tracer's layout), converted before
+/// timing so that the lane rows measure the queries alone.
+struct SoaRays {
+    origin: [Vec<f32>; 3],
+    direction: [Vec<f32>; 3],
+    tmin: f32,
+    tmax: f32,
+}
+
+impl SoaRays {
+    /// The rays of `rays`, which must share one interval.
+    fn new(rays: &[Ray]) -> Self {
+        let (tmin, tmax) = (rays[0].tmin, rays[0].tmax);
+        assert!(
+            rays.iter().all(|r| r.tmin == tmin && r.tmax == tmax),
+            "a lane set shares one interval"
+        );
+        SoaRays {
+            origin: std::array::from_fn(|k| rays.iter().map(|r| r.origin[k]).collect()),
+            direction: std::array::from_fn(|k| rays.iter().map(|r| r.direction[k]).collect()),
+            tmin,
+            tmax,
+        }
+    }
+
+    fn lanes(&self, range: Range<usize>) -> RayLanes<'_> {
+        RayLanes {
+            origin: std::array::from_fn(|k| &self.origin[k][range.clone()]),
+            direction: std::array::from_fn(|k| &self.direction[k][range.clone()]),
+            tmin: self.tmin,
+            tmax: self.tmax,
+        }
+    }
 }
 
 fn main() {
@@ -121,8 +166,12 @@ fn main() {
         let built = t.elapsed().as_secs_f64();
         let t = Instant::now();
         c.intersect_batch(&primary[..1], &mut [None], Traversal::Fast);
+        let why = match b {
+            Backend::Embree => " (Embree builds its fast scene then)",
+            _ => "",
+        };
         println!(
-            "{b}: build {built:.2} s, first fast batch {:.2} s (Embree builds its fast scene then)",
+            "{b}: build {built:.2} s, first fast batch {:.2} s{why}",
             t.elapsed().as_secs_f64()
         );
         casters.push(c);
@@ -133,59 +182,78 @@ fn main() {
     println!("|---|---:|---:|---:|");
     #[cfg(feature = "embree")]
     let raw = RawEmbree::new(&mesh);
-    let mut rows: Vec<(String, [f64; 3])> = casters
-        .iter()
-        .map(|c| (c.name().to_string(), [0.0; 3]))
-        .collect();
-    for label in ["fast batches", "fast coherent batches"] {
+    let mut rows: Vec<(String, [f64; 3])> = Vec::new();
+    for label in ["", " fast batches", " fast coherent batches", " fast lanes"] {
         rows.extend(
             casters
                 .iter()
-                .map(|c| (format!("{} {label}", c.name()), [0.0; 3])),
+                .map(|c| (format!("{}{label}", c.name()), [0.0; 3])),
         );
     }
     #[cfg(feature = "embree")]
-    rows.push(("raw embree3 calls".into(), [0.0; 3]));
+    rows.extend(
+        ["raw embree3 calls", "raw embree3 packets"].map(|name| (name.to_string(), [0.0; 3])),
+    );
     for (k, rays) in [&primary, &bounce, &shadow].into_iter().enumerate() {
+        let soa = SoaRays::new(rays);
+        let soa = &soa;
+        let shadows = k == 2;
         let mut fns: Vec<Box<Query>> = Vec::new();
         for c in &casters {
             let c: &dyn RayCaster = c.as_ref();
-            if k == 2 {
-                fns.push(Box::new(move |rs: &[Ray]| {
+            fns.push(Box::new(move |range: Range<usize>| {
+                let rs = &rays[range];
+                if shadows {
                     rs.iter().filter(|r| c.occluded(r)).count()
-                }));
-            } else {
-                fns.push(Box::new(move |rs: &[Ray]| {
+                } else {
                     rs.iter().filter(|r| c.intersect(r).is_some()).count()
-                }));
-            }
+                }
+            }));
         }
         for traversal in [Traversal::Fast, Traversal::FastCoherent] {
             for c in &casters {
                 let c: &dyn RayCaster = c.as_ref();
-                if k == 2 {
-                    fns.push(Box::new(move |rs: &[Ray]| {
+                fns.push(Box::new(move |range: Range<usize>| {
+                    let rs = &rays[range];
+                    if shadows {
                         let mut o = vec![false; rs.len()];
                         c.occluded_batch(rs, &mut o, traversal);
                         o.iter().filter(|x| **x).count()
-                    }));
-                } else {
-                    fns.push(Box::new(move |rs: &[Ray]| {
+                    } else {
                         let mut h = vec![None; rs.len()];
                         c.intersect_batch(rs, &mut h, traversal);
                         h.iter().filter(|x| x.is_some()).count()
-                    }));
-                }
+                    }
+                }));
             }
         }
+        for c in &casters {
+            let c: &dyn RayCaster = c.as_ref();
+            fns.push(Box::new(move |range: Range<usize>| {
+                let lanes = soa.lanes(range);
+                if shadows {
+                    let mut o = vec![false; lanes.len()];
+                    c.occluded_lanes(lanes, &mut o, Traversal::Fast);
+                    o.iter().filter(|x| **x).count()
+                } else {
+                    let mut h = vec![None; lanes.len()];
+                    c.intersect_lanes(lanes, &mut h, Traversal::Fast);
+                    h.iter().filter(|x| x.is_some()).count()
+                }
+            }));
+        }
         #[cfg(feature = "embree")]
-        fns.push(if k == 2 {
-            Box::new(|rs: &[Ray]| raw.occluded(rs))
-        } else {
-            Box::new(|rs: &[Ray]| raw.intersect(rs))
-        });
+        {
+            let raw = &raw;
+            fns.push(Box::new(move |range: Range<usize>| {
+                raw.calls(&rays[range], shadows)
+            }));
+            fns.push(Box::new(move |range: Range<usize>| {
+                raw.packets(soa.lanes(range), shadows)
+            }));
+        }
         let refs: Vec<&Query> = fns.iter().map(|f| f.as_ref()).collect();
-        for (row, v) in rows.iter_mut().zip(best_of(rays, &refs)) {
+        for (row, v) in rows.iter_mut().zip(best_of(rays.len(), &refs)) {
             row.1[k] = v;
         }
     }
@@ -194,42 +262,44 @@ fn main() {
     }
     #[cfg(feature = "embree")]
     {
-        let (ours, raw) = (rows[0].1, rows[rows.len() - 1].1);
-        println!(
-            "embree backend / raw embree3: primary {:.2}, bounce {:.2}, shadow {:.2}",
-            ours[0] / raw[0],
-            ours[1] / raw[1],
-            ours[2] / raw[2]
-        );
-        let fast = rows[casters.len()].1;
-        println!(
-            "embree fast batches / raw embree3: primary {:.2}, bounce {:.2}, shadow {:.2}",
-            fast[0] / raw[0],
-            fast[1] / raw[1],
-            fast[2] / raw[2]
-        );
-        let coherent = rows[2 * casters.len()].1;
-        println!(
-            "embree fast coherent batches / fast batches: primary {:.2}, bounce {:.2}, shadow {:.2}",
-            coherent[0] / fast[0],
-            coherent[1] / fast[1],
-            coherent[2] / fast[2]
-        );
+        let row = |name: &str| rows.iter().find(|r| r.0 == name).expect("a row").1;
+        for (ours, reference) in [
+            ("embree", "raw embree3 calls"),
+            ("embree fast batches", "raw embree3 packets"),
+            ("embree fast lanes", "raw embree3 packets"),
+            ("embree fast coherent batches", "embree fast batches"),
+        ] {
+            let (a, b) = (row(ours), row(reference));
+            println!(
+                "{ours} / {reference}: primary {:.2}, bounce {:.2}, shadow {:.2}",
+                a[0] / b[0],
+                a[1] / b[1],
+                a[2] / b[2]
+            );
+        }
     }
 }
 
-/// The same rays through embree3's API directly (no trait, no conversion).
+/// The same rays through embree3's API directly (no trait, no conversion): single
+/// calls on a robust scene of medium build quality (the backend's single queries), and
+/// 16-wide packets filled from structure-of-arrays rays on a non-robust scene of high
+/// quality (its fast batches and lanes).
 #[cfg(feature = "embree")]
 struct RawEmbree {
-    scene: embree3::Scene<'static>,
+    robust: embree3::Scene<'static>,
+    fast: embree3::Scene<'static>,
 }
+
+/// A packet's lane mask, 64-byte aligned as `rtcIntersect16` requires.
+#[cfg(feature = "embree")]
+#[repr(C, align(64))]
+struct PacketMask(embree3::ValidMaskN<16>);
 
 #[cfg(feature = "embree")]
 impl RawEmbree {
     fn new(mesh: &TriangleMesh) -> Self {
         use embree3::{BufferUsage, BuildQuality, Device, Format, GeometryKind, SceneFlags};
         let device = Device::new().unwrap();
-        let mut scene = device.create_scene().unwrap();
         let mut g = device.create_geometry(GeometryKind::TRIANGLE).unwrap();
         g.set_new_buffer::<[f32; 3]>(
             BufferUsage::VERTEX,
@@ -250,36 +320,77 @@ impl RawEmbree {
         .unwrap()
         .copy_from_slice(&mesh.triangles);
         let g = g.commit();
-        scene.attach_geometry(&g);
-        scene.set_flags(SceneFlags::ROBUST);
-        scene.set_build_quality(BuildQuality::MEDIUM);
-        scene.commit();
-        RawEmbree { scene }
+        let scene = |flags, quality| {
+            let mut scene = device.create_scene().unwrap();
+            scene.attach_geometry(&g);
+            scene.set_flags(flags);
+            scene.set_build_quality(quality);
+            scene.commit();
+            scene
+        };
+        RawEmbree {
+            robust: scene(SceneFlags::ROBUST, BuildQuality::MEDIUM),
+            fast: scene(SceneFlags::NONE, BuildQuality::HIGH),
+        }
     }
 
-    fn intersect(&self, rs: &[Ray]) -> usize {
-        let mut ctx = embree3::IntersectContext::incoherent();
-        rs.iter()
-            .filter(|r| {
-                let mut rh = embree3::RayHit::from(embree3::Ray::segment(
-                    r.origin,
-                    r.direction,
-                    r.tmin,
-                    r.tmax,
-                ));
-                self.scene.intersect(&mut ctx, &mut rh);
-                rh.hit.is_valid()
-            })
-            .count()
-    }
-
-    fn occluded(&self, rs: &[Ray]) -> usize {
+    /// Single calls: the number of hits (or of occluded rays).
+    fn calls(&self, rs: &[Ray], shadows: bool) -> usize {
         let mut ctx = embree3::IntersectContext::incoherent();
         rs.iter()
             .filter(|r| {
                 let mut ray = embree3::Ray::segment(r.origin, r.direction, r.tmin, r.tmax);
-                self.scene.occluded(&mut ctx, &mut ray)
+                if shadows {
+                    self.robust.occluded(&mut ctx, &mut ray)
+                } else {
+                    let mut rh = embree3::RayHit::from(ray);
+                    self.robust.intersect(&mut ctx, &mut rh);
+                    rh.hit.is_valid()
+                }
             })
             .count()
+    }
+
+    /// 16-wide packets: the number of hits (or of occluded rays).
+    fn packets(&self, rays: RayLanes<'_>, shadows: bool) -> usize {
+        use embree3::{Hit16, Ray16, RayHit16, ValidMask, ValidMaskN};
+        let mut ctx = embree3::IntersectContext::incoherent();
+        let mut count = 0;
+        for start in (0..rays.len()).step_by(16) {
+            let m = (rays.len() - start).min(16);
+            let mut p = Ray16::empty();
+            let lane = |c: &[f32]| -> [f32; 16] {
+                std::array::from_fn(|i| if i < m { c[start + i] } else { 0.0 })
+            };
+            [p.org_x, p.org_y, p.org_z] = rays.origin.map(lane);
+            [p.dir_x, p.dir_y, p.dir_z] = rays.direction.map(lane);
+            p.tnear = [rays.tmin; 16];
+            p.tfar = [rays.tmax; 16];
+            let mask = PacketMask(ValidMaskN::new(std::array::from_fn(|i| {
+                if i < m {
+                    ValidMask::Valid
+                } else {
+                    ValidMask::Invalid
+                }
+            })));
+            count += if shadows {
+                self.fast.occluded16(&mut ctx, &mut p, &mask.0);
+                p.tfar[..m]
+                    .iter()
+                    .filter(|t| **t == f32::NEG_INFINITY)
+                    .count()
+            } else {
+                let mut rh = RayHit16 {
+                    ray: p,
+                    hit: Hit16::new(),
+                };
+                self.fast.intersect16(&mut ctx, &mut rh, &mask.0);
+                rh.hit.geomID[..m]
+                    .iter()
+                    .filter(|g| **g != u32::MAX)
+                    .count()
+            };
+        }
+        count
     }
 }
