@@ -8,62 +8,26 @@
 //! best of three, as `reference/mitsuba_speed.py` does for Mitsuba, and
 //! `reference/ab_speed.py` the best of two. The first two renders are written.
 //!
-//! `simrgbd` is scene 0 of the default `simgen` configuration (400 procedural objects
-//! between the nested boxes, 253k triangles, 3 ceiling lights) seen from the first
-//! camera of a sampled pair at the dataset's 640x480: the workload the dataset renders, for
-//! `reference/speed_report.py`.
+//! The scenes are `simgen::speed_scenes`' (`simrgbd` is scene 0 of the default `simgen`
+//! configuration at the dataset's 640x480: the workload the dataset renders).
 
 use std::path::PathBuf;
 
-use nalgebra::Vector3;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use simgen::accel::{Backend, build};
 use simgen::camera::PinholeCamera;
-use simgen::clutter::look_at;
 use simgen::export::mitsuba::export_scene;
-use simgen::generate::GenerateConfig;
 use simgen::integrator::{RenderSettings, render};
-use simgen::objects::procedural::ProceduralLibrary;
 use simgen::output::{
     write_color_exr, write_color_npy, write_color_png, write_depth_exr, write_instance_png,
     write_normals_exr,
 };
-use simgen::poses::sample_pair;
-use simgen::recipe::{build_scene, with_lights};
-use simgen::testscenes::{cornell, cornell_eye, cornell_glossy, cornell_textured, open_sky};
+use simgen::speed_scenes::speed_scene;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let out = PathBuf::from(args.first().ok_or("usage: mitsuba_color OUT_DIR [SPP]")?);
     let spp: u32 = args.get(1).map_or(Ok(256), |s| s.parse())?;
-    let mut camera = PinholeCamera {
-        intrinsics: rgbd::Intrinsics::PRIMESENSE_640X480.resized(80, 60),
-        world_from_camera: look_at(cornell_eye(), Vector3::new(0.0, 0.0, -0.3)),
-    };
-    let scene = match args.get(2).map(String::as_str) {
-        None | Some("diffuse") => cornell(),
-        Some("glossy") => cornell_glossy(),
-        Some("textured") => cornell_textured(),
-        Some("sky") => open_sky(),
-        Some("simrgbd") => {
-            let config = GenerateConfig::default();
-            let setup = build_scene(&config.recipe, &ProceduralLibrary::new(), config.seed, 0)?;
-            let (world_from_camera, _) =
-                sample_pair(&config.pairs, &mut ChaCha8Rng::seed_from_u64(1));
-            camera = PinholeCamera {
-                intrinsics: config.intrinsics(),
-                world_from_camera,
-            };
-            with_lights(&setup.scene, &setup.lights)
-        }
-        Some(other) => {
-            return Err(format!(
-                "unknown scene {other:?} (diffuse, glossy, textured, sky or simrgbd)"
-            )
-            .into());
-        }
-    };
+    let (scene, camera) = speed_scene(args.get(2).map_or("diffuse", String::as_str))?;
     let settings = RenderSettings {
         spp,
         max_depth: 6,

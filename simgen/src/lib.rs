@@ -19,7 +19,7 @@
 //! dataset layouts ([`export`]); the Sim-RGBD generator: objects ([`objects`]), the
 //! scene recipe ([`recipe`]), camera poses ([`poses`]), the run with its layout and
 //! manifest ([`generate`], [`contact_sheet`]); and test scenes ([`clutter`],
-//! [`testscenes`]).
+//! [`testscenes`], the timed ones in [`speed_scenes`]).
 
 #![deny(missing_docs)]
 
@@ -42,6 +42,7 @@ pub mod prefetch;
 pub mod recipe;
 pub mod sampler;
 pub mod scene;
+pub mod speed_scenes;
 pub mod testscenes;
 pub mod texture;
 pub mod trace;
