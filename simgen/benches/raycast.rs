@@ -4,11 +4,12 @@
 //! same rays. Prints Mrays/s (best of 5 rounds, rayon over chunks of 1024 rays); all
 //! rows alternate inside each round, so machine noise hits them alike and their ratios
 //! are meaningful. Rows per backend: watertight single queries; `Traversal::Fast`
-//! batches of [`Ray`]s, plain and coherent (for Embree 16-wide packets over a
-//! non-robust scene); fast [`RayLanes`] (structure-of-arrays rays, the path tracer's
-//! queries). The references: raw single `embree3` calls on a robust scene (for the
-//! single queries) and raw 16-wide packets filled from the same structure-of-arrays
-//! rays on a non-robust scene (for the batches and lanes).
+//! batches of [`Ray`]s, plain and coherent (for Embree packets of the CPU's vector
+//! width over a non-robust scene); fast [`RayLanes`] (structure-of-arrays rays, the
+//! path tracer's queries). The references: raw single `embree3` calls on a robust
+//! scene (for the single queries) and raw 8- and 16-wide packets filled from the same
+//! structure-of-arrays rays on a non-robust scene (for the batches and lanes, against
+//! the raw packets of the backend's width).
 //!
 //!     cargo bench -p simgen --bench raycast
 
@@ -192,7 +193,12 @@ fn main() {
     }
     #[cfg(feature = "embree")]
     rows.extend(
-        ["raw embree3 calls", "raw embree3 packets"].map(|name| (name.to_string(), [0.0; 3])),
+        [
+            "raw embree3 calls",
+            "raw embree3 packets, 8 lanes",
+            "raw embree3 packets, 16 lanes",
+        ]
+        .map(|name| (name.to_string(), [0.0; 3])),
     );
     for (k, rays) in [&primary, &bounce, &shadow].into_iter().enumerate() {
         let soa = SoaRays::new(rays);
@@ -249,7 +255,10 @@ fn main() {
                 raw.calls(&rays[range], shadows)
             }));
             fns.push(Box::new(move |range: Range<usize>| {
-                raw.packets(soa.lanes(range), shadows)
+                raw.packets8(soa.lanes(range), shadows)
+            }));
+            fns.push(Box::new(move |range: Range<usize>| {
+                raw.packets16(soa.lanes(range), shadows)
             }));
         }
         let refs: Vec<&Query> = fns.iter().map(|f| f.as_ref()).collect();
@@ -263,11 +272,18 @@ fn main() {
     #[cfg(feature = "embree")]
     {
         let row = |name: &str| rows.iter().find(|r| r.0 == name).expect("a row").1;
+        let width = simgen::accel::embree::PacketWidth::from_environment().lanes();
+        println!("embree's fast batches and lanes use packets of {width} lanes");
+        let packets = format!("raw embree3 packets, {width} lanes");
         for (ours, reference) in [
             ("embree", "raw embree3 calls"),
-            ("embree fast batches", "raw embree3 packets"),
-            ("embree fast lanes", "raw embree3 packets"),
+            ("embree fast batches", packets.as_str()),
+            ("embree fast lanes", packets.as_str()),
             ("embree fast coherent batches", "embree fast batches"),
+            (
+                "raw embree3 packets, 8 lanes",
+                "raw embree3 packets, 16 lanes",
+            ),
         ] {
             let (a, b) = (row(ours), row(reference));
             println!(
@@ -282,8 +298,8 @@ fn main() {
 
 /// The same rays through embree3's API directly (no trait, no conversion): single
 /// calls on a robust scene of medium build quality (the backend's single queries), and
-/// 16-wide packets filled from structure-of-arrays rays on a non-robust scene of high
-/// quality (its fast batches and lanes).
+/// 8- and 16-wide packets filled from structure-of-arrays rays on a non-robust scene of
+/// high quality (its fast batches and lanes).
 #[cfg(feature = "embree")]
 struct RawEmbree {
     robust: embree3::Scene<'static>,
@@ -293,7 +309,57 @@ struct RawEmbree {
 /// A packet's lane mask, 64-byte aligned as `rtcIntersect16` requires.
 #[cfg(feature = "embree")]
 #[repr(C, align(64))]
-struct PacketMask(embree3::ValidMaskN<16>);
+struct PacketMask<const N: usize>(embree3::ValidMaskN<N>);
+
+/// `fn $name(&self, rays, shadows) -> usize`: the rays in `$n`-wide packets of
+/// Embree's types `$ray` / `$hit` / `$rayhit` through the scene's `$intersect` /
+/// `$occluded`; the number of hits (or of occluded rays).
+#[cfg(feature = "embree")]
+macro_rules! raw_packets {
+    ($name:ident, $n:literal, $ray:ident, $hit:ident, $rayhit:ident, $intersect:ident, $occluded:ident) => {
+        fn $name(&self, rays: RayLanes<'_>, shadows: bool) -> usize {
+            use embree3::{ValidMask, ValidMaskN, $hit, $ray, $rayhit};
+            let mut ctx = embree3::IntersectContext::incoherent();
+            let mut count = 0;
+            for start in (0..rays.len()).step_by($n) {
+                let m = (rays.len() - start).min($n);
+                let mut p = $ray::empty();
+                let lane = |c: &[f32]| -> [f32; $n] {
+                    std::array::from_fn(|i| if i < m { c[start + i] } else { 0.0 })
+                };
+                [p.org_x, p.org_y, p.org_z] = rays.origin.map(lane);
+                [p.dir_x, p.dir_y, p.dir_z] = rays.direction.map(lane);
+                p.tnear = [rays.tmin; $n];
+                p.tfar = [rays.tmax; $n];
+                let mask = PacketMask(ValidMaskN::new(std::array::from_fn(|i| {
+                    if i < m {
+                        ValidMask::Valid
+                    } else {
+                        ValidMask::Invalid
+                    }
+                })));
+                count += if shadows {
+                    self.fast.$occluded(&mut ctx, &mut p, &mask.0);
+                    p.tfar[..m]
+                        .iter()
+                        .filter(|t| **t == f32::NEG_INFINITY)
+                        .count()
+                } else {
+                    let mut rh = $rayhit {
+                        ray: p,
+                        hit: $hit::new(),
+                    };
+                    self.fast.$intersect(&mut ctx, &mut rh, &mask.0);
+                    rh.hit.geomID[..m]
+                        .iter()
+                        .filter(|g| **g != u32::MAX)
+                        .count()
+                };
+            }
+            count
+        }
+    };
+}
 
 #[cfg(feature = "embree")]
 impl RawEmbree {
@@ -351,46 +417,14 @@ impl RawEmbree {
             .count()
     }
 
-    /// 16-wide packets: the number of hits (or of occluded rays).
-    fn packets(&self, rays: RayLanes<'_>, shadows: bool) -> usize {
-        use embree3::{Hit16, Ray16, RayHit16, ValidMask, ValidMaskN};
-        let mut ctx = embree3::IntersectContext::incoherent();
-        let mut count = 0;
-        for start in (0..rays.len()).step_by(16) {
-            let m = (rays.len() - start).min(16);
-            let mut p = Ray16::empty();
-            let lane = |c: &[f32]| -> [f32; 16] {
-                std::array::from_fn(|i| if i < m { c[start + i] } else { 0.0 })
-            };
-            [p.org_x, p.org_y, p.org_z] = rays.origin.map(lane);
-            [p.dir_x, p.dir_y, p.dir_z] = rays.direction.map(lane);
-            p.tnear = [rays.tmin; 16];
-            p.tfar = [rays.tmax; 16];
-            let mask = PacketMask(ValidMaskN::new(std::array::from_fn(|i| {
-                if i < m {
-                    ValidMask::Valid
-                } else {
-                    ValidMask::Invalid
-                }
-            })));
-            count += if shadows {
-                self.fast.occluded16(&mut ctx, &mut p, &mask.0);
-                p.tfar[..m]
-                    .iter()
-                    .filter(|t| **t == f32::NEG_INFINITY)
-                    .count()
-            } else {
-                let mut rh = RayHit16 {
-                    ray: p,
-                    hit: Hit16::new(),
-                };
-                self.fast.intersect16(&mut ctx, &mut rh, &mask.0);
-                rh.hit.geomID[..m]
-                    .iter()
-                    .filter(|g| **g != u32::MAX)
-                    .count()
-            };
-        }
-        count
-    }
+    raw_packets!(packets8, 8, Ray8, Hit8, RayHit8, intersect8, occluded8);
+    raw_packets!(
+        packets16,
+        16,
+        Ray16,
+        Hit16,
+        RayHit16,
+        intersect16,
+        occluded16
+    );
 }

@@ -103,10 +103,22 @@ fn random_rays(seed: u64, mesh: &TriangleMesh, n: usize) -> Vec<Ray> {
 /// Checks `backend`'s single queries (`mode` None) or its batches under `mode`.
 fn check(backend: Backend, seed: u64, mode: Option<Traversal>) {
     let mesh = random_scene(seed, 3000);
-    // Not a multiple of 16: the last packet of a fast batch is partial.
-    let rays = random_rays(seed ^ 0x5eed, &mesh, 6007);
-    let reference = build(Backend::BruteForce, &mesh).unwrap();
     let caster = build(backend, &mesh).unwrap();
+    check_caster(caster.as_ref(), &backend.to_string(), &mesh, seed, mode);
+}
+
+/// Checks `caster` (built over `mesh`, named `backend` in messages) against brute
+/// force.
+fn check_caster(
+    caster: &dyn RayCaster,
+    backend: &str,
+    mesh: &TriangleMesh,
+    seed: u64,
+    mode: Option<Traversal>,
+) {
+    // Not a multiple of 8 or 16: the last packet of a fast batch is partial.
+    let rays = random_rays(seed ^ 0x5eed, mesh, 6007);
+    let reference = build(Backend::BruteForce, mesh).unwrap();
     let (mut got, mut occluded) = (vec![None; rays.len()], vec![false; rays.len()]);
     match mode {
         None => {
@@ -230,6 +242,28 @@ fn embree_matches_brute_force() {
         for mode in MODES {
             check(Backend::Embree, seed, mode);
         }
+    }
+}
+
+/// Both packet widths, whichever this CPU would pick: fast batches against brute force,
+/// and lane queries against batches.
+#[cfg(feature = "embree")]
+#[test]
+fn embree_packets_of_both_widths_match_brute_force() {
+    use super::embree::{EmbreeCaster, PacketWidth};
+    for width in [PacketWidth::Eight, PacketWidth::Sixteen] {
+        for seed in 3..5 {
+            let mesh = random_scene(seed, 3000);
+            let caster = EmbreeCaster::with_packet_width(&mesh, width).unwrap();
+            assert_eq!(caster.packet_width(), width);
+            let name = format!("embree, {} lanes", width.lanes());
+            for mode in [Traversal::Fast, Traversal::FastCoherent] {
+                check_caster(&caster, &name, &mesh, seed, Some(mode));
+            }
+        }
+        let mesh = random_scene(12, 800);
+        let caster = EmbreeCaster::with_packet_width(&mesh, width).unwrap();
+        check_lanes(&caster, &random_rays(13, &mesh, 1001));
     }
 }
 

@@ -1,27 +1,26 @@
 //! The Embree 3 backend (the `embree3` crate over Debian's `libembree-dev`): one
 //! triangle geometry. Single queries and [`Traversal::Watertight`] batches use a
 //! robust (watertight) scene of medium build quality, so that ground-truth depth has
-//! no cracks on shared edges; [`Traversal::Fast`] batches go through 16-wide packets
-//! over a second, non-robust scene of high build quality that shares the geometry
-//! and is built on first use (path tracing casts tens of rays per pixel, so the
-//! slower build pays; figures in `cargo bench -p simgen --bench raycast`).
+//! no cracks on shared edges; fast batches go through ray packets over a second,
+//! non-robust scene of high build quality that shares the geometry and is built on
+//! first use (path tracing casts tens of rays per pixel, so the slower build pays;
+//! figures in `cargo bench -p simgen --bench raycast`). [`Traversal::Fast`] packets
+//! have the CPU's vector width ([`PacketWidth`]); [`Traversal::FastCoherent`] ones
+//! always 16 lanes, since a frustum of more rays that go the same way saves more
+//! traversal steps (`cargo bench -p simgen --bench packet_width`).
+
+mod packets;
 
 use std::sync::OnceLock;
 
 use embree3::{
-    BufferUsage, BuildQuality, Device, Format, Geometry, GeometryKind, Hit16, IntersectContext,
-    Ray as EmRay, Ray16, RayHit as EmRayHit, RayHit16, Scene, SceneFlags, ValidMask, ValidMaskN,
+    BufferUsage, BuildQuality, Device, Format, Geometry, GeometryKind, IntersectContext,
+    Ray as EmRay, RayHit as EmRayHit, Scene, SceneFlags,
 };
 
+pub use packets::{PACKET_WIDTH_VARIABLE, PacketWidth};
+
 use super::{AccelError, Backend, Hit, Ray, RayCaster, RayLanes, Traversal, TriangleMesh};
-
-/// The packet width of fast batches.
-const LANES: usize = 16;
-
-/// A packet's lane mask, 64-byte aligned as `rtcIntersect16` requires (the crate's
-/// `ValidMaskN` is only 16-byte aligned).
-#[repr(C, align(64))]
-struct Lanes(ValidMaskN<LANES>);
 
 /// Embree over one mesh.
 pub struct EmbreeCaster {
@@ -31,6 +30,7 @@ pub struct EmbreeCaster {
     fast: OnceLock<Option<Scene<'static>>>,
     geometry: Option<Geometry<'static>>,
     device: Device,
+    packet_width: PacketWidth,
 }
 
 fn backend_error(message: String) -> AccelError {
@@ -41,8 +41,18 @@ fn backend_error(message: String) -> AccelError {
 }
 
 impl EmbreeCaster {
-    /// Builds the robust scene (medium quality).
+    /// Builds the robust scene (medium quality); [`Traversal::Fast`] batches use
+    /// packets of [`PacketWidth::from_environment`].
     pub fn new(mesh: &TriangleMesh) -> Result<Self, AccelError> {
+        Self::with_packet_width(mesh, PacketWidth::from_environment())
+    }
+
+    /// [`EmbreeCaster::new`] with [`Traversal::Fast`] batches in packets of
+    /// `packet_width`.
+    pub fn with_packet_width(
+        mesh: &TriangleMesh,
+        packet_width: PacketWidth,
+    ) -> Result<Self, AccelError> {
         let device =
             Device::new().map_err(|e| backend_error(format!("device creation failed: {e:?}")))?;
         let geometry = if mesh.triangles.is_empty() {
@@ -82,6 +92,7 @@ impl EmbreeCaster {
             fast: OnceLock::new(),
             geometry,
             device,
+            packet_width,
         })
     }
 
@@ -133,55 +144,18 @@ impl EmbreeCaster {
         EmRay::segment(ray.origin, ray.direction, ray.tmin, ray.tmax)
     }
 
-    /// Up to 16 rays as an Embree packet, with the mask of the lanes in use.
-    fn packet(rays: &[Ray]) -> (Ray16, Lanes) {
-        let mut p = Ray16::empty();
-        let mut valid = [ValidMask::Invalid; LANES];
-        for (i, r) in rays.iter().enumerate() {
-            [p.org_x[i], p.org_y[i], p.org_z[i]] = r.origin;
-            [p.dir_x[i], p.dir_y[i], p.dir_z[i]] = r.direction;
-            p.tnear[i] = r.tmin;
-            p.tfar[i] = r.tmax;
-            valid[i] = ValidMask::Valid;
+    /// The packet width of a fast batch.
+    fn width_for(&self, traversal: Traversal) -> PacketWidth {
+        if traversal == Traversal::FastCoherent {
+            PacketWidth::Sixteen
+        } else {
+            self.packet_width
         }
-        (p, Lanes(ValidMaskN::new(valid)))
     }
 
-    /// Loads rays `start..start + m` of `rays` (`m` at most 16) into packet `p` by
-    /// copying whole lanes, with the mask of the lanes in use. The lanes past `m` keep
-    /// what they held and are masked off.
-    #[inline]
-    fn load_lanes(p: &mut Ray16, rays: &RayLanes<'_>, start: usize, m: usize) -> Lanes {
-        let [ox, oy, oz] = rays.origin.map(|c| &c[start..start + m]);
-        let [dx, dy, dz] = rays.direction.map(|c| &c[start..start + m]);
-        p.org_x[..m].copy_from_slice(ox);
-        p.org_y[..m].copy_from_slice(oy);
-        p.org_z[..m].copy_from_slice(oz);
-        p.dir_x[..m].copy_from_slice(dx);
-        p.dir_y[..m].copy_from_slice(dy);
-        p.dir_z[..m].copy_from_slice(dz);
-        p.tnear = [rays.tmin; LANES];
-        p.tfar = [rays.tmax; LANES];
-        Lanes(ValidMaskN::new(std::array::from_fn(|i| {
-            if i < m {
-                ValidMask::Valid
-            } else {
-                ValidMask::Invalid
-            }
-        })))
-    }
-
-    /// The packet's closest hits, into `hits` (one per lane in use).
-    #[inline]
-    fn unload_hits(p: &RayHit16, hits: &mut [Option<Hit>]) {
-        for (i, h) in hits.iter_mut().enumerate() {
-            *h = (p.hit.geomID[i] != u32::MAX).then(|| Hit {
-                t: p.ray.tfar[i],
-                primitive: p.hit.primID[i],
-                u: p.hit.u[i],
-                v: p.hit.v[i],
-            });
-        }
+    /// The lanes of the packets of [`Traversal::Fast`] batches.
+    pub fn packet_width(&self) -> PacketWidth {
+        self.packet_width
     }
 }
 
@@ -215,16 +189,10 @@ impl RayCaster for EmbreeCaster {
             }
             return;
         }
-        let scene = self.fast_scene();
-        let mut ctx = Self::context(traversal);
-        for (rays, hits) in rays.chunks(LANES).zip(hits.chunks_mut(LANES)) {
-            let (ray, valid) = Self::packet(rays);
-            let mut p = RayHit16 {
-                ray,
-                hit: Hit16::new(),
-            };
-            scene.intersect16(&mut ctx, &mut p, &valid.0);
-            Self::unload_hits(&p, hits);
+        let (scene, mut ctx) = (self.fast_scene(), Self::context(traversal));
+        match self.width_for(traversal) {
+            PacketWidth::Eight => packets::eight::intersect_batch(scene, &mut ctx, rays, hits),
+            PacketWidth::Sixteen => packets::sixteen::intersect_batch(scene, &mut ctx, rays, hits),
         }
     }
 
@@ -235,33 +203,23 @@ impl RayCaster for EmbreeCaster {
             }
             return;
         }
-        let scene = self.fast_scene();
-        let mut ctx = Self::context(traversal);
-        for (rays, occluded) in rays.chunks(LANES).zip(occluded.chunks_mut(LANES)) {
-            let (mut p, valid) = Self::packet(rays);
-            scene.occluded16(&mut ctx, &mut p, &valid.0);
-            for (i, o) in occluded.iter_mut().enumerate() {
-                *o = p.tfar[i] == f32::NEG_INFINITY;
+        let (scene, mut ctx) = (self.fast_scene(), Self::context(traversal));
+        match self.width_for(traversal) {
+            PacketWidth::Eight => packets::eight::occluded_batch(scene, &mut ctx, rays, occluded),
+            PacketWidth::Sixteen => {
+                packets::sixteen::occluded_batch(scene, &mut ctx, rays, occluded)
             }
         }
     }
 
-    /// Packets filled lane by lane from the arrays, one packet reused throughout.
     fn intersect_lanes(&self, rays: RayLanes<'_>, hits: &mut [Option<Hit>], traversal: Traversal) {
         if traversal == Traversal::Watertight || self.geometry.is_none() {
             return self.intersect_batch(&rays.to_rays(), hits, traversal);
         }
-        let scene = self.fast_scene();
-        let mut ctx = Self::context(traversal);
-        let mut p = RayHit16 {
-            ray: Ray16::empty(),
-            hit: Hit16::new(),
-        };
-        for (k, hits) in hits[..rays.len()].chunks_mut(LANES).enumerate() {
-            let valid = Self::load_lanes(&mut p.ray, &rays, k * LANES, hits.len());
-            p.hit.geomID = [u32::MAX; LANES];
-            scene.intersect16(&mut ctx, &mut p, &valid.0);
-            Self::unload_hits(&p, hits);
+        let (scene, mut ctx) = (self.fast_scene(), Self::context(traversal));
+        match self.width_for(traversal) {
+            PacketWidth::Eight => packets::eight::intersect_lanes(scene, &mut ctx, &rays, hits),
+            PacketWidth::Sixteen => packets::sixteen::intersect_lanes(scene, &mut ctx, &rays, hits),
         }
     }
 
@@ -269,14 +227,11 @@ impl RayCaster for EmbreeCaster {
         if traversal == Traversal::Watertight || self.geometry.is_none() {
             return self.occluded_batch(&rays.to_rays(), occluded, traversal);
         }
-        let scene = self.fast_scene();
-        let mut ctx = Self::context(traversal);
-        let mut p = Ray16::empty();
-        for (k, occluded) in occluded[..rays.len()].chunks_mut(LANES).enumerate() {
-            let valid = Self::load_lanes(&mut p, &rays, k * LANES, occluded.len());
-            scene.occluded16(&mut ctx, &mut p, &valid.0);
-            for (o, tfar) in occluded.iter_mut().zip(p.tfar) {
-                *o = tfar == f32::NEG_INFINITY;
+        let (scene, mut ctx) = (self.fast_scene(), Self::context(traversal));
+        match self.width_for(traversal) {
+            PacketWidth::Eight => packets::eight::occluded_lanes(scene, &mut ctx, &rays, occluded),
+            PacketWidth::Sixteen => {
+                packets::sixteen::occluded_lanes(scene, &mut ctx, &rays, occluded)
             }
         }
     }
