@@ -84,7 +84,8 @@ pub(crate) struct Wavefront {
     weight: Lanes3,
     pdf: Vec<f32>,
     sampled: Vec<bool>,
-    /// Scratch: ray origins off the surface, the camera paths' pixel offsets and
+    /// Scratch: ray origins off the surface (swapped with `origin` once computed, as
+    /// `wi` with `dir` and `pdf` with `prev_pdf`), the camera paths' pixel offsets and
     /// columns, roulette's verdicts.
     origin_scratch: Lanes3,
     pixel_offset: [Vec<f32>; 2],
@@ -718,19 +719,16 @@ impl Wavefront {
             store3(&mut self.origin_scratch, b, o);
             store(&mut self.survives, b, survives);
         }
-        let (o, wi) = (lanes(&self.origin_scratch), lanes(&self.wi));
-        let (mut origin, mut dir) = (lanes_mut(&mut self.origin), lanes_mut(&mut self.dir));
-        let (alive, prev_pdf) = (&mut self.alive[..n], &mut self.prev_pdf[..n]);
-        let (sampled, survives, pdf) = (&self.sampled[..n], &self.survives[..n], &self.pdf[..n]);
-        for i in 0..n {
-            alive[i] &= sampled[i] && survives[i] != 0.0;
-            if !alive[i] {
-                continue;
-            }
-            prev_pdf[i] = pdf[i];
-            set(&mut origin, i, at(&o, i));
-            set(&mut dir, i, at(&wi, i));
+        let (sampled, survives) = (&self.sampled[..n], &self.survives[..n]);
+        for ((alive, &sampled), &survives) in self.alive[..n].iter_mut().zip(sampled).zip(survives)
+        {
+            *alive &= sampled && survives != 0.0;
         }
+        // Every lane's next ray and its density, by swapping arrays: the lanes that
+        // died keep theirs until `retire` drops them, unread.
+        std::mem::swap(&mut self.origin, &mut self.origin_scratch);
+        std::mem::swap(&mut self.dir, &mut self.wi);
+        std::mem::swap(&mut self.prev_pdf, &mut self.pdf);
     }
 
     /// Tests the round's shadow rays in one batch and adds the contributions of the
