@@ -594,19 +594,29 @@ impl Wavefront {
                 self.nee_mask[i] = if nee.valid { 1.0 } else { 0.0 };
             }
         }
-        // Shadow rays where both cosines are positive and the BSDF is not zero.
-        self.shadow_lane.clear();
+        // Shadow rays where both cosines are positive and the BSDF is not zero, packed
+        // in one pass: every lane is written at the next free place, which advances
+        // only past the lanes that cast (no branch on their random pattern).
         let (has_shadow, mask) = (&self.has_shadow[..n], &self.nee_mask[..n]);
-        self.shadow_lane
-            .extend((0..n as u32).filter(|&i| has_shadow[i as usize] && mask[i as usize] != 0.0));
-        for (cast, from) in [
-            (&mut self.cast_origin, &self.shadow_origin),
-            (&mut self.cast_dir, &self.shadow_dir),
-        ] {
-            for (cast, from) in cast.iter_mut().zip(from) {
-                cast.clear();
-                cast.extend(self.shadow_lane.iter().map(|&i| from[i as usize]));
-            }
+        self.shadow_lane.resize(n, 0);
+        for c in self.cast_origin.iter_mut().chain(&mut self.cast_dir) {
+            c.resize(n, 0.0);
+        }
+        let (from_o, from_d) = (lanes(&self.shadow_origin), lanes(&self.shadow_dir));
+        let (mut to_o, mut to_d) = (
+            lanes_mut(&mut self.cast_origin),
+            lanes_mut(&mut self.cast_dir),
+        );
+        let mut cast = 0;
+        for i in 0..n {
+            self.shadow_lane[cast] = i as u32;
+            set(&mut to_o, cast, at(&from_o, i));
+            set(&mut to_d, cast, at(&from_d, i));
+            cast += usize::from(has_shadow[i] && mask[i] != 0.0);
+        }
+        self.shadow_lane.truncate(cast);
+        for c in self.cast_origin.iter_mut().chain(&mut self.cast_dir) {
+            c.truncate(cast);
         }
     }
 
