@@ -301,8 +301,9 @@ pub struct TriangleShading {
 }
 
 impl TriangleShading {
-    /// The shading of `hit` from the packed tables.
-    #[inline]
+    /// The shading of `hit` from the packed tables (inlined, so that the
+    /// wavefront's SIMD clones compile it for their CPU too).
+    #[inline(always)]
     pub fn of_hit(tables: &SurfaceTables, hit: &Hit) -> Self {
         let t = &tables.triangles[hit.primitive as usize];
         let ng = v3(t.normal);
