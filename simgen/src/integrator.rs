@@ -187,9 +187,7 @@ pub fn render(
             let mut colors = Vec::with_capacity(w as usize);
             for first in (0..w).step_by(group as usize) {
                 let pixels = first..(first + group).min(w);
-                wave.clear();
-                wave.push_pixels(&rays, ctx.settings.seed, v, pixels.clone(), spp);
-                wave.trace(&ctx);
+                wave.trace_pixels(&ctx, &rays, v, pixels);
                 // The box filter, summing each pixel's samples in sample order.
                 for samples in wave.radiance.chunks(spp as usize) {
                     let mut sum = [0.0f64; 3];

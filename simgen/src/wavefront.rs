@@ -201,7 +201,8 @@ impl Wavefront {
     }
 
     /// Removes all paths.
-    pub(crate) fn clear(&mut self) {
+    #[inline(always)]
+    fn clear(&mut self) {
         self.slot.clear();
         self.samplers.clear();
         for c in self.path_channels().into_iter().flatten() {
@@ -215,7 +216,8 @@ impl Wavefront {
     /// that order (each path's radiance then goes to [`Wavefront::radiance`] at its
     /// position): the samplers, the pixel positions they draw, and the unit rays through
     /// them, on lanes.
-    pub(crate) fn push_pixels(
+    #[inline(always)]
+    fn push_pixels(
         &mut self,
         camera: &RayGenerator,
         seed: u64,
@@ -242,24 +244,32 @@ impl Wavefront {
             self.sum[k].resize(n_dir, 0.0);
             self.beta[k].resize(n_dir, 1.0);
         }
-        for i in 0..added {
-            let d = camera.unit_direction(
-                self.pixel_u[i] - 0.5 + f64::from(dx[i]),
-                y + f64::from(dy[i]),
-            );
-            for (dir, d) in self.dir.iter_mut().zip(d) {
-                dir[start + i] = d;
-            }
+        // Zipped slices, no indices: the loop runs on SIMD lanes.
+        let [dir_x, dir_y, dir_z] = &mut self.dir;
+        let dirs = dir_x[start..]
+            .iter_mut()
+            .zip(&mut dir_y[start..])
+            .zip(&mut dir_z[start..]);
+        let offsets = self.pixel_u.iter().zip(dx.iter()).zip(dy.iter());
+        for (((x, y_), z), ((u, dx), dy)) in dirs.zip(offsets) {
+            [*x, *y_, *z] = camera.unit_direction(u - 0.5 + f64::from(*dx), y + f64::from(*dy));
         }
         self.slot.extend(start as u32..n_dir as u32);
         self.prev_pdf.resize(n_dir, 0.0);
         self.alive.resize(n_dir, true);
     }
 
-    /// Traces the paths to the end, leaving each path's radiance in
-    /// [`Wavefront::radiance`] and no paths.
-    pub(crate) fn trace(&mut self, ctx: &Context) {
-        trace(self, ctx);
+    /// Traces the camera paths of pixels `pixels` of row `row`, the settings' samples
+    /// per pixel each, to the end: their radiance is then in [`Wavefront::radiance`],
+    /// a pixel's samples side by side, pixel after pixel.
+    pub(crate) fn trace_pixels(
+        &mut self,
+        ctx: &Context,
+        camera: &RayGenerator,
+        row: u32,
+        pixels: Range<u32>,
+    ) {
+        trace(self, ctx, camera, row, pixels);
     }
 
     /// The rounds, inlined into the SIMD clones of [`trace`].
@@ -799,15 +809,18 @@ impl Wavefront {
     }
 }
 
-/// [`Wavefront::trace`], compiled for AVX-512 and AVX2 besides the baseline; the best
-/// the CPU runs is picked at run time. The SIMD passes use IEEE operations only (no
-/// fused multiply-adds), so every clone computes the same numbers.
+/// [`Wavefront::trace_pixels`] (camera rays, then the rounds), compiled for AVX-512
+/// and AVX2 besides the baseline; the best the CPU runs is picked at run time. The
+/// SIMD passes use IEEE operations only (no fused multiply-adds), so every clone
+/// computes the same numbers.
 #[allow(unsafe_code)] // the macro's dispatch calls a clone only where the CPU has its features
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512bw+avx512dq+avx512vl+avx2+fma",
     "x86_64+avx2+fma"
 ))]
-fn trace(wave: &mut Wavefront, ctx: &Context) {
+fn trace(wave: &mut Wavefront, ctx: &Context, camera: &RayGenerator, row: u32, pixels: Range<u32>) {
+    wave.clear();
+    wave.push_pixels(camera, ctx.settings.seed, row, pixels, ctx.settings.spp);
     wave.trace_rounds(ctx);
 }
 
