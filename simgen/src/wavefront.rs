@@ -783,17 +783,20 @@ impl Wavefront {
         let sum = lanes(&self.sum);
         // The lanes before the first dead one stay where they are.
         let start = self.alive[..n].iter().position(|a| !a).unwrap_or(n);
-        self.keep.clear();
+        // Every lane from there on writes its radiance so far and its index at the
+        // next place in `keep`, which advances past the live ones only: no branch on
+        // the random pattern of deaths. A live lane's slot is written again when it
+        // dies.
+        let mut keep = std::mem::take(&mut self.keep);
+        keep.resize(n - start, 0);
+        let mut kept = 0;
         for i in start..n {
-            if self.alive[i] {
-                self.keep.push(i as u32);
-            } else {
-                let l = at(&sum, i);
-                self.radiance[self.slot[i] as usize] =
-                    l.map(|x| if x.is_finite() { x } else { 0.0 });
-            }
+            let l = at(&sum, i);
+            self.radiance[self.slot[i] as usize] = l.map(|x| if x.is_finite() { x } else { 0.0 });
+            keep[kept] = i as u32;
+            kept += usize::from(self.alive[i]);
         }
-        let keep = std::mem::take(&mut self.keep);
+        keep.truncate(kept);
         for (to, &from) in keep.iter().enumerate() {
             self.samplers.move_lane(from as usize, start + to);
         }
