@@ -65,6 +65,16 @@ enum DatasetsCommand {
         #[arg(long)]
         split: Option<String>,
     },
+    /// Estimate a dataset's colour camera from its images (colour stored unregistered
+    /// to depth, as 7-Scenes): aligns depth edges with colour edges over evenly spaced
+    /// frames of its first sequence and prints the registry's `color_camera` line.
+    CalibrateColor {
+        /// Dataset name, as in the registry.
+        name: String,
+        /// Frames to use, evenly spaced over the sequence.
+        #[arg(long, default_value_t = 10)]
+        frames: usize,
+    },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -155,6 +165,9 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
         (Some(Command::Datasets(DatasetsCommand::List)), _) => list(&registry),
         (Some(Command::Datasets(DatasetsCommand::Check { name, split })), _) => {
             check(&registry, &name, split.as_deref())
+        }
+        (Some(Command::Datasets(DatasetsCommand::CalibrateColor { name, frames })), _) => {
+            calibrate_color(&registry, &name, frames)
         }
         (Some(Command::Run(job)), _) => bench_job(&registry, &job, Stages::Run),
         (Some(Command::Eval(job)), _) => bench_job(&registry, &job, Stages::Eval),
@@ -379,6 +392,66 @@ fn list(registry: &Registry) -> Result<ExitCode> {
             d.root.display(),
             if d.root.is_dir() { "yes" } else { "no" }
         );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn calibrate_color(registry: &Registry, name: &str, frames: usize) -> Result<ExitCode> {
+    let entry = registry.get(name)?;
+    let mut sequence = entry
+        .sequences(None)
+        .with_context(|| format!("opening dataset {name}"))?
+        .into_iter()
+        .next()
+        .with_context(|| format!("dataset {name} has no sequence"))?;
+    // Colour as stored: a registry colour camera would already have moved it.
+    if entry.color_camera.is_some() {
+        log::info!("{name}: ignoring its registered color_camera to fit from the stored colour");
+    }
+    sequence.color_registration = rgbd::sequence::ColorRegistration::SameSize;
+    let n = frames.clamp(1, sequence.len());
+    let loaded = (0..n)
+        .map(|k| sequence.load(k * sequence.len() / n))
+        .collect::<rgbd::Result<Vec<_>>>()?;
+    let depth_k = sequence.intrinsics;
+    let Some(fit) = rgbd::color_camera::estimate(&loaded) else {
+        bail!("{name}: too few occluding depth edges in {n} frames to align colour with");
+    };
+    let c = fit.camera;
+    println!(
+        "{name}, sequence {}: {} frames, {} depth-edge pixels",
+        sequence.name, fit.frames, fit.edge_pixels
+    );
+    println!(
+        "mean distance from depth edges to colour edges: {:.2} px as stored (registered), {:.2} px with the fitted colour camera",
+        fit.registered_score_px, fit.score_px
+    );
+    println!(
+        "colour camera: fx {:.2} fy {:.2} cx {:.2} cy {:.2} (depth: fx {:.2} fy {:.2} cx {:.2} cy {:.2}), colour from depth {:?} m",
+        c.fx,
+        c.fy,
+        c.cx,
+        c.cy,
+        depth_k.fx,
+        depth_k.fy,
+        depth_k.cx,
+        depth_k.cy,
+        c.color_from_depth_translation_m
+    );
+    if fit.is_misregistered(&depth_k, 2.0) {
+        println!("colour is not registered to depth; add to [datasets.{name}]:");
+        println!(
+            "color_camera = {{ fx = {:.2}, fy = {:.2}, cx = {:.2}, cy = {:.2}, color_from_depth_translation_m = [{:.4}, {:.4}, {:.4}] }}",
+            c.fx,
+            c.fy,
+            c.cx,
+            c.cy,
+            c.color_from_depth_translation_m[0],
+            c.color_from_depth_translation_m[1],
+            c.color_from_depth_translation_m[2]
+        );
+    } else {
+        println!("colour looks registered to depth already: nothing to add");
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -35,6 +35,7 @@
 #![deny(missing_docs)]
 
 pub mod cloud;
+pub mod color_camera;
 pub mod error;
 pub mod formats;
 pub mod frame;
@@ -46,11 +47,13 @@ pub mod method;
 pub mod pair;
 pub mod pose;
 pub mod preprocess;
+pub mod provenance;
 pub mod registry;
 pub mod sequence;
 pub mod synthetic;
 
 pub use cloud::PointCloud;
+pub use color_camera::ColorCamera;
 pub use error::{Error, Result};
 pub use frame::RgbdFrame;
 pub use image::{ColorImage, DepthEncoding, DepthImage};

@@ -9,6 +9,9 @@
 //! max_depth_m = 8.0            # optional clamp (farther = invalid)
 //! intrinsics = { fx = 525.0, fy = 525.0, cx = 319.5, cy = 239.5, width = 640, height = 480 }
 //! # or: intrinsics = { file = "camera-intrinsics.txt", width = 640, height = 480 }
+//! # colour stored as a separate colour camera saw it (7-Scenes): reprojected onto the
+//! # depth grid on load (crate::color_camera; `bench datasets calibrate-color` fits it)
+//! color_camera = { fx = 528.0, fy = 528.0, cx = 318.0, cy = 240.0, color_from_depth_translation_m = [-0.015, 0.0, 0.0] }
 //! trajectory = "original/trajectory_open3d_estimated.log"   # redwood: the pose file
 //! splits = { test = ["."] }    # scene folders under root ("." = root); or { file = "test.txt" }
 //! description = "..."
@@ -28,11 +31,12 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use toml::Spanned;
 
+use crate::color_camera::ColorCamera;
 use crate::error::{Error, Result, read_text};
 use crate::formats::{self, ReadOptions};
 use crate::image::DepthEncoding;
 use crate::intrinsics::Intrinsics;
-use crate::sequence::Sequence;
+use crate::sequence::{ColorRegistration, Sequence};
 
 /// The environment variable naming the registry file, when `--datasets` is not given.
 pub const REGISTRY_VAR: &str = "F2M_DATASETS";
@@ -102,6 +106,8 @@ struct RawEntry {
     max_depth_m: Option<Spanned<f64>>,
     #[serde(default)]
     intrinsics: Option<Spanned<RawIntrinsics>>,
+    #[serde(default)]
+    color_camera: Option<Spanned<ColorCamera>>,
     #[serde(default)]
     trajectory: Option<String>,
     #[serde(default)]
@@ -195,6 +201,8 @@ pub struct DatasetEntry {
     pub max_depth_m: Option<f64>,
     /// Intrinsics override.
     pub intrinsics: Option<IntrinsicsSource>,
+    /// The colour camera, when colour is not stored registered to depth.
+    pub color_camera: Option<ColorCamera>,
     /// Pose file override (Redwood's trajectory).
     pub trajectory: Option<PathBuf>,
     /// Splits by name; empty means "every scene, as split `all`".
@@ -288,6 +296,15 @@ impl Registry {
                     })
                 }
             };
+            let color_camera = match entry.color_camera {
+                None => None,
+                Some(c) => {
+                    let span = c.span();
+                    let c = c.into_inner();
+                    c.validate().map_err(|m| err(span, m))?;
+                    Some(c)
+                }
+            };
             let mut splits = BTreeMap::new();
             for (split, s) in entry.splits.unwrap_or_default() {
                 let span = s.span();
@@ -320,6 +337,7 @@ impl Registry {
                     invalid_depth: entry.invalid_depth,
                     max_depth_m: entry.max_depth_m.map(|s| s.into_inner()),
                     intrinsics,
+                    color_camera,
                     trajectory: entry.trajectory.map(PathBuf::from),
                     splits,
                     provenance: entry.provenance,
@@ -458,7 +476,7 @@ impl DatasetEntry {
 
     fn open_one(&self, name: &str, root: &Path) -> Result<Sequence> {
         let options = self.read_options(root)?;
-        match self.format {
+        let mut sequence = match self.format {
             Format::Simple => formats::simple::open(name, root, &options),
             Format::Tum => formats::tum::open(name, root, &options),
             Format::SevenScenes | Format::ThreedmatchRgbd => {
@@ -467,7 +485,11 @@ impl DatasetEntry {
             Format::Scannet => formats::scannet::open(name, root, &options),
             Format::Redwood => formats::redwood::open(name, root, &options),
             Format::ScannetppIphone => formats::scannetpp::open(name, root, &options),
+        }?;
+        if let Some(camera) = self.color_camera {
+            sequence.color_registration = ColorRegistration::Reproject(camera);
         }
+        Ok(sequence)
     }
 
     fn read_options(&self, root: &Path) -> Result<ReadOptions> {
@@ -723,6 +745,28 @@ root = "${NOPE:-rel}/c"
         let msg = error_of("[dataset.a]\nformat = \"simple\"\n");
         assert!(
             msg.contains(":1:") && msg.contains("unknown field"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn a_colour_camera_is_parsed_validated_and_named_in_errors() {
+        let r = parse(
+            "[datasets.a]\nformat = \"simple\"\nroot = \"x\"\ncolor_camera = { fx = 528.0, fy = 527.0, cx = 318.0, cy = 240.0, color_from_depth_translation_m = [-0.015, 0.0, 0.0] }\n",
+        )
+        .unwrap();
+        let c = r.datasets["a"].color_camera.unwrap();
+        assert_eq!((c.fx, c.fy, c.cx, c.cy), (528.0, 527.0, 318.0, 240.0));
+        assert_eq!(c.color_from_depth_translation_m, [-0.015, 0.0, 0.0]);
+        let msg = error_of(
+            "[datasets.a]\nformat = \"simple\"\nroot = \"x\"\ncolor_camera = { fx = 0.0, fy = 527.0, cx = 318.0, cy = 240.0 }\n",
+        );
+        assert!(msg.contains(":4:") && msg.contains("positive"), "{msg}");
+        let msg = error_of(
+            "[datasets.a]\nformat = \"simple\"\nroot = \"x\"\ncolor_camera = { fx = 1.0, fy = 1.0, cx = 0.0, cy = 0.0, baseline = 2.0 }\n",
+        );
+        assert!(
+            msg.contains(":4:") && msg.contains("unknown field") && msg.contains("baseline"),
             "{msg}"
         );
     }

@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::color_camera::{ColorCamera, register_to_depth};
 use crate::error::{Error, Result};
 use crate::frame::RgbdFrame;
 use crate::image::{DepthEncoding, read_color, read_depth};
@@ -24,13 +25,17 @@ pub struct FrameRecord {
 }
 
 /// How a layout relates the colour grid to the depth grid.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum ColorRegistration {
     /// Colour and depth are stored registered at the same size; a mismatch is an error.
     SameSize,
     /// Colour is stored at another resolution and resampled (bilinear) onto the depth
     /// grid on load (ScanNet).
     ResampleToDepth,
+    /// Colour is stored as a separate colour camera saw it and is reprojected onto the
+    /// depth grid through each pixel's depth on load (7-Scenes; the registry's
+    /// `color_camera`, see [`crate::color_camera`]).
+    Reproject(ColorCamera),
 }
 
 /// An ordered RGB-D sequence whose frames are decoded only when asked for.
@@ -152,29 +157,32 @@ pub fn load_record(
             ),
         ));
     }
-    if color.dimensions() != (depth.width, depth.height) {
-        match registration {
-            ColorRegistration::SameSize => {
-                return Err(Error::invalid(
-                    &record.color_path,
-                    format!(
-                        "colour is {}x{} but its depth {} is {}x{}",
-                        color.width(),
-                        color.height(),
-                        record.depth_path.display(),
-                        depth.width,
-                        depth.height
-                    ),
-                ));
-            }
-            ColorRegistration::ResampleToDepth => {
-                color = image::imageops::resize(
-                    &color,
+    let same_size = color.dimensions() == (depth.width, depth.height);
+    match registration {
+        ColorRegistration::Reproject(camera) => {
+            color = register_to_depth(&color, &depth, intrinsics, &camera);
+        }
+        _ if same_size => {}
+        ColorRegistration::SameSize => {
+            return Err(Error::invalid(
+                &record.color_path,
+                format!(
+                    "colour is {}x{} but its depth {} is {}x{}",
+                    color.width(),
+                    color.height(),
+                    record.depth_path.display(),
                     depth.width,
-                    depth.height,
-                    image::imageops::FilterType::Triangle,
-                );
-            }
+                    depth.height
+                ),
+            ));
+        }
+        ColorRegistration::ResampleToDepth => {
+            color = image::imageops::resize(
+                &color,
+                depth.width,
+                depth.height,
+                image::imageops::FilterType::Triangle,
+            );
         }
     }
     Ok(RgbdFrame {

@@ -28,7 +28,15 @@ const BLOCKS: [([f64; 3], [f64; 3]); 6] = [
 /// Depth is exact z-depth rounded to the millimetre (so it survives 16-bit PNG exactly);
 /// colour is a procedural texture of world position.
 pub fn room_frame(index: usize, intrinsics: &Intrinsics, step_deg: f64) -> RgbdFrame {
-    let world_from_camera = room_pose(index, step_deg);
+    let mut frame = room_view(&room_pose(index, step_deg), intrinsics);
+    frame.id = format!("{index:06}");
+    frame.timestamp = Some(index as f64 / 30.0);
+    frame
+}
+
+/// The room seen by a camera at `world_from_camera`: exact z-depth rounded to the
+/// millimetre and the procedural texture of world position (id `view`, no timestamp).
+pub fn room_view(world_from_camera: &Pose, intrinsics: &Intrinsics) -> RgbdFrame {
     let (w, h) = (intrinsics.width, intrinsics.height);
     let mut depth = DepthImage::zeros(w, h);
     let mut color = ColorImage::new(w, h);
@@ -53,12 +61,12 @@ pub fn room_frame(index: usize, intrinsics: &Intrinsics, step_deg: f64) -> RgbdF
         }
     }
     RgbdFrame {
-        id: format!("{index:06}"),
-        timestamp: Some(index as f64 / 30.0),
+        id: "view".into(),
+        timestamp: None,
         color,
         depth,
         intrinsics: *intrinsics,
-        world_from_camera: Some(world_from_camera),
+        world_from_camera: Some(*world_from_camera),
     }
 }
 
