@@ -67,6 +67,20 @@ impl Decoders {
         }
     }
 
+    /// The sum of every weight (non-finite when any weight is).
+    pub fn weight_sum(&self) -> Tensor<1> {
+        [
+            &self.sdf_hidden,
+            &self.sdf_out,
+            &self.color_hidden,
+            &self.color_out,
+        ]
+        .into_iter()
+        .map(|l| l.weight.val().sum())
+        .reduce(|a, b| a + b)
+        .expect("four layers")
+    }
+
     /// `(sdf [n, 1], rgb [n, 3])` from grid features `[n, grid_dim]` and one-blob
     /// features `[n, blob_dim]`.
     pub fn forward(&self, grid: Tensor<2>, blob: Tensor<2>) -> (Tensor<2>, Tensor<2>) {

@@ -14,14 +14,16 @@
 //! reference and as a differentiable tensor module, and the one-blob encoding),
 //! [`decoder`] (the bias-free SDF and colour MLPs), [`render`] (ray samples, SDF-to-weight
 //! conversion, compositing), [`losses`], [`model`] (bounds and the field behind one
-//! query), [`rays`] (keyframe pixels as camera rays), [`pose`] (learnable pose
-//! corrections) and [`optimize`] (tracking, mapping and the entry point
-//! [`optimize_poses`]).
+//! query), [`rays`] (keyframe pixels as camera rays, with the colour mask), [`pose`]
+//! (learnable pose corrections), [`exposure`] (per-keyframe affine brightness) and
+//! [`optimize`] (tracking and mapping keyframe by keyframe, [`FrameToModel`], and the
+//! one-shot entry point [`optimize_poses`]).
 
 #![deny(missing_docs)]
 
 pub mod decoder;
 pub mod encoding;
+pub mod exposure;
 pub mod losses;
 pub mod model;
 pub mod optimize;
@@ -30,4 +32,6 @@ pub mod rays;
 pub mod render;
 
 pub use model::{Bounds, Field, FieldConfig};
-pub use optimize::{OptimizeConfig, OptimizeError, PoseRefinement, Progress, optimize_poses};
+pub use optimize::{
+    FrameToModel, OptimizeConfig, OptimizeError, PoseRefinement, Progress, optimize_poses,
+};

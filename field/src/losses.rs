@@ -4,7 +4,7 @@
 //!
 //! Masks and normalisers follow the source: a ray is valid when `0 < D < depth_trunc`;
 //! the colour MSE is a mean over all rays x 3 with invalid rays multiplied by
-//! `rgb_missing`; the depth MSE is a mean over valid rays; the SDF term (samples with
+//! `rgb_missing` (and every ray by its colour weight, [`crate::rays::ColorMask`]); the depth MSE is a mean over valid rays; the SDF term (samples with
 //! `|z - D| <= tr` on rays with `D > 0`) compares `z + s tr` with `D`, the free-space
 //! term (samples with `z < D - tr`) compares `s` with 1, both as means over **all**
 //! samples, weighted by `sdf_w = 1 - N_sdf / N` and `fs_w = 1 - N_fs / N` with
@@ -63,12 +63,14 @@ pub struct LossTerms {
 }
 
 /// The ray and sample losses. Shapes: `rgb_pred`, `rgb_gt` `[rays, 3]`;
-/// `depth_pred` `[rays, 1]`; `depth_gt` (host) per ray; `sdf` `[rays, samples]` raw
-/// (truncation units); `z` (host) `[rays, samples]` row-major.
+/// `color_weight` (host) per ray, multiplying its colour mask; `depth_pred` `[rays, 1]`;
+/// `depth_gt` (host) per ray; `sdf` `[rays, samples]` raw (truncation units); `z` (host)
+/// `[rays, samples]` row-major.
 #[allow(clippy::too_many_arguments)]
 pub fn ray_losses(
     rgb_pred: Tensor<2>,
     rgb_gt: Tensor<2>,
+    color_weight: &[f32],
     depth_pred: Tensor<2>,
     depth_gt: &[f32],
     sdf: Tensor<2>,
@@ -83,7 +85,8 @@ pub fn ray_losses(
         .collect();
     let rgb_mask: Vec<f32> = valid
         .iter()
-        .map(|&v| if v { 1.0 } else { config.rgb_missing as f32 })
+        .zip(color_weight)
+        .map(|(&v, &w)| w * if v { 1.0 } else { config.rgb_missing as f32 })
         .collect();
     let rgb_mask = Tensor::<2>::from_data(TensorData::new(rgb_mask, [rays, 1]), device);
     let diff = (rgb_pred - rgb_gt) * rgb_mask;
@@ -176,6 +179,7 @@ mod tests {
         let terms = ray_losses(
             t2(vec![0.6, 0.7, 0.3, 0.5, 0.5, 0.5], [2, 3]),
             t2(vec![0.5, 0.5, 0.5, 0.0, 0.0, 0.0], [2, 3]),
+            &[1.0, 1.0],
             t2(vec![1.9, 5.0], [2, 1]),
             &[2.0, 0.0],
             t2(vec![0.5, 0.4, -1.0, 0.3, 0.3, 0.3], [2, 3]),
@@ -201,6 +205,32 @@ mod tests {
         ));
         let expected = 5.0 * 0.015 + 0.1 * 0.01 + 1000.0 * 26e-4 / 18.0 + 10.0 * 0.25 / 9.0;
         assert!(close(scalar(terms.total), expected));
+    }
+
+    /// A colour weight of 0 removes a ray's colour error (the mean still counts it).
+    #[test]
+    fn colour_weights_mask_rays() {
+        let device = Device::flex();
+        let t2 =
+            |v: Vec<f32>, s: [usize; 2]| Tensor::<2>::from_data(TensorData::new(v, s), &device);
+        let rgb = |w: &[f32]| {
+            let terms = ray_losses(
+                t2(vec![0.6, 0.7, 0.3, 0.9, 0.9, 0.9], [2, 3]),
+                t2(vec![0.5, 0.5, 0.5, 0.0, 0.0, 0.0], [2, 3]),
+                w,
+                t2(vec![2.0, 1.0], [2, 1]),
+                &[2.0, 1.0],
+                t2(vec![0.0; 6], [2, 3]),
+                &[1.5, 2.0, 2.5, 0.5, 1.0, 1.5],
+                &LossConfig::default(),
+                &device,
+            );
+            scalar(terms.rgb)
+        };
+        let both = rgb(&[1.0, 1.0]);
+        assert!((both - (0.09 + 3.0 * 0.81) / 6.0).abs() < 1e-6, "{both}");
+        let first = rgb(&[1.0, 0.0]);
+        assert!((first - 0.09 / 6.0).abs() < 1e-6, "{first}");
     }
 
     #[test]

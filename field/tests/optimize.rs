@@ -125,11 +125,8 @@ fn the_same_seed_gives_the_same_poses() {
         })
         .collect();
     let config = OptimizeConfig {
-        rays_per_keyframe: 64,
         tracking_iters: 5,
-        mapping_iters: 5,
-        first_mapping_iters: 5,
-        ..small_config()
+        ..quick_config()
     };
     let run = |seed: u64| {
         let c = OptimizeConfig {
@@ -169,4 +166,150 @@ fn bad_input_is_an_error_not_a_panic() {
         ..config
     };
     assert!(optimize_poses(&frames, &gt, &bad, &Device::flex(), |_| {}).is_err());
+}
+
+/// Tiny settings for the tests that check behaviour, not accuracy: a field this barely
+/// trained renders depth that agrees on few rays, so the depth-agreement gate is off.
+fn quick_config() -> OptimizeConfig {
+    OptimizeConfig {
+        rays_per_keyframe: 64,
+        tracking_iters: 4,
+        mapping_iters: 5,
+        first_mapping_iters: 5,
+        tracking_min_depth_agreement: 0.0,
+        ..small_config()
+    }
+}
+
+#[test]
+fn keyframe_by_keyframe_batches_complete_and_the_one_shot_entry_agrees() {
+    let frames: Vec<RgbdFrame> = {
+        let k = Intrinsics {
+            fx: 60.0,
+            fy: 60.0,
+            cx: 39.5,
+            cy: 29.5,
+            width: 80,
+            height: 60,
+        };
+        (0..5).map(|i| room_frame(i, &k, 6.0)).collect()
+    };
+    let gt: Vec<Pose> = frames
+        .iter()
+        .map(|f| f.world_from_camera.unwrap())
+        .collect();
+    let config = quick_config();
+    let bounds = field::Bounds::from_depth(&frames, &gt, 8, config.bounds_margin_m).unwrap();
+    let mut session =
+        field::FrameToModel::new(&frames[0], gt[0], bounds, &config, &Device::flex()).unwrap();
+    let mut completed = Vec::new();
+    for i in 1..frames.len() {
+        let untracked = Pose(session.poses()[i - 1].0 * (gt[i - 1].inverse().0 * gt[i].0));
+        let added = session.add_keyframe(&frames[i], untracked).unwrap();
+        assert_eq!(added.diagnostics.index, i);
+        if let Some(b) = added.completed_batch {
+            completed.push(b);
+        }
+    }
+    // Batches of 3: the anchor with keyframes 1 and 2, then 2 (the next anchor) with 3, 4.
+    assert_eq!(completed, vec![vec![0, 1, 2], vec![2, 3, 4]]);
+    let one_shot = optimize_poses(&frames, &gt, &config, &Device::flex(), |_| {}).unwrap();
+    assert_eq!(one_shot.world_from_camera, session.poses());
+}
+
+#[test]
+fn a_keyframe_without_depth_is_skipped_with_its_reason() {
+    let mut frames = keyframes();
+    frames[2].depth.data.iter_mut().for_each(|d| *d = 0.0);
+    let gt: Vec<Pose> = frames
+        .iter()
+        .map(|f| f.world_from_camera.unwrap())
+        .collect();
+    let out = optimize_poses(&frames, &gt, &quick_config(), &Device::flex(), |_| {}).unwrap();
+    let skipped = &out.keyframes[1];
+    assert_eq!(skipped.index, 2);
+    assert!(
+        skipped.skipped.as_deref().unwrap().contains("valid depth"),
+        "{skipped:?}"
+    );
+    assert_eq!(
+        out.world_from_camera[2], skipped.untracked,
+        "its pose stays untracked"
+    );
+    assert!(out.keyframes[0].skipped.is_none() && out.keyframes[2].skipped.is_none());
+}
+
+/// A learning rate that overflows the pose to NaN: every round stops at the first
+/// non-finite loss (or, when the last step broke it, at the check after the round) with
+/// a note, keeps its last good state, and every pose stays finite.
+#[test]
+fn a_diverging_pose_stops_its_round_and_keeps_the_last_good_state() {
+    let frames = &keyframes()[..3];
+    let gt: Vec<Pose> = frames
+        .iter()
+        .map(|f| f.world_from_camera.unwrap())
+        .collect();
+    // Poses stepped at the round's last iteration (5 of 5), then at every iteration.
+    for (pose_every, mapping_note) in [(5, "mapping's last step"), (1, "mapping stopped")] {
+        let config = OptimizeConfig {
+            lr_rotation: 1e30,
+            mapping_pose_every: pose_every,
+            ..quick_config()
+        };
+        let out = optimize_poses(frames, &gt, &config, &Device::flex(), |_| {}).unwrap();
+        for d in &out.keyframes {
+            assert!(
+                d.notes.iter().any(|n| n.contains("tracking stopped")),
+                "keyframe {}: {:?}",
+                d.index,
+                d.notes
+            );
+            assert!(
+                d.notes.iter().any(|n| n.contains(mapping_note)),
+                "every {pose_every}: {:?}",
+                d.notes
+            );
+            assert!(d.tracking_loss_best.is_finite() && d.mapping_loss_last.is_finite());
+        }
+        // The poses kept are those of the last finite loss: the tracked ones here.
+        for (d, p) in out.keyframes.iter().zip(&out.world_from_camera[1..]) {
+            assert!(p.0.to_matrix().iter().all(|v| v.is_finite()), "{p:?}");
+            assert_eq!(*p, d.tracked);
+        }
+    }
+}
+
+/// A keyframe whose depth no pose can explain (scaled by 1.6: a different room) ends
+/// tracking with rendered depth that disagrees on most rays: it keeps its untracked pose,
+/// is not mapped, and says why; its neighbours are refined.
+#[test]
+fn a_keyframe_tracking_cannot_explain_keeps_its_untracked_pose() {
+    let mut frames = keyframes()[..3].to_vec();
+    frames[1].depth.data.iter_mut().for_each(|d| *d *= 1.6);
+    let gt: Vec<Pose> = frames
+        .iter()
+        .map(|f| f.world_from_camera.unwrap())
+        .collect();
+    let config = OptimizeConfig {
+        tracking_iters: 20,
+        ..small_config()
+    };
+    let out = optimize_poses(&frames, &gt, &config, &Device::flex(), |_| {}).unwrap();
+    let gated = &out.keyframes[0];
+    eprintln!(
+        "depth agreement: {:?}",
+        out.keyframes
+            .iter()
+            .map(|d| d.tracking_depth_agreement)
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        gated
+            .skipped
+            .as_deref()
+            .is_some_and(|s| s.contains("did not converge")),
+        "{gated:?}"
+    );
+    assert_eq!(out.world_from_camera[1], gated.untracked);
+    assert!(out.keyframes[1].skipped.is_none(), "{:?}", out.keyframes[1]);
 }
