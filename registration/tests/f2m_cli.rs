@@ -87,3 +87,54 @@ fn a_missing_initial_trajectory_is_an_error_naming_it() {
     );
     assert!(!out.exists(), "no output on failure");
 }
+
+/// `--settings co-slam` starts from Co-SLAM's rules and the ablation flags override
+/// single settings; the record holds what ran and how the colour was registered.
+#[test]
+fn settings_and_ablation_flags_reach_the_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("poses.txt");
+    let registry = registry();
+    let mut args = vec![
+        "--datasets",
+        registry.as_str(),
+        "optimize-poses",
+        "--dataset",
+        "iclnuim_livingroom1_clean_211",
+        "--init",
+        "identity",
+        "--out",
+        out.to_str().unwrap(),
+        "--settings",
+        "co-slam",
+        "--exposure",
+        "true",
+        "--tracking-lr-start",
+        "3",
+        "--tracking-min-depth-agreement",
+        "0.25",
+    ];
+    args.extend(SMALL);
+    let o = f2m(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap())
+            .unwrap();
+    let config = &record["config"];
+    // Overridden by the flags.
+    assert_eq!(config["exposure"], serde_json::json!(true));
+    assert_eq!(config["tracking_lr_start_factor"], serde_json::json!(3.0));
+    assert_eq!(
+        config["tracking_min_depth_agreement"],
+        serde_json::json!(0.25)
+    );
+    // From `co-slam`, where the library default differs.
+    assert_eq!(config["tracking_fixed_samples"], serde_json::json!(false));
+    assert_eq!(config["tracking_lr_end_factor"], serde_json::json!(1.0));
+    assert_eq!(config["mapping_pose_every"], serde_json::json!(1));
+    assert_eq!(config["color_mask"]["edge_px"], serde_json::json!(0));
+    assert_eq!(record["color_registration"], serde_json::json!("SameSize"));
+    let report = std::fs::read_to_string(out.with_extension("md")).unwrap();
+    assert!(report.contains("Command: `"), "{report}");
+    assert!(report.contains("--settings co-slam"), "{report}");
+}

@@ -185,6 +185,51 @@ struct OptimizeArgs {
     /// Farthest ray sample, metres.
     #[arg(long)]
     far_m: Option<f64>,
+    /// The settings the flags below start from: `default` (the library's), or
+    /// `co-slam` (Co-SLAM's rules before the real-data changes: colour everywhere, no
+    /// exposure, fresh samples every tracking iteration at a constant learning rate,
+    /// poses stepped every mapping iteration).
+    #[arg(long, value_enum, default_value = "default")]
+    settings: SettingsArg,
+    /// Use colour as stored, ignoring the registry's `color_camera` (for ablations).
+    #[arg(long)]
+    ignore_color_camera: bool,
+    /// Drop colour within this many pixels of depth edges and holes (0: keep all).
+    #[arg(long, value_name = "PX")]
+    color_edge_px: Option<u32>,
+    /// Learn a per-keyframe affine brightness with the poses.
+    #[arg(long, value_name = "BOOL", action = clap::ArgAction::Set)]
+    exposure: Option<bool>,
+    /// Draw tracking's sample depths once per keyframe (else every iteration).
+    #[arg(long, value_name = "BOOL", action = clap::ArgAction::Set)]
+    tracking_fixed_samples: Option<bool>,
+    /// Tracking learning rates start at this factor of the pose learning rates...
+    #[arg(long, value_name = "FACTOR")]
+    tracking_lr_start: Option<f64>,
+    /// ...and decay to this factor at the last iteration (both 1: constant).
+    #[arg(long, value_name = "FACTOR")]
+    tracking_lr_end: Option<f64>,
+    /// Mapping steps poses once per this many iterations (accumulated gradients).
+    #[arg(long, value_name = "N")]
+    mapping_pose_every: Option<usize>,
+    /// Keyframes whose tracked depth agrees on fewer rays than this fraction keep their
+    /// untracked pose and are not mapped (0: keep every keyframe).
+    #[arg(long, value_name = "FRACTION")]
+    tracking_min_depth_agreement: Option<f64>,
+    /// Weight of the colour loss (5; 0 tracks and maps on depth alone).
+    #[arg(long, value_name = "W")]
+    rgb_weight: Option<f64>,
+    /// Tracking also starts from the constant-velocity pose and keeps the lower loss.
+    #[arg(long, value_name = "BOOL", action = clap::ArgAction::Set)]
+    tracking_constant_velocity: Option<bool>,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum SettingsArg {
+    /// The library's defaults.
+    Default,
+    /// Co-SLAM's rules as the toolkit had them before the real-data changes.
+    CoSlam,
 }
 
 fn main() -> ExitCode {
@@ -206,10 +251,41 @@ fn main() -> ExitCode {
 }
 
 fn config_from(args: &OptimizeArgs) -> OptimizeConfig {
+    let start = match args.settings {
+        SettingsArg::Default => OptimizeConfig::default(),
+        SettingsArg::CoSlam => OptimizeConfig::co_slam_baseline(),
+    };
     let mut c = OptimizeConfig {
         seed: args.seed,
-        ..OptimizeConfig::default()
+        ..start
     };
+    if let Some(v) = args.color_edge_px {
+        c.color_mask.edge_px = v;
+    }
+    if let Some(v) = args.exposure {
+        c.exposure = v;
+    }
+    if let Some(v) = args.tracking_fixed_samples {
+        c.tracking_fixed_samples = v;
+    }
+    if let Some(v) = args.tracking_lr_start {
+        c.tracking_lr_start_factor = v;
+    }
+    if let Some(v) = args.tracking_lr_end {
+        c.tracking_lr_end_factor = v;
+    }
+    if let Some(v) = args.mapping_pose_every {
+        c.mapping_pose_every = v;
+    }
+    if let Some(v) = args.tracking_constant_velocity {
+        c.tracking_constant_velocity = v;
+    }
+    if let Some(v) = args.tracking_min_depth_agreement {
+        c.tracking_min_depth_agreement = v;
+    }
+    if let Some(v) = args.rgb_weight {
+        c.losses.rgb = v;
+    }
     if let Some(v) = args.rays {
         c.rays_per_keyframe = v;
     }
@@ -238,7 +314,11 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
     if args.keyframe_every == 0 {
         bail!("--keyframe-every must be at least 1");
     }
-    let sequence = open_sequence(datasets, &args.dataset, args.sequence.as_deref())?;
+    let mut sequence = open_sequence(datasets, &args.dataset, args.sequence.as_deref())?;
+    if args.ignore_color_camera {
+        sequence.color_registration = rgbd::sequence::ColorRegistration::SameSize;
+    }
+    let color_registration = format!("{:?}", sequence.color_registration);
     let end = (args.start + args.frames).min(sequence.len());
     if args.start >= end {
         bail!(
@@ -297,17 +377,31 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
             diagnostics: d,
         } => {
             bar.inc(1);
-            let line = format!(
-                "keyframe {index}/{}: tracking loss {:.4} -> {:.4} (best at iteration {}, {:.1} s), mapping loss {:.4} ({:.1} s)",
-                total - 1,
-                d.tracking_loss_first,
-                d.tracking_loss_best,
-                d.tracking_best_iter,
-                d.tracking_s,
-                d.mapping_loss_last,
-                d.mapping_s
-            );
-            bar.suspend(|| log::info!("{line}"));
+            let mut line = match &d.skipped {
+                Some(why) => format!("keyframe {index}/{}: skipped: {why}", total - 1),
+                None => format!(
+                    "keyframe {index}/{}: tracking loss {:.4} -> {:.4} (best at iteration {}, {:.1} s), mapping loss {:.4} ({:.1} s), exposure gain {:.3} bias {:+.3}",
+                    total - 1,
+                    d.tracking_loss_first,
+                    d.tracking_loss_best,
+                    d.tracking_best_iter,
+                    d.tracking_s,
+                    d.mapping_loss_last,
+                    d.mapping_s,
+                    d.exposure[0].exp(),
+                    d.exposure[1]
+                ),
+            };
+            for note in &d.notes {
+                line.push_str(&format!("; {note}"));
+            }
+            bar.suspend(|| {
+                if d.skipped.is_some() || !d.notes.is_empty() {
+                    log::warn!("{line}")
+                } else {
+                    log::info!("{line}")
+                }
+            });
         }
     })?;
     bar.finish();
@@ -350,6 +444,44 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
         config.seed,
         rayon::current_num_threads(),
     )?;
+    writeln!(
+        report,
+        "Colour: {}; dropped within {} px of depth edges; exposure {}. Tracking: {} sample depths, learning rates from {} to {} times the pose rates, {}. Mapping: poses stepped every {} iterations.\n",
+        match sequence.color_registration {
+            rgbd::sequence::ColorRegistration::Reproject(c) => format!(
+                "reprojected from the colour camera (fx {:.1}, fy {:.1}, cx {:.1}, cy {:.1}, colour from depth {:?} m)",
+                c.fx, c.fy, c.cx, c.cy, c.color_from_depth_translation_m
+            ),
+            _ => "as stored".into(),
+        },
+        config.color_mask.edge_px,
+        if config.exposure {
+            "learnt per keyframe"
+        } else {
+            "not modelled"
+        },
+        if config.tracking_fixed_samples {
+            "fixed"
+        } else {
+            "fresh"
+        },
+        config.tracking_lr_start_factor,
+        config.tracking_lr_end_factor,
+        if config.tracking_constant_velocity {
+            "from the given and the constant-velocity pose"
+        } else {
+            "from the given pose"
+        },
+        config.mapping_pose_every,
+    )?;
+    writeln!(
+        report,
+        "Command: `{}`\n\nRevision {}, {}, {} UTC.\n",
+        rgbd::provenance::shell_words(&std::env::args().collect::<Vec<_>>()),
+        rgbd::provenance::git_revision().unwrap_or_else(|| "unknown".into()),
+        rgbd::provenance::machine(),
+        rgbd::provenance::utc_now()
+    )?;
     if let Some((before, after)) = &table {
         writeln!(
             report,
@@ -377,7 +509,11 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
         "sequence": sequence.name,
         "keyframe_indices": indices,
         "init": init_label,
+        "color_registration": color_registration,
+        "command": std::env::args().collect::<Vec<_>>(),
+        "git_revision": rgbd::provenance::git_revision(),
         "frame_to_frame_failures": failures,
+        "initial_world_from_camera": init,
         "config": config,
         "wall_s": wall_s,
         "refinement": refined,
@@ -472,7 +608,7 @@ fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
         "dataset": args.dataset,
         "dataset_root": entry.root,
         "registry": registry.path,
-        "git_revision": git_revision(),
+        "git_revision": rgbd::provenance::git_revision(),
         "toolkit": env!("CARGO_PKG_VERSION"),
         "command": std::env::args().collect::<Vec<_>>(),
     });
@@ -608,17 +744,6 @@ fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Result<()> {
         log::info!("wrote {}/ref.ply and src_in_ref.ply", dir.display());
     }
     Ok(())
-}
-
-fn git_revision() -> Option<String> {
-    let out = std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .ok()?;
-    out.status
-        .success()
-        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
 /// The sequence `name` of registry dataset `dataset` (its first when `None`).
