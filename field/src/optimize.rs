@@ -66,7 +66,10 @@ pub struct OptimizeConfig {
     pub losses: LossConfig,
     /// Which pixels' colour the losses use.
     pub color_mask: ColorMask,
-    /// Learn a per-keyframe affine brightness (auto-exposure) with the poses.
+    /// Learn a per-keyframe affine brightness (auto-exposure) with the poses. Off by
+    /// default: on a sequence whose exposure is fixed (ICL-NUIM) the two extra unknowns
+    /// per keyframe trade against the pose; turn it on where the capture changed
+    /// exposure (the registry's `auto_exposure`, as `f2m optimize-poses` does).
     pub exposure: bool,
     /// Rays per keyframe per iteration (N_t = 1024).
     pub rays_per_keyframe: usize,
@@ -134,7 +137,7 @@ impl Default for OptimizeConfig {
     /// 20 frames apart, where Co-SLAM maps every 5th frame 10 times), a batch of 5
     /// keyframes, tracking on fixed samples from two starts (the given pose and the
     /// constant-velocity one) with learning rates from 10x down to 1x the pose rates,
-    /// colour dropped within 4 px of depth edges, per-keyframe exposure, and a 32^3
+    /// colour dropped within 4 px of depth edges, no exposure model, and a 32^3
     /// smoothness block instead of Co-SLAM's 64^3 (a 64^3 block is 4.6x the points of
     /// the rays of one keyframe on the CPU).
     fn default() -> Self {
@@ -143,7 +146,7 @@ impl Default for OptimizeConfig {
             sampling: SamplingConfig::default(),
             losses: LossConfig::default(),
             color_mask: ColorMask { edge_px: 4 },
-            exposure: true,
+            exposure: false,
             rays_per_keyframe: 1024,
             tracking_iters: 100,
             tracking_fixed_samples: true,

@@ -313,3 +313,42 @@ fn a_keyframe_tracking_cannot_explain_keeps_its_untracked_pose() {
     assert_eq!(out.world_from_camera[1], gated.untracked);
     assert!(out.keyframes[1].skipped.is_none(), "{:?}", out.keyframes[1]);
 }
+
+/// A keyframe recorded 20 % darker (the camera's auto-exposure): with `exposure` its
+/// affine brightness comes out near a gain of 0.8, while an unchanged keyframe's stays
+/// near 1.
+#[test]
+fn a_darker_keyframe_learns_its_exposure() {
+    let mut frames = keyframes()[..3].to_vec();
+    for p in frames[2].color.pixels_mut() {
+        for c in &mut p.0 {
+            *c = (f64::from(*c) * 0.8).round() as u8;
+        }
+    }
+    let gt: Vec<Pose> = frames
+        .iter()
+        .map(|f| f.world_from_camera.unwrap())
+        .collect();
+    let config = OptimizeConfig {
+        exposure: true,
+        ..small_config()
+    };
+    let out = optimize_poses(&frames, &gt, &config, &Device::flex(), |_| {}).unwrap();
+    let gain = |k: usize| out.keyframes[k].exposure[0].exp();
+    let bias = |k: usize| out.keyframes[k].exposure[1];
+    eprintln!(
+        "keyframe 1: gain {:.3} bias {:+.3}; keyframe 2: gain {:.3} bias {:+.3}",
+        gain(0),
+        bias(0),
+        gain(1),
+        bias(1)
+    );
+    // What matters is the brightness at mid-grey: gain * 0.5 + bias.
+    let mid = |k: usize| gain(k) * 0.5 + bias(k);
+    assert!(
+        (mid(0) - 0.5).abs() < 0.03,
+        "unchanged keyframe: {}",
+        mid(0)
+    );
+    assert!((mid(1) - 0.4).abs() < 0.03, "darker keyframe: {}", mid(1));
+}

@@ -72,6 +72,8 @@ fn optimize_poses_writes_a_tum_trajectory_a_table_and_a_record() {
         2
     );
     assert!(record["errors"]["refined"]["rre_deg"].is_array());
+    // ICL's entry declares no auto-exposure: none is modelled.
+    assert_eq!(record["config"]["exposure"], serde_json::json!(false));
 }
 
 #[test]

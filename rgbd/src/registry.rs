@@ -12,6 +12,7 @@
 //! # colour stored as a separate colour camera saw it (7-Scenes): reprojected onto the
 //! # depth grid on load (crate::color_camera; `bench datasets calibrate-color` fits it)
 //! color_camera = { fx = 528.0, fy = 528.0, cx = 318.0, cy = 240.0, color_from_depth_translation_m = [-0.015, 0.0, 0.0] }
+//! auto_exposure = true         # the colour camera changed exposure while recording
 //! trajectory = "original/trajectory_open3d_estimated.log"   # redwood: the pose file
 //! splits = { test = ["."] }    # scene folders under root ("." = root); or { file = "test.txt" }
 //! description = "..."
@@ -109,6 +110,8 @@ struct RawEntry {
     #[serde(default)]
     color_camera: Option<Spanned<ColorCamera>>,
     #[serde(default)]
+    auto_exposure: Option<bool>,
+    #[serde(default)]
     trajectory: Option<String>,
     #[serde(default)]
     splits: Option<BTreeMap<String, Spanned<RawSplit>>>,
@@ -203,6 +206,10 @@ pub struct DatasetEntry {
     pub intrinsics: Option<IntrinsicsSource>,
     /// The colour camera, when colour is not stored registered to depth.
     pub color_camera: Option<ColorCamera>,
+    /// Whether the colour camera changed its exposure during capture (a real sensor's
+    /// auto-exposure): photometric methods then model a per-frame brightness. Unset
+    /// means not declared (false).
+    pub auto_exposure: Option<bool>,
     /// Pose file override (Redwood's trajectory).
     pub trajectory: Option<PathBuf>,
     /// Splits by name; empty means "every scene, as split `all`".
@@ -338,6 +345,7 @@ impl Registry {
                     max_depth_m: entry.max_depth_m.map(|s| s.into_inner()),
                     intrinsics,
                     color_camera,
+                    auto_exposure: entry.auto_exposure,
                     trajectory: entry.trajectory.map(PathBuf::from),
                     splits,
                     provenance: entry.provenance,
@@ -769,5 +777,17 @@ root = "${NOPE:-rel}/c"
             msg.contains(":4:") && msg.contains("unknown field") && msg.contains("baseline"),
             "{msg}"
         );
+    }
+
+    #[test]
+    fn auto_exposure_is_declared_per_dataset_and_typed() {
+        let r = parse(
+            "[datasets.a]\nformat = \"simple\"\nroot = \"x\"\nauto_exposure = true\n[datasets.b]\nformat = \"simple\"\nroot = \"y\"\n",
+        )
+        .unwrap();
+        assert_eq!(r.datasets["a"].auto_exposure, Some(true));
+        assert_eq!(r.datasets["b"].auto_exposure, None);
+        let msg = error_of("[datasets.a]\nformat = \"simple\"\nroot = \"x\"\nauto_exposure = 1\n");
+        assert!(msg.contains(":4:") && msg.contains("bool"), "{msg}");
     }
 }

@@ -167,13 +167,13 @@ struct OptimizeArgs {
     /// Rays per keyframe per iteration.
     #[arg(long)]
     rays: Option<usize>,
-    /// Tracking iterations per keyframe.
+    /// Tracking iterations per keyframe (default 100).
     #[arg(long)]
     tracking_iters: Option<usize>,
-    /// Mapping iterations per keyframe.
+    /// Mapping iterations per keyframe (default 30).
     #[arg(long)]
     mapping_iters: Option<usize>,
-    /// Mapping iterations on the anchor keyframe.
+    /// Mapping iterations on the anchor keyframe (default 200).
     #[arg(long)]
     first_mapping_iters: Option<usize>,
     /// Keyframes per mapping batch.
@@ -197,7 +197,8 @@ struct OptimizeArgs {
     /// Drop colour within this many pixels of depth edges and holes (0: keep all).
     #[arg(long, value_name = "PX")]
     color_edge_px: Option<u32>,
-    /// Learn a per-keyframe affine brightness with the poses.
+    /// Learn a per-keyframe affine brightness with the poses (default: where the
+    /// registry entry declares `auto_exposure = true`).
     #[arg(long, value_name = "BOOL", action = clap::ArgAction::Set)]
     exposure: Option<bool>,
     /// Draw tracking's sample depths once per keyframe (else every iteration).
@@ -250,9 +251,14 @@ fn main() -> ExitCode {
     }
 }
 
-fn config_from(args: &OptimizeArgs) -> OptimizeConfig {
+/// The run's settings; `auto_exposure` (the registry entry's) turns exposure modelling
+/// on under the default settings.
+fn config_from(args: &OptimizeArgs, auto_exposure: bool) -> OptimizeConfig {
     let start = match args.settings {
-        SettingsArg::Default => OptimizeConfig::default(),
+        SettingsArg::Default => OptimizeConfig {
+            exposure: auto_exposure,
+            ..OptimizeConfig::default()
+        },
         SettingsArg::CoSlam => OptimizeConfig::co_slam_baseline(),
     };
     let mut c = OptimizeConfig {
@@ -314,7 +320,8 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
     if args.keyframe_every == 0 {
         bail!("--keyframe-every must be at least 1");
     }
-    let mut sequence = open_sequence(datasets, &args.dataset, args.sequence.as_deref())?;
+    let (mut sequence, auto_exposure) =
+        open_sequence_of_entry(datasets, &args.dataset, args.sequence.as_deref())?;
     if args.ignore_color_camera {
         sequence.color_registration = rgbd::sequence::ColorRegistration::SameSize;
     }
@@ -344,7 +351,7 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
             keyframes[*i].id
         );
     }
-    let config = config_from(args);
+    let config = config_from(args, auto_exposure);
     log::info!(
         "{}: {} keyframes (frames {}..{end} every {}), init {init_label}, {} rays x {} samples, {} tracking + {} mapping iterations",
         sequence.name,
@@ -752,9 +759,20 @@ fn open_sequence(
     dataset: &str,
     name: Option<&str>,
 ) -> Result<rgbd::Sequence> {
+    Ok(open_sequence_of_entry(datasets, dataset, name)?.0)
+}
+
+/// [`open_sequence`], with whether its registry entry declares `auto_exposure`.
+fn open_sequence_of_entry(
+    datasets: Option<&Path>,
+    dataset: &str,
+    name: Option<&str>,
+) -> Result<(rgbd::Sequence, bool)> {
     let registry = Registry::open(datasets)?;
-    let sequences = registry.get(dataset)?.sequences(None)?;
-    match name {
+    let entry = registry.get(dataset)?;
+    let auto_exposure = entry.auto_exposure.unwrap_or(false);
+    let sequences = entry.sequences(None)?;
+    let sequence = match name {
         Some(name) => sequences
             .into_iter()
             .find(|s| s.name == name)
@@ -763,5 +781,6 @@ fn open_sequence(
             .into_iter()
             .next()
             .with_context(|| format!("dataset {dataset} has no sequence")),
-    }
+    }?;
+    Ok((sequence, auto_exposure))
 }
