@@ -12,7 +12,9 @@ difference above 1e-6 deg or 1e-6 cm fails the script.
 
 Prints a Markdown table (mean / median rotation in degrees and translation in cm, before
 and after, and wall time) and, with --pairs, each run's per-pair errors at its start,
-after tracking and after mapping.
+after tracking and after mapping, and how far refinement moved each relative pose from
+its start (where the start and the refinement agree with each other far better than
+either agrees with the reference, the reference's own error is what is measured).
 """
 
 import argparse
@@ -58,9 +60,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--poses", required=True, help="the sequence's poses.txt")
     ap.add_argument("--pairs", action="store_true", help="per-pair errors of each run")
+    ap.add_argument("--between", action="append", default=[], metavar="A,B",
+                    help="per pair, how far run A's refined relative poses are from run B's "
+                         "(B may be B:start for B's initial poses)")
     ap.add_argument("runs", nargs="+", help="label=record.json")
     args = ap.parse_args()
     rows = []
+    poses_of = {}
     for spec in args.runs:
         label, path = spec.split("=", 1)
         rec = json.load(open(path))
@@ -85,19 +91,33 @@ def main():
                 if abs(r - theirs["rre_deg"][k]) > 1e-6 or abs(t - 100 * theirs["rte_m"][k]) > 1e-6:
                     sys.exit(f"{path}: pair {k} {name}: numpy {r:.6f} deg / {t:.6f} cm, "
                              f"f2m {theirs['rre_deg'][k]:.6f} / {100 * theirs['rte_m'][k]:.6f}")
+        poses_of[label] = (idx, final)
+        poses_of[label + ":start"] = (idx, init)
         skipped = sum(1 for d in rec["refinement"]["keyframes"] if d.get("skipped"))
         rows.append((label, before, after, rec["wall_s"], skipped))
         if args.pairs:
             print(f"\n{label} ({path}): per pair, rotation (deg) / translation (cm)\n")
-            print("| pair | start | tracked | refined | kept start | depth agreement | note |")
-            print("|---|---|---|---|---|---|---|")
+            print("| pair | start | tracked | refined | refined vs start | tracked from | depth agreement | note |")
+            print("|---|---|---|---|---|---|---|---|")
             for k, d in enumerate(rec["refinement"]["keyframes"]):
                 note = d.get("skipped") or "; ".join(d.get("notes", []))
                 note = note.split(":")[0] if note else ""
+                # How far refinement moved the relative pose from where it started.
+                moved = pair_error(final[k], final[k + 1], init[k], init[k + 1])
                 print(f"| {idx[k]}-{idx[k + 1]} | {before[k][0]:.2f} / {before[k][1]:.2f} "
                       f"| {tracked[k][0]:.2f} / {tracked[k][1]:.2f} "
-                      f"| {after[k][0]:.2f} / {after[k][1]:.2f} | {d.get('tracking_start', '')} "
+                      f"| {after[k][0]:.2f} / {after[k][1]:.2f} | {moved[0]:.2f} / {moved[1]:.2f} "
+                      f"| {d.get('tracking_start', '')} "
                       f"| {d.get('tracking_depth_agreement', float('nan')):.2f} | {note} |")
+    for spec in args.between:
+        a, b = spec.split(",")
+        (ia, pa), (ib, pb) = poses_of[a], poses_of[b]
+        assert ia == ib, f"{a} and {b} have different keyframes"
+        print(f"\n{a} against {b}: per pair, rotation (deg) / translation (cm)\n")
+        print("| pair | " + " | ".join(f"{ia[k]}-{ia[k + 1]}" for k in range(len(ia) - 1)) + " |")
+        print("|---|" + "---|" * (len(ia) - 1))
+        cells = [pair_error(pa[k], pa[k + 1], pb[k], pb[k + 1]) for k in range(len(ia) - 1)]
+        print(f"| {a} vs {b} | " + " | ".join(f"{r:.2f} / {t:.2f}" for r, t in cells) + " |")
     print("\n| run | start: rotation (deg) | start: translation (cm) | refined: rotation (deg) "
           "| refined: translation (cm) | keyframes kept untracked | wall (min) |")
     print("|---|---|---|---|---|---|---|")
