@@ -58,6 +58,8 @@ fn main() {
             tracking_iters: tracking,
             mapping_iters: mapping,
             first_mapping_iters: 1,
+            // The field is barely mapped: its depth agreement gates every keyframe.
+            tracking_min_depth_agreement: 0.0,
             ..base.clone()
         };
         let mut times = Vec::new();
