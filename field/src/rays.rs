@@ -95,51 +95,25 @@ fn near_depth_edges(depth: &rgbd::DepthImage, radius: u32) -> Vec<bool> {
             }
         }
     }
-    // Dilate by `radius`: rows, then columns (a square structuring element).
-    let r = radius as usize;
-    let mut rows = vec![false; w * h];
-    for v in 0..h {
-        let mut last: Option<usize> = None;
-        for u in 0..w {
-            if seed[v * w + u] {
-                last = Some(u);
-            }
-            if last.is_some_and(|l| u - l <= r) {
-                rows[v * w + u] = true;
-            }
-        }
-        let mut next: Option<usize> = None;
-        for u in (0..w).rev() {
-            if seed[v * w + u] {
-                next = Some(u);
-            }
-            if next.is_some_and(|n| n - u <= r) {
-                rows[v * w + u] = true;
-            }
-        }
+    // Dilate by `radius` with a square structuring element (Chebyshev distance). The u8
+    // distance transform saturates (at 255, or w + h on small images, where no pixel is
+    // a seed), so an image without seeds is answered here and radii are capped at 254.
+    if !seed.contains(&true) {
+        return seed;
     }
-    let mut out = vec![false; w * h];
-    for u in 0..w {
-        let mut last: Option<usize> = None;
-        for v in 0..h {
-            if rows[v * w + u] {
-                last = Some(v);
-            }
-            if last.is_some_and(|l| v - l <= r) {
-                out[v * w + u] = true;
-            }
-        }
-        let mut next: Option<usize> = None;
-        for v in (0..h).rev() {
-            if rows[v * w + u] {
-                next = Some(v);
-            }
-            if next.is_some_and(|n| n - v <= r) {
-                out[v * w + u] = true;
-            }
-        }
-    }
-    out
+    let seeds = image::GrayImage::from_fn(w as u32, h as u32, |u, v| {
+        image::Luma([if seed[v as usize * w + u as usize] {
+            255
+        } else {
+            0
+        }])
+    });
+    let k = radius.min(254) as u8;
+    imageproc::morphology::dilate(&seeds, imageproc::distance_transform::Norm::LInf, k)
+        .into_raw()
+        .into_iter()
+        .map(|p| p > 0)
+        .collect()
 }
 
 impl KeyframePixels {
