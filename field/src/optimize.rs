@@ -265,6 +265,9 @@ pub struct KeyframeDiagnostics {
     /// What else a user should know (a round stopped by a non-finite loss, colour not
     /// used).
     pub notes: Vec<String>,
+    /// Whether its tracking or mapping met a non-finite loss (and kept the last good
+    /// state; the note says where).
+    pub non_finite: bool,
 }
 
 /// The result of [`optimize_poses`].
@@ -880,6 +883,11 @@ impl FrameToModel {
         out
     }
 
+    /// The keyframes of the current (incomplete) batch; the first is its anchor.
+    pub fn current_batch(&self) -> &[usize] {
+        &self.batch
+    }
+
     /// The field's bounds.
     pub fn bounds(&self) -> Bounds {
         self.field.bounds
@@ -953,6 +961,26 @@ impl FrameToModel {
         frame: &RgbdFrame,
         untracked: Pose,
     ) -> Result<Added<'_>, OptimizeError> {
+        self.add(frame, untracked, true)
+    }
+
+    /// Adds `frame` at `untracked` without tracking it (its tracked pose is the untracked
+    /// one) and maps the batch, poses included: the trainer's ablation without pose
+    /// optimisation before mapping.
+    pub fn add_keyframe_untracked(
+        &mut self,
+        frame: &RgbdFrame,
+        untracked: Pose,
+    ) -> Result<Added<'_>, OptimizeError> {
+        self.add(frame, untracked, false)
+    }
+
+    fn add(
+        &mut self,
+        frame: &RgbdFrame,
+        untracked: Pose,
+        tracking: bool,
+    ) -> Result<Added<'_>, OptimizeError> {
         let config = self.config.clone();
         let i = self.poses.len();
         let pixels = KeyframePixels::with_color_mask(frame, config.edge_px, &config.color_mask);
@@ -983,6 +1011,7 @@ impl FrameToModel {
             color_fraction: pixels.color_fraction(),
             skipped: None,
             notes: pixels.color_note().map(String::from).into_iter().collect(),
+            non_finite: false,
         };
         if record.depth_fraction < MIN_DEPTH_FRACTION {
             record.skipped = Some(format!(
@@ -991,6 +1020,10 @@ impl FrameToModel {
                 100.0 * MIN_DEPTH_FRACTION
             ));
             return Ok(self.skip(record));
+        }
+        if !tracking {
+            record.tracking_start = "not tracked".into();
+            return Ok(self.join_and_map(record, pixels, untracked, None));
         }
         let start = Instant::now();
         let objective = Objective {
@@ -1043,6 +1076,7 @@ impl FrameToModel {
         record.tracking_loss_first = tracked.first;
         record.tracking_loss_best = tracked.best;
         record.tracking_best_iter = tracked.best_iter;
+        record.non_finite |= tracked.note.is_some();
         record.notes.extend(tracked.note.clone());
         if record.tracking_depth_agreement < config.tracking_min_depth_agreement {
             record.skipped = Some(format!(
@@ -1052,19 +1086,36 @@ impl FrameToModel {
             ));
             return Ok(self.skip(record));
         }
-        self.pixels.push(Some(pixels));
-        self.poses.push(tracked.pose);
-        self.exposures.push(if config.exposure {
-            tracked.exposure
+        let exposure = config.exposure.then_some(tracked.exposure);
+        Ok(self.join_and_map(record, pixels, tracked.pose, exposure))
+    }
+
+    /// Adds a keyframe at `pose` to the batch, maps the batch and says whether it is
+    /// complete.
+    fn join_and_map(
+        &mut self,
+        mut record: KeyframeDiagnostics,
+        pixels: KeyframePixels,
+        pose: Pose,
+        exposure: Option<Affine>,
+    ) -> Added<'_> {
+        let config = self.config.clone();
+        let i = record.index;
+        let exposure = exposure.unwrap_or(if config.exposure {
+            record.exposure
         } else {
             [0.0, 0.0]
         });
+        self.pixels.push(Some(pixels));
+        self.poses.push(pose);
+        self.exposures.push(exposure);
         self.batch.push(i);
         let start = Instant::now();
         let mut rng = rng_for(config.seed, i, 3);
         let mapped = self.map(config.mapping_iters, &mut rng);
         record.mapping_s = start.elapsed().as_secs_f64();
         record.mapping_loss_last = mapped.last;
+        record.non_finite |= mapped.note.is_some();
         record.notes.extend(mapped.note);
         record.mapped = self.poses[i];
         record.exposure = self.exposures[i];
@@ -1074,10 +1125,10 @@ impl FrameToModel {
             self.batch = vec![i];
             full
         });
-        Ok(Added {
+        Added {
             diagnostics: self.keyframes.last().expect("just pushed"),
             completed_batch,
-        })
+        }
     }
 
     /// Records a keyframe that is not mapped: it keeps its untracked pose.

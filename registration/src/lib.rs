@@ -10,7 +10,8 @@
 //! Conventions are `rgbd`'s: an estimate is `est_ref_from_src`; frames are UR&R's
 //! 128x128 (`rgbd::preprocess`); descriptors are one per pixel, row-major, L2-normalised.
 //! Modules: [`model`] (the network and its host-side geometry), [`train`] (the warm-up
-//! objective, trainer and checkpoint directories), [`learned`] (a checkpoint as a
+//! objective and trainer, the unsupervised frame-to-model and frame-to-frame stages on
+//! unposed sequences, checkpoint directories, pose quality for reports), [`learned`] (a checkpoint as a
 //! registration method), [`matching`] (mutual top-k, randomised weighted SVD, RANSAC,
 //! for any descriptors), [`losses`] (reference circle and correspondence losses with
 //! analytic gradients), [`classic`] (ICP, FPFH, keypoint baselines), [`pose_refinement`]

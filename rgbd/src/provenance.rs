@@ -37,6 +37,23 @@ pub fn machine() -> String {
     )
 }
 
+/// This process's resident memory now and at its peak, MiB (`VmRSS`, `VmHWM` of
+/// `/proc/self/status`; `None` where there is no such file).
+pub fn resident_memory_mib() -> Option<(f64, f64)> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let field = |name: &str| -> Option<f64> {
+        let line = status.lines().find(|l| l.starts_with(name))?;
+        let kib: f64 = line[name.len()..]
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .ok()?;
+        Some(kib / 1024.0)
+    };
+    Some((field("VmRSS:")?, field("VmHWM:")?))
+}
+
 /// The current time, UTC, as `YYYY-MM-DD HH:MM`.
 pub fn utc_now() -> String {
     let secs = std::time::SystemTime::now()

@@ -5,6 +5,12 @@
 //! same command); `f2m register --checkpoint CKPT_DIR --dataset NAME --ref ID --src ID`
 //! registers two frames with a checkpoint and prints `ref_from_src`.
 //!
+//! `f2m train --stage f2m|f2f --dataset NAME [--init-checkpoint CKPT] --out CKPT_DIR`
+//! fine-tunes the model on a dataset's unposed sequences, frame-to-model (poses refined
+//! against a neural field) or frame-to-frame (its own chained registrations), resumable
+//! per subsequence; the checkpoint gets `pose_quality.csv` and `report.md`, the only
+//! places the dataset's ground truth is read.
+//!
 //! `f2m optimize-poses --dataset NAME --init gt-noise --out poses.txt` refines the
 //! keyframe poses of one registry sequence by frame-to-model optimisation
 //! (`field::optimize_poses`) and writes them as a TUM trajectory (what evo reads), with a
@@ -27,6 +33,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use registration::classic::IcpMethod;
 use registration::pose_refinement::{RelativeErrors, chained_registration, perturbed_chain};
 use rgbd::{Pose, Registry, RgbdFrame};
+use sha2::Digest as _;
 
 /// The F2M registration model and frame-to-model pose optimisation.
 #[derive(Parser, Debug)]
@@ -50,10 +57,24 @@ enum Command {
     OptimizePoses(OptimizeArgs),
 }
 
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum StageArg {
     /// Supervised warm-up on synthetic pairs with ground-truth poses.
     Warmup,
+    /// Unsupervised frame-to-model fine-tuning on unposed sequences (the paper).
+    F2m,
+    /// Unsupervised frame-to-frame fine-tuning: F's own chained registrations, no field.
+    F2f,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum LossArg {
+    /// Circle loss only.
+    Circle,
+    /// Correspondence loss only.
+    Corr,
+    /// Both (the paper).
+    Both,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -66,22 +87,24 @@ enum ModelArg {
 
 #[derive(Args, Debug)]
 struct TrainArgs {
-    /// Training stage.
+    /// Training stage: `warmup` (pairs with ground truth), `f2m` or `f2f` (unposed
+    /// sequences; ground-truth poses are never read, only reported against).
     #[arg(long, value_enum, default_value = "warmup")]
     stage: StageArg,
-    /// Registry dataset with train and validation splits of defined pairs (Sim-RGBD).
+    /// Registry dataset: Sim-RGBD pairs with train and validation splits (warm-up), or
+    /// any dataset with sequences (f2m, f2f).
     #[arg(long)]
     dataset: String,
     /// Checkpoint directory (created; an existing one with the same settings resumes).
     #[arg(long, value_name = "CKPT_DIR")]
     out: PathBuf,
-    /// Model size.
-    #[arg(long, value_enum, default_value = "paper")]
-    model: ModelArg,
-    /// Epochs (paper: 20 on Sim-RGBD).
-    #[arg(long, default_value_t = 20)]
-    epochs: usize,
-    /// Pairs per step.
+    /// Model size (default: the init checkpoint's, else paper).
+    #[arg(long, value_enum)]
+    model: Option<ModelArg>,
+    /// Epochs (default: 20 for the warm-up, as on Sim-RGBD; 1 for f2m / f2f, as on ScanNet).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Pairs per step (warm-up).
     #[arg(long, default_value_t = 4)]
     batch_size: usize,
     /// Initial learning rate.
@@ -90,21 +113,75 @@ struct TrainArgs {
     /// Learning-rate factor per epoch.
     #[arg(long, default_value_t = 0.1)]
     lr_decay: f64,
-    /// Training split.
+    /// Training split (warm-up).
     #[arg(long, default_value = "train")]
     train_split: String,
-    /// Validation split.
+    /// Validation split (warm-up).
     #[arg(long, default_value = "val")]
     val_split: String,
-    /// Use only the first N training pairs.
+    /// Use only the first N training pairs (warm-up).
     #[arg(long)]
     train_pairs: Option<usize>,
-    /// Validate on the first N validation pairs.
+    /// Validate on the first N validation pairs (warm-up).
     #[arg(long)]
     val_pairs: Option<usize>,
     /// Seed of the weights, the pair order and every sample.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    #[command(flatten)]
+    unsupervised: UnsupervisedArgs,
+}
+
+/// The unsupervised stages' flags (`--stage f2m|f2f`).
+#[derive(Args, Debug)]
+struct UnsupervisedArgs {
+    /// Warm-up checkpoint F starts from (the paper's "with warm-up"; without it F starts
+    /// from its seeded initialisation).
+    #[arg(long, value_name = "CKPT_DIR")]
+    init_checkpoint: Option<PathBuf>,
+    /// Train on the sequences of this split (default: every sequence of the dataset).
+    #[arg(long)]
+    split: Option<String>,
+    /// Frames per subsequence (METHOD.md §4: 200).
+    #[arg(long, default_value_t = 200)]
+    subsequence_frames: usize,
+    /// A keyframe every this many frames (20).
+    #[arg(long, default_value_t = 20)]
+    keyframe_every: usize,
+    /// Use only the first N subsequences.
+    #[arg(long)]
+    subsequences: Option<usize>,
+    /// Keyframes per batch B (a full batch trains F on its consecutive pairs).
+    #[arg(long, default_value_t = 5)]
+    batch_keyframes: usize,
+    /// Ablation: no tracking before mapping ("without pose optimisation").
+    #[arg(long)]
+    no_pose_optimisation: bool,
+    /// Tracking iterations per keyframe (100; the paper's ablation: 20).
+    #[arg(long, default_value_t = 100)]
+    tracking_iters: usize,
+    /// Mapping iterations per keyframe (default 30).
+    #[arg(long)]
+    mapping_iters: Option<usize>,
+    /// Mapping iterations on the anchor (default 200).
+    #[arg(long)]
+    first_mapping_iters: Option<usize>,
+    /// Rays per keyframe per field iteration (default 1024).
+    #[arg(long)]
+    rays: Option<usize>,
+    /// log2 of the field's hash-table size per level (default 16).
+    #[arg(long)]
+    log2_table: Option<u32>,
+    /// Which losses train F.
+    #[arg(long, value_enum, default_value = "both")]
+    loss: LossArg,
+    /// Adam steps of F per completed batch.
+    #[arg(long, default_value_t = 1)]
+    steps_per_batch: usize,
+    /// Stop after this many subsequences in this run (the checkpoint is complete; rerun
+    /// to continue): for time-limited jobs. Not part of the configuration.
+    #[arg(long, value_name = "N")]
+    stop_after: Option<usize>,
 }
 
 #[derive(Args, Debug)]
@@ -590,20 +667,32 @@ fn initial_poses(
     })
 }
 
-fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
+fn model_config(arg: ModelArg, seed: u64) -> registration::model::ModelConfig {
     use registration::model::ModelConfig;
-    use registration::train::{Event, TrainConfig, train};
-    let registry = Registry::open(datasets)?;
-    let entry = registry.get(&args.dataset)?;
-    let StageArg::Warmup = args.stage;
-    let mut config = TrainConfig::warmup(&args.dataset);
-    config.model = match args.model {
+    let mut c = match arg {
         ModelArg::Paper => ModelConfig::paper(),
         ModelArg::Compact => ModelConfig::compact(),
     };
-    config.model.seed = args.seed;
+    c.seed = seed;
+    c
+}
+
+fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
+    use registration::train::{Event, TrainConfig, train};
+    if args.stage != StageArg::Warmup {
+        return run_unsupervised(datasets, args);
+    }
+    if args.unsupervised.init_checkpoint.is_some() {
+        bail!(
+            "--init-checkpoint starts the f2m / f2f stages; the warm-up starts from the seeded model"
+        );
+    }
+    let registry = Registry::open(datasets)?;
+    let entry = registry.get(&args.dataset)?;
+    let mut config = TrainConfig::warmup(&args.dataset);
+    config.model = model_config(args.model.unwrap_or(ModelArg::Paper), args.seed);
     config.seed = args.seed;
-    config.epochs = args.epochs;
+    config.epochs = args.epochs.unwrap_or(20);
     config.batch_size = args.batch_size;
     config.lr = args.lr;
     config.lr_decay_per_epoch = args.lr_decay;
@@ -689,6 +778,290 @@ fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+/// `f2m train --stage f2m|f2f`: the unsupervised stages, then (for reporting only) the
+/// quality of the poses they trained on against whatever ground truth the dataset has.
+fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
+    use registration::train::unsupervised::{
+        LossChoice, Progress as TrainProgress, train_unsupervised,
+    };
+    use registration::train::{Stage, TrainConfig, checkpoint, pose_quality};
+    let u = &args.unsupervised;
+    let registry = Registry::open(datasets)?;
+    let entry = registry.get(&args.dataset)?;
+    let stage = match args.stage {
+        StageArg::F2m => Stage::F2m,
+        _ => Stage::F2f,
+    };
+    let mut config = TrainConfig::unsupervised(stage, &args.dataset);
+    let device = registration::process::compute_device().autodiff();
+    let init = match &u.init_checkpoint {
+        Some(dir) => {
+            let (model, init_config) = checkpoint::load_model(dir, &device)
+                .with_context(|| format!("loading --init-checkpoint {}", dir.display()))?;
+            if let Some(arg) = args.model {
+                let asked = model_config(arg, args.seed);
+                if asked != init_config.model {
+                    bail!(
+                        "--model {arg:?} differs from the model of --init-checkpoint {} ({:?}); leave --model out to use the checkpoint's",
+                        dir.display(),
+                        init_config.model
+                    );
+                }
+            }
+            config.model = init_config.model;
+            config.test_k_v2g = init_config.test_k_v2g;
+            config.matching = init_config.matching;
+            config.test_matching = init_config.test_matching;
+            config.objective = init_config.objective;
+            Some(model)
+        }
+        None => {
+            config.model = model_config(args.model.unwrap_or(ModelArg::Paper), args.seed);
+            None
+        }
+    };
+    config.seed = args.seed;
+    config.epochs = args.epochs.unwrap_or(1);
+    config.lr = args.lr;
+    config.lr_decay_per_epoch = args.lr_decay;
+    let settings = config.unsupervised.as_mut().expect("unsupervised config");
+    settings.split = u.split.clone();
+    settings.subsequence_frames = u.subsequence_frames;
+    settings.keyframe_every = u.keyframe_every;
+    settings.subsequences = u.subsequences;
+    settings.pose_optimisation = !u.no_pose_optimisation;
+    settings.loss = match u.loss {
+        LossArg::Circle => LossChoice::Circle,
+        LossArg::Corr => LossChoice::Corr,
+        LossArg::Both => LossChoice::Both,
+    };
+    settings.steps_per_batch = u.steps_per_batch;
+    settings.init_checkpoint = u.init_checkpoint.as_ref().map(|p| p.display().to_string());
+    let field = &mut settings.field;
+    field.exposure = entry.auto_exposure.unwrap_or(false);
+    field.batch_size = u.batch_keyframes;
+    field.tracking_iters = u.tracking_iters;
+    if let Some(v) = u.mapping_iters {
+        field.mapping_iters = v;
+    }
+    if let Some(v) = u.first_mapping_iters {
+        field.first_mapping_iters = v;
+    }
+    if let Some(v) = u.rays {
+        field.rays_per_keyframe = v;
+    }
+    if let Some(v) = u.log2_table {
+        field.field.log2_table = v;
+    }
+    let config_json = serde_json::to_string_pretty(&config)?;
+    let read_json = |path: PathBuf| -> Option<serde_json::Value> {
+        serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
+    };
+    let provenance = serde_json::json!({
+        "stage": stage,
+        "dataset": args.dataset,
+        "dataset_root": entry.root,
+        "registry": registry.path,
+        "config_sha256": format!("{:x}", sha2::Sha256::digest(config_json.as_bytes())),
+        "init_checkpoint": u.init_checkpoint.as_ref().map(|dir| serde_json::json!({
+            "path": dir,
+            "config": read_json(dir.join("config.json")),
+            "provenance": read_json(dir.join("provenance.json")),
+            "state": read_json(dir.join("last/state.json")),
+        })),
+        "git_revision": rgbd::provenance::git_revision(),
+        "toolkit": env!("CARGO_PKG_VERSION"),
+        "command": std::env::args().collect::<Vec<_>>(),
+        "machine": rgbd::provenance::machine(),
+        "started_utc": rgbd::provenance::utc_now(),
+    });
+    log::info!(
+        "compute device: {}; {} from {}",
+        registration::process::device_description(),
+        if stage == Stage::F2m {
+            "frame-to-model"
+        } else {
+            "frame-to-frame"
+        },
+        u.init_checkpoint
+            .as_ref()
+            .map_or("the seeded model (no warm-up)".to_string(), |p| p
+                .display()
+                .to_string())
+    );
+    let bar = ProgressBar::hidden();
+    let started = Instant::now();
+    let stop_after = u.stop_after;
+    let result = train_unsupervised(
+        entry,
+        &config,
+        init,
+        &args.out,
+        &device,
+        &Device::flex(),
+        serde_json::from_str(&serde_json::to_string(&provenance)?)?,
+        &mut |event| match event {
+            TrainProgress::Planned {
+                subsequences,
+                unused,
+                done,
+                keyframes,
+            } => {
+                for why in unused {
+                    log::warn!("{why}");
+                }
+                log::info!(
+                    "{} subsequences ({keyframes} keyframes) per epoch, {} epochs; {done} done before",
+                    subsequences.len(),
+                    config.epochs
+                );
+                let per = (keyframes / subsequences.len().max(1)) as u64;
+                bar.set_length(per * (subsequences.len() * config.epochs - done) as u64);
+                bar.set_style(
+                    ProgressStyle::with_template(
+                        "{elapsed_precise} [{bar:30}] {pos}/{len} keyframes {msg} (eta {eta})",
+                    )
+                    .expect("valid template"),
+                );
+                bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+            }
+            TrainProgress::Keyframe { subsequence, index } => {
+                bar.inc(1);
+                bar.set_message(format!(
+                    "subsequence {} ({} frames {}..{}) keyframe {index}",
+                    subsequence.index, subsequence.sequence, subsequence.start, subsequence.end
+                ));
+            }
+            TrainProgress::Step(s) => bar.suspend(|| {
+                log::info!(
+                    "step {}: keyframes {:?}, loss {:.4} (circle {:.4}, corr {:.4})",
+                    s.step,
+                    s.keyframes,
+                    s.loss,
+                    s.circle,
+                    s.corr
+                )
+            }),
+            TrainProgress::Done(r) => {
+                bar.suspend(|| match &r.skipped {
+                    Some(why) => {
+                        log::warn!("subsequence {} ({}) skipped: {why}", r.index, r.sequence)
+                    }
+                    None => log::info!(
+                        "subsequence {} ({}): {} steps, {:.0} s",
+                        r.index,
+                        r.sequence,
+                        r.steps.len(),
+                        r.seconds
+                    ),
+                });
+            }
+        },
+        stop_after,
+    );
+    bar.finish_and_clear();
+    let records = result?;
+    log::info!(
+        "{} subsequences in {:.0} s; checkpoint {}",
+        records.len(),
+        started.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    // Reporting only: the recorded poses against the dataset's ground truth.
+    let all = registration::train::unsupervised::read_records(&args.out)?;
+    let truth = entry.sequences(
+        config
+            .unsupervised
+            .as_ref()
+            .and_then(|s| s.split.as_deref()),
+    )?;
+    let gt = |name: &str, frame: usize| {
+        truth
+            .iter()
+            .find(|s| s.name == name)
+            .and_then(|s| s.records.get(frame))
+            .and_then(|r| r.world_from_camera)
+    };
+    let rows = pose_quality::pose_quality(&all, &gt);
+    pose_quality::write_csv(&args.out.join("pose_quality.csv"), &rows)?;
+    let report = unsupervised_report(&args.out, &all, &rows, &provenance)?;
+    rgbd::io::atomic_write_bytes(&args.out.join("report.md"), report.as_bytes())?;
+    log::info!(
+        "wrote {} and {}",
+        args.out.join("pose_quality.csv").display(),
+        args.out.join("report.md").display()
+    );
+    Ok(())
+}
+
+/// The checkpoint's `report.md`: what trained, what was skipped and why, the pose
+/// quality, time and memory per subsequence.
+fn unsupervised_report(
+    out: &Path,
+    records: &[registration::train::unsupervised::SubsequenceRecord],
+    rows: &[registration::train::pose_quality::PoseQualityRow],
+    provenance: &serde_json::Value,
+) -> Result<String> {
+    let mut r = String::new();
+    writeln!(
+        r,
+        "# {}: {}\n",
+        provenance["stage"].as_str().unwrap_or("?"),
+        out.display()
+    )?;
+    writeln!(
+        r,
+        "Command: `{}`\n\nRevision {}, {}, {} UTC.\n",
+        rgbd::provenance::shell_words(&std::env::args().collect::<Vec<_>>()),
+        rgbd::provenance::git_revision().unwrap_or_else(|| "unknown".into()),
+        rgbd::provenance::machine(),
+        rgbd::provenance::utc_now()
+    )?;
+    let trained = records.iter().filter(|r| r.skipped.is_none()).count();
+    writeln!(
+        r,
+        "{} subsequences, {trained} trained, {} skipped.\n",
+        records.len(),
+        records.len() - trained
+    )?;
+    if rows.is_empty() {
+        writeln!(
+            r,
+            "No ground truth for the trained keyframes: no pose quality.\n"
+        )?;
+    } else {
+        writeln!(
+            r,
+            "Pose quality of the keyframe pairs F trained on, against the dataset's ground truth (never read by training):\n\n{}",
+            registration::train::pose_quality::markdown(rows)
+        )?;
+    }
+    writeln!(
+        r,
+        "| subsequence | sequence | frames | steps | outcome | wall (s) | resident / peak (MiB) |\n|---|---|---|---|---|---|---|"
+    )?;
+    for s in records {
+        let frames = match (s.keyframes.first(), s.keyframes.last()) {
+            (Some(a), Some(b)) => format!("{a}..={b}"),
+            _ => String::new(),
+        };
+        writeln!(
+            r,
+            "| {} | {} | {frames} | {} | {} | {:.0} | {} |",
+            s.index,
+            s.sequence,
+            s.steps.len(),
+            s.skipped
+                .as_deref()
+                .map_or("trained".to_string(), |w| format!("skipped: {w}")),
+            s.seconds,
+            s.resident_mib
+                .map_or("-".into(), |(now, peak)| format!("{now:.0} / {peak:.0}"))
+        )?;
+    }
+    Ok(r)
 }
 
 fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Result<()> {

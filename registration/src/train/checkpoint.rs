@@ -32,6 +32,9 @@ pub struct TrainState {
     pub steps: usize,
     /// Whether the run reached its last epoch.
     pub finished: bool,
+    /// Subsequences completed over all epochs (the unsupervised stages).
+    #[serde(default)]
+    pub subsequences_completed: usize,
 }
 
 /// The folder holding the last saved state.

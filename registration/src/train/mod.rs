@@ -1,8 +1,10 @@
-//! The synthetic warm-up trainer (METHOD.md §5-6): the registration model trained on
-//! Sim-RGBD pairs with ground-truth correspondences (circle loss + correspondence
-//! loss), Adam with exponential decay per epoch, validation on held-out scenes each
-//! epoch (rotation accuracy at 5 deg and loss), CSV logs, and a resumable checkpoint
-//! directory ([`checkpoint`]).
+//! The trainers of the registration model: the synthetic warm-up (METHOD.md §5-6, here:
+//! Sim-RGBD pairs with ground-truth correspondences, circle loss + correspondence loss,
+//! Adam with exponential decay per epoch, validation on held-out scenes each epoch) and
+//! the unsupervised frame-to-model and frame-to-frame stages on unposed sequences
+//! ([`unsupervised`]), with CSV logs, resumable checkpoint directories ([`checkpoint`])
+//! and, for reporting only, the quality of the poses they trained on
+//! ([`pose_quality`]).
 //!
 //! Determinism: the pair order of an epoch, every sampled correspondence and every
 //! match pool come from `(seed, epoch, step, pair)`; the same configuration and data
@@ -12,6 +14,8 @@
 pub mod checkpoint;
 pub mod data;
 pub mod objective;
+pub mod pose_quality;
+pub mod unsupervised;
 
 use std::io::Write;
 use std::path::Path;
@@ -35,12 +39,16 @@ use checkpoint::TrainState;
 use data::TrainPair;
 use objective::{LossValues, ObjectiveConfig, PairTargets, objective};
 
-/// Which stage of training (only the warm-up here; the frame-to-model stage follows).
+/// Which stage of training.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Stage {
     /// Supervised warm-up on synthetic pairs with ground-truth poses.
     Warmup,
+    /// Unsupervised: F trained on poses refined against a neural field (the paper).
+    F2m,
+    /// Unsupervised: F trained on its own chained registrations (the ablation).
+    F2f,
 }
 
 /// The resolved training configuration (written to `config.json`).
@@ -86,6 +94,9 @@ pub struct TrainConfig {
     pub test_matching: MatchConfig,
     /// Seed of the pair order and of every sample.
     pub seed: u64,
+    /// The unsupervised stages' settings (`Stage::F2m`, `Stage::F2f`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unsupervised: Option<unsupervised::UnsupervisedConfig>,
 }
 
 impl TrainConfig {
@@ -111,6 +122,7 @@ impl TrainConfig {
             matching: MatchConfig::paper(),
             test_matching: test_matching(),
             seed: 0,
+            unsupervised: None,
         }
     }
 
@@ -198,6 +210,10 @@ pub fn train(
     provenance: serde_json::Value,
     progress: &dyn Fn(&Event),
 ) -> anyhow::Result<Vec<EpochRecord>> {
+    anyhow::ensure!(
+        config.stage == Stage::Warmup,
+        "train() runs the warm-up; the unsupervised stages are unsupervised::train_unsupervised"
+    );
     config
         .model
         .validate()
@@ -320,6 +336,7 @@ pub fn train(
                 epochs_completed: epoch + 1,
                 steps,
                 finished: epoch + 1 == config.epochs,
+                subsequences_completed: 0,
             },
         )?;
         progress(&Event::Epoch(record.clone()));
