@@ -310,6 +310,21 @@ fn frame_to_frame_and_the_ablations_share_the_loop_and_bad_input_is_recorded() {
         json(no_track.join("config.json"))["unsupervised"]["pose_optimisation"],
         false
     );
+    // F driven to non-finite weights by its first step: the next registration fails,
+    // the subsequence is skipped with the reason and its step is not kept.
+    let diverged = dir.path().join("diverged");
+    let o = train(
+        &reg,
+        "f2f",
+        &diverged,
+        &["--lr", "1e30", "--subsequences", "1"],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let r = json(diverged.join("subsequences/0000.json"));
+    let why = r["skipped"].as_str().unwrap();
+    assert!(why.contains("registration of keyframe 3"), "{why}");
+    assert!(r["steps"].as_array().unwrap().is_empty());
+    assert_eq!(json(diverged.join("last/state.json"))["steps"], 0);
     // A checkpoint of another model is refused by name as a start.
     let o = train(
         &reg,
