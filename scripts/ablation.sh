@@ -124,11 +124,10 @@ stage() {
   if [[ $dry_run -eq 1 ]]; then echo "  [$name] $(quote "$@")"; return; fi
   if [[ -f "$out/stages/$name.done" ]]; then echo "== $name: done before"; return; fi
   echo "== $name ($(date -u +%H:%M:%S) UTC): $(quote "$@")"
-  local t0=$SECONDS timer=()
+  local t0=$SECONDS timer=() rc=0
   # Peak resident memory (KiB) of the stage, where GNU time is installed.
-  [[ -x /usr/bin/time ]] && timer=(/usr/bin/time -o "$out/stages/$name.rss_kib" -f '%M')
-  "${timer[@]}" "$@" 2>&1 | tee "$out/logs/$name.log"
-  local rc=${PIPESTATUS[0]}
+  if [[ -x /usr/bin/time ]]; then timer=(/usr/bin/time -o "$out/stages/$name.rss_kib" -f '%M'); fi
+  ${timer[@]+"${timer[@]}"} "$@" 2>&1 | tee "$out/logs/$name.log" || rc=${PIPESTATUS[0]}
   if [[ $rc -ne 0 ]]; then echo "error: stage $name failed (exit $rc); see $out/logs/$name.log" >&2; exit "$rc"; fi
   echo "$(quote "$@")" > "$out/stages/$name.cmd"
   printf '%s\t%d\n' "$name" "$((SECONDS - t0))" >> "$out/stages/wall_s.tsv"
@@ -155,7 +154,7 @@ for run in "${runs[@]}"; do
   init=(--init-checkpoint "$ckpt/warmup-only")
   [[ "$run" == *no-warmup ]] && init=(--model "$model")
   stage "$run" "$f2m" --datasets "$seq_reg" train --stage "$s" --dataset "$seq_name" \
-    --split "$train_split" "${init[@]}" "${unsup[@]}" --out "$ckpt/$run"
+    --split "$train_split" "${init[@]}" ${unsup[@]+"${unsup[@]}"} --out "$ckpt/$run"
 done
 methods="icp,fpfh,f2m:$ckpt/warmup-only"
 for run in "${runs[@]}"; do methods+=",f2m:$ckpt/$run"; done

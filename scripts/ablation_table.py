@@ -95,7 +95,7 @@ def main():
           f"Preset `{a.preset}`. Accuracies in % (rotation 5 deg, translation 5 cm, Chamfer 1), "
           "medians in degrees and centimetres, over every pair of each bench table "
           "(failed pairs count as misses). Tables: " + ", ".join(f"`{os.path.relpath(p, a.out)}`" for p in sources) + ".", ""]
-    tex = ["\\begin{tabular}{llll" + "r" * (2 + len(COLUMNS)) + "}", "\\toprule",
+    tex = ["\\begin{tabular}{lllll" + "r" * (2 + len(COLUMNS)) + "}", "\\toprule",
            " & ".join(h.replace("_", "\\_") for h in header) + " \\\\", "\\midrule"]
     md.append("| " + " | ".join(header) + " |")
     md.append("|" + "---|" * len(header))

@@ -447,6 +447,23 @@ impl DatasetEntry {
     /// Opens every sequence of `split` (every split when `None`), in order. A
     /// 7-Scenes / 3DMatch scene expands to its `seq-XX` sequences.
     pub fn sequences(&self, split: Option<&str>) -> Result<Vec<Sequence>> {
+        self.open_sequences(split, false)
+    }
+
+    /// [`DatasetEntry::sequences`] as training without poses must see them: every frame
+    /// with colour and depth, whatever its pose (`ReadOptions::keep_unposed`), and every
+    /// pose dropped. Which frames a sequence has never depends on its ground truth.
+    pub fn unposed_sequences(&self, split: Option<&str>) -> Result<Vec<Sequence>> {
+        let mut sequences = self.open_sequences(split, true)?;
+        for seq in &mut sequences {
+            for record in &mut seq.records {
+                record.world_from_camera = None;
+            }
+        }
+        Ok(sequences)
+    }
+
+    fn open_sequences(&self, split: Option<&str>, unposed: bool) -> Result<Vec<Sequence>> {
         let mut out = Vec::new();
         for scene in self.scenes(split)? {
             let scene_root = normalize(&self.root.join(&scene));
@@ -473,17 +490,20 @@ impl DatasetEntry {
                 }
                 for seq in seqs {
                     let name = format!("{base_name}/{seq}");
-                    out.push(self.open_one(&name, &scene_root.join(&seq))?);
+                    out.push(self.open_one(&name, &scene_root.join(&seq), unposed)?);
                 }
             } else {
-                out.push(self.open_one(&base_name, &scene_root)?);
+                out.push(self.open_one(&base_name, &scene_root, unposed)?);
             }
         }
         Ok(out)
     }
 
-    fn open_one(&self, name: &str, root: &Path) -> Result<Sequence> {
-        let options = self.read_options(root)?;
+    fn open_one(&self, name: &str, root: &Path, unposed: bool) -> Result<Sequence> {
+        let options = ReadOptions {
+            keep_unposed: unposed,
+            ..self.read_options(root)?
+        };
         let mut sequence = match self.format {
             Format::Simple => formats::simple::open(name, root, &options),
             Format::Tum => formats::tum::open(name, root, &options),
@@ -529,6 +549,7 @@ impl DatasetEntry {
             intrinsics,
             depth,
             pose_file: self.trajectory.clone(),
+            keep_unposed: false,
         })
     }
 }

@@ -918,7 +918,9 @@ fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
                     config.epochs
                 );
                 let per = (keyframes / subsequences.len().max(1)) as u64;
-                bar.set_length(per * (subsequences.len() * config.epochs - done) as u64);
+                bar.set_length(
+                    per * (subsequences.len() * config.epochs).saturating_sub(done) as u64,
+                );
                 bar.set_style(
                     ProgressStyle::with_template(
                         "{elapsed_precise} [{bar:30}] {pos}/{len} keyframes {msg} (eta {eta})",
@@ -927,8 +929,20 @@ fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
                 );
                 bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
             }
-            TrainProgress::Keyframe { subsequence, index } => {
+            TrainProgress::Keyframe {
+                subsequence,
+                index,
+                skipped,
+            } => {
                 bar.inc(1);
+                if let Some(why) = skipped {
+                    bar.suspend(|| {
+                        log::warn!(
+                            "subsequence {} keyframe {index}: not mapped: {why}",
+                            subsequence.index
+                        )
+                    });
+                }
                 bar.set_message(format!(
                     "subsequence {} ({} frames {}..{}) keyframe {index}",
                     subsequence.index, subsequence.sequence, subsequence.start, subsequence.end

@@ -23,9 +23,10 @@
 //! margin); while F is unchanged those registrations are reused, after a step they are
 //! made again with the new F, as the loop above says.
 //!
-//! **Ground truth is never read**: the sequences' poses are dropped as they are opened
-//! ([`unposed_sequences`]), before any frame is loaded. Poses are only compared with
-//! the ground truth afterwards, for reporting ([`super::pose_quality`]).
+//! **Ground truth is never read**: the sequences are opened without poses
+//! ([`unposed_sequences`]: every frame with colour and depth is kept whatever its pose,
+//! so not even which frames exist depends on ground truth). Poses are only compared
+//! with the ground truth afterwards, for reporting ([`super::pose_quality`]).
 //!
 //! A subsequence that cannot be used (a keyframe without valid depth, a registration
 //! with too few matches, a non-finite loss in F or in the field) is skipped with its
@@ -180,18 +181,13 @@ pub fn plan(
     (subs, left)
 }
 
-/// The sequences of `entry`'s `split` with every pose dropped: what training sees.
+/// The sequences of `entry`'s `split` as training sees them: every frame with colour
+/// and depth, whatever its pose, and no pose ([`DatasetEntry::unposed_sequences`]).
 pub fn unposed_sequences(
     entry: &DatasetEntry,
     split: Option<&str>,
 ) -> anyhow::Result<Vec<Sequence>> {
-    let mut sequences = entry.sequences(split)?;
-    for seq in &mut sequences {
-        for record in &mut seq.records {
-            record.world_from_camera = None;
-        }
-    }
-    Ok(sequences)
+    Ok(entry.unposed_sequences(split)?)
 }
 
 /// F's registration of one keyframe onto the previous one.
@@ -275,12 +271,15 @@ pub enum Progress<'a> {
         /// Keyframes per epoch.
         keyframes: usize,
     },
-    /// A keyframe was registered, tracked and mapped.
+    /// A keyframe was registered, tracked and mapped (or, by the field, not: its
+    /// tracking did not converge and it keeps its untracked pose).
     Keyframe {
         /// Subsequence.
         subsequence: &'a Subsequence,
         /// Keyframe index in it.
         index: usize,
+        /// Why the field did not track and map it, if it did not.
+        skipped: Option<&'a str>,
     },
     /// F took a step.
     Step(&'a BatchStep),
@@ -490,8 +489,10 @@ fn adam(config: &TrainConfig) -> ModuleOptimizer {
         .init()
 }
 
-/// The records of a checkpoint directory's subsequences, in order.
+/// The records of a checkpoint directory's completed subsequences, in order (a record
+/// written by a run that stopped before saving the checkpoint after it is left out).
 pub fn read_records(out: &Path) -> anyhow::Result<Vec<SubsequenceRecord>> {
+    let completed = checkpoint::read_state(out)?.map_or(0, |s| s.subsequences_completed);
     let dir = out.join("subsequences");
     let mut paths: Vec<_> = std::fs::read_dir(&dir)
         .with_context(|| format!("reading {}", dir.display()))?
@@ -499,6 +500,7 @@ pub fn read_records(out: &Path) -> anyhow::Result<Vec<SubsequenceRecord>> {
         .filter(|p| p.extension().is_some_and(|x| x == "json"))
         .collect();
     paths.sort();
+    paths.truncate(completed);
     paths
         .iter()
         .map(|p| {
@@ -527,14 +529,15 @@ impl Poses {
         }
     }
 
-    /// Adds the next keyframe at `untracked`: its tracked pose and, when a batch is
-    /// complete, the batch.
+    /// Adds the next keyframe at `untracked`: the pose it goes on with after tracking
+    /// (its untracked one when the field did not accept the tracking), why the field
+    /// left it out if it did, and, when a batch is complete, the batch.
     fn add(
         &mut self,
         frame: &RgbdFrame,
         untracked: Pose,
         track: bool,
-    ) -> anyhow::Result<(Pose, Option<Vec<usize>>)> {
+    ) -> anyhow::Result<(Pose, Option<String>, Option<Vec<usize>>)> {
         match self {
             Poses::Field(f) => {
                 let added = if track {
@@ -551,7 +554,12 @@ impl Poses {
                         d.notes.join("; ")
                     );
                 }
-                Ok((d.tracked, added.completed_batch))
+                let pose = if d.skipped.is_some() {
+                    d.untracked
+                } else {
+                    d.tracked
+                };
+                Ok((pose, d.skipped.clone(), added.completed_batch))
             }
             Poses::Chained {
                 poses,
@@ -564,7 +572,7 @@ impl Poses {
                     let last = *batch.last().expect("just pushed");
                     std::mem::replace(batch, vec![last])
                 });
-                Ok((untracked, full))
+                Ok((untracked, None, full))
             }
         }
     }
@@ -692,11 +700,12 @@ fn run_subsequence(
         };
         let pose = Pose(poses.poses()[i - 1].0 * delta.0);
         untracked.push(pose);
-        let (t, batch) = poses.add(&frames[i], pose, settings.pose_optimisation)?;
+        let (t, skipped, batch) = poses.add(&frames[i], pose, settings.pose_optimisation)?;
         tracked.push(t);
         progress(Progress::Keyframe {
             subsequence: sub,
             index: i,
+            skipped: skipped.as_deref(),
         });
         if let Some(batch) = batch {
             train_on_batch(

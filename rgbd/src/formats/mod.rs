@@ -23,4 +23,10 @@ pub struct ReadOptions {
     /// A layout-specific file to read poses from (relative to the sequence root), e.g.
     /// Redwood's `trajectory.log`.
     pub pose_file: Option<std::path::PathBuf>,
+    /// Keep every frame with colour and depth, whatever its pose (missing, non-finite,
+    /// not associated), instead of dropping frames without a usable one: the frames of
+    /// an unposed sequence, so that which frames exist never depends on ground truth.
+    /// The simple layout then lists its frames from `color/` and `depth/`, not from
+    /// `poses.txt`.
+    pub keep_unposed: bool,
 }

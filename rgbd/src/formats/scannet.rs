@@ -53,22 +53,30 @@ pub fn open(name: &str, root: &Path, options: &ReadOptions) -> Result<Sequence> 
             .find(|p| p.is_file())
             .ok_or_else(|| Error::invalid(&depth_path, format!("frame {i} has no colour file")))?;
         let pose_path = root.join(format!("pose/{i}.txt"));
-        if !pose_path.is_file() {
-            return Err(Error::invalid(
-                &pose_path,
-                format!("frame {i} has no pose file"),
-            ));
-        }
-        let Some(pose) = read_pose_matrix(&pose_path)? else {
-            dropped += 1;
-            continue;
+        let pose = if options.keep_unposed {
+            pose_path
+                .is_file()
+                .then(|| read_pose_matrix(&pose_path).ok().flatten())
+                .flatten()
+        } else {
+            if !pose_path.is_file() {
+                return Err(Error::invalid(
+                    &pose_path,
+                    format!("frame {i} has no pose file"),
+                ));
+            }
+            let Some(pose) = read_pose_matrix(&pose_path)? else {
+                dropped += 1;
+                continue;
+            };
+            Some(pose)
         };
         records.push(FrameRecord {
             id: i.to_string(),
             timestamp: None,
             color_path,
             depth_path,
-            world_from_camera: Some(pose),
+            world_from_camera: pose,
         });
     }
     let mut seq = Sequence::new(
@@ -182,6 +190,16 @@ mod tests {
                 / got.color.as_raw().len() as f64;
             assert!(mean_abs < 6.0, "JPEG colour error {mean_abs}");
         }
+        // Unposed: the -inf frame stays, without a pose.
+        let unposed = ReadOptions {
+            keep_unposed: true,
+            ..ReadOptions::default()
+        };
+        let seq = open("scene0000_00", &root, &unposed).unwrap();
+        assert_eq!(seq.len(), 4);
+        assert!(seq.notes.is_empty());
+        assert!(seq.records[2].world_from_camera.is_none());
+        assert!(seq.records[3].world_from_camera.is_some());
     }
 
     #[test]

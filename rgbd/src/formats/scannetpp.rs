@@ -45,10 +45,10 @@ pub fn open(name: &str, root: &Path, options: &ReadOptions) -> Result<Sequence> 
             .and_then(|e| e.get("aligned_pose"))
             .and_then(matrix4)
             .and_then(|m| Pose::from_row_major(&m).ok());
-        let (Some(pose), true) = (pose, depth_path.is_file()) else {
+        if !depth_path.is_file() || (pose.is_none() && !options.keep_unposed) {
             dropped += 1;
             continue;
-        };
+        }
         if color_intrinsics.is_none() {
             color_intrinsics = entry
                 .and_then(|e| e.get("intrinsic"))
@@ -62,7 +62,7 @@ pub fn open(name: &str, root: &Path, options: &ReadOptions) -> Result<Sequence> 
                 .and_then(Value::as_f64),
             color_path,
             depth_path,
-            world_from_camera: Some(pose),
+            world_from_camera: pose,
         });
     }
     let intrinsics = match options.intrinsics {

@@ -73,7 +73,12 @@ pub fn open(name: &str, seq_root: &Path, options: &ReadOptions) -> Result<Sequen
         };
         let depth_path = seq_root.join(format!("{stem}.depth.png"));
         let pose_path = seq_root.join(format!("{stem}.pose.txt"));
-        for p in [&depth_path, &pose_path] {
+        let required: &[&std::path::PathBuf] = if options.keep_unposed {
+            &[&depth_path]
+        } else {
+            &[&depth_path, &pose_path]
+        };
+        for p in required {
             if !p.is_file() {
                 return Err(Error::invalid(
                     p,
@@ -81,9 +86,17 @@ pub fn open(name: &str, seq_root: &Path, options: &ReadOptions) -> Result<Sequen
                 ));
             }
         }
-        let Some(pose) = read_pose_matrix(&pose_path)? else {
-            dropped += 1;
-            continue;
+        let pose = if options.keep_unposed {
+            pose_path
+                .is_file()
+                .then(|| read_pose_matrix(&pose_path).ok().flatten())
+                .flatten()
+        } else {
+            let Some(pose) = read_pose_matrix(&pose_path)? else {
+                dropped += 1;
+                continue;
+            };
+            Some(pose)
         };
         let id = stem.strip_prefix("frame-").unwrap_or(stem).to_string();
         records.push(FrameRecord {
@@ -91,7 +104,7 @@ pub fn open(name: &str, seq_root: &Path, options: &ReadOptions) -> Result<Sequen
             timestamp: None,
             color_path,
             depth_path,
-            world_from_camera: Some(pose),
+            world_from_camera: pose,
         });
     }
     let mut seq = Sequence::new(
@@ -176,5 +189,24 @@ mod tests {
         let r = f.world_from_camera.unwrap().rotation_matrix();
         assert!(crate::pose::orthonormality_deviation(&r) < 1e-12);
         assert_eq!(f.intrinsics, k);
+        // Unposed: every frame, the one with -inf and one without a pose file too.
+        std::fs::remove_file(seq_root.join("frame-000002.pose.txt")).unwrap();
+        let unposed = ReadOptions {
+            keep_unposed: true,
+            ..ReadOptions::default()
+        };
+        let seq = open("chess/seq-01", &seq_root, &unposed).unwrap();
+        assert_eq!(seq.len(), 3);
+        assert!(seq.notes.is_empty());
+        let poses: Vec<bool> = seq
+            .records
+            .iter()
+            .map(|r| r.world_from_camera.is_some())
+            .collect();
+        assert_eq!(poses, [true, false, false]);
+        let msg = open("chess/seq-01", &seq_root, &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("frame-000002.pose.txt"), "{msg}");
     }
 }

@@ -41,7 +41,7 @@ pub fn open(name: &str, root: &Path, options: &ReadOptions) -> Result<Sequence> 
     let color_dir = root.join("color");
     let depth_dir = root.join("depth");
     let poses_path = root.join("poses.txt");
-    let records = if poses_path.exists() {
+    let records = if poses_path.exists() && !options.keep_unposed {
         let depth_files = FilesByStem::new(&depth_dir, &["png"])?;
         let color_files = FilesByStem::new(&color_dir, &["jpg", "png", "jpeg"])?;
         read_indexed_poses(&poses_path)?

@@ -63,6 +63,7 @@ pub fn open(name: &str, root: &Path, options: &ReadOptions) -> Result<Sequence> 
             None => None,
             Some(gt) => match nearest(&gt_times, *t_rgb, MAX_TIME_DIFF_S) {
                 Some(k) => Some(gt[k].1),
+                None if options.keep_unposed => None,
                 None => {
                     without_pose += 1;
                     continue;
@@ -320,6 +321,13 @@ mod fixture_tests {
         let seq = open("xyz", &root, &options).unwrap();
         assert_eq!(seq.len(), 4, "frame 3 has no ground truth");
         assert_eq!(seq.notes.len(), 1);
+        let unposed = ReadOptions {
+            keep_unposed: true,
+            ..options.clone()
+        };
+        let all = open("xyz", &root, &unposed).unwrap();
+        assert_eq!(all.len(), 5, "unposed: frame 3 stays");
+        assert!(all.records[3].world_from_camera.is_none() && all.notes.is_empty());
         let f = seq.load(3).unwrap();
         let want = room_frame(4, &k, 2.0);
         assert_eq!(f.depth, want.depth);
