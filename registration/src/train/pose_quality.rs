@@ -147,17 +147,22 @@ pub fn markdown(rows: &[PoseQualityRow]) -> String {
     let mut out = String::from(
         "| poses | pairs | count | rotation (deg) mean / median | translation (cm) mean / median |\n|---|---|---|---|---|\n",
     );
+    let pair = |count: usize, a: f64, b: f64| {
+        if count == 0 {
+            "-".to_string()
+        } else {
+            format!("{a:.2} / {b:.2}")
+        }
+    };
     for r in rows.iter().filter(|r| r.subsequence == "all") {
         writeln!(
             out,
-            "| {} | {} | {} | {:.2} / {:.2} | {:.2} / {:.2} |",
+            "| {} | {} | {} | {} | {} |",
             r.poses,
             r.pairs,
             r.count,
-            r.rotation_mean_deg,
-            r.rotation_median_deg,
-            r.translation_mean_cm,
-            r.translation_median_cm
+            pair(r.count, r.rotation_mean_deg, r.rotation_median_deg),
+            pair(r.count, r.translation_mean_cm, r.translation_median_cm)
         )
         .expect("writing to a string");
     }
