@@ -57,6 +57,35 @@ pub fn read_config(dir: &Path) -> anyhow::Result<TrainConfig> {
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
 }
 
+/// Opens `dir` for the run of `config`: an existing `config.json` must hold the same
+/// run (else an error naming the folder), the configuration is (re)written, the
+/// provenance is written once; returns the saved state when the run resumes.
+pub fn open_run(
+    dir: &Path,
+    config: &TrainConfig,
+    provenance: &serde_json::Value,
+) -> anyhow::Result<Option<TrainState>> {
+    let config_path = dir.join("config.json");
+    let state = if config_path.exists() {
+        let saved = read_config(dir)?;
+        anyhow::ensure!(
+            saved.same_run(config),
+            "{} holds a run with another configuration (see its config.json); choose a new --out",
+            dir.display()
+        );
+        read_state(dir)?
+    } else {
+        None
+    };
+    let json = serde_json::to_string_pretty(config).expect("serialisable");
+    rgbd::io::atomic_write_bytes(&config_path, json.as_bytes())?;
+    if !dir.join("provenance.json").exists() {
+        let p = serde_json::to_string_pretty(provenance).expect("serialisable");
+        rgbd::io::atomic_write_bytes(&dir.join("provenance.json"), p.as_bytes())?;
+    }
+    Ok(state)
+}
+
 /// Reads the saved state, if any.
 pub fn read_state(dir: &Path) -> anyhow::Result<Option<TrainState>> {
     let Some(last) = last_dir(dir) else {

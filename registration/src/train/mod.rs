@@ -143,6 +143,14 @@ impl TrainConfig {
     }
 }
 
+/// Adam with the configuration's epsilon and weight decay (a fresh state).
+fn adam(config: &TrainConfig) -> ModuleOptimizer {
+    AdamConfig::new()
+        .with_epsilon(config.adam_epsilon)
+        .with_weight_decay(Some(WeightDecayConfig::new(config.weight_decay as f32)))
+        .init()
+}
+
 fn test_matching() -> MatchConfig {
     MatchConfig {
         ransac_inlier_m: Some(0.0375),
@@ -223,24 +231,7 @@ pub fn train(
         "batch size and epochs must be positive"
     );
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let config_path = out.join("config.json");
-    let state = if config_path.exists() {
-        let saved = checkpoint::read_config(out)?;
-        anyhow::ensure!(
-            saved.same_run(config),
-            "{} holds a run with another configuration (see its config.json); choose a new --out",
-            out.display()
-        );
-        checkpoint::read_state(out)?
-    } else {
-        None
-    };
-    let json = serde_json::to_string_pretty(config).expect("serialisable");
-    rgbd::io::atomic_write_bytes(&config_path, json.as_bytes())?;
-    if !out.join("provenance.json").exists() {
-        let p = serde_json::to_string_pretty(&provenance).expect("serialisable");
-        rgbd::io::atomic_write_bytes(&out.join("provenance.json"), p.as_bytes())?;
-    }
+    let state = checkpoint::open_run(out, config, &provenance)?;
     let done = state.map_or(0, |s| s.epochs_completed);
     let mut steps = state.map_or(0, |s| s.steps);
     checkpoint::truncate_log(&out.join("steps.csv"), steps)?;
@@ -254,10 +245,7 @@ pub fn train(
         steps_per_epoch,
         resumed_epochs: done,
     });
-    let mut optimizer: ModuleOptimizer = AdamConfig::new()
-        .with_epsilon(config.adam_epsilon)
-        .with_weight_decay(Some(WeightDecayConfig::new(config.weight_decay as f32)))
-        .init();
+    let mut optimizer = adam(config);
     let mut model = if state.is_some() {
         optimizer = checkpoint::load_optimizer(out, optimizer)?;
         checkpoint::load_model(out, device)?.0

@@ -24,7 +24,7 @@
 //! made again with the new F, as the loop above says.
 //!
 //! **Ground truth is never read**: the sequences are opened without poses
-//! ([`unposed_sequences`]: every frame with colour and depth is kept whatever its pose,
+//! (`DatasetEntry::unposed_sequences`: every frame with colour and depth is kept whatever its pose,
 //! so not even which frames exist depends on ground truth). Poses are only compared
 //! with the ground truth afterwards, for reporting ([`super::pose_quality`]).
 //!
@@ -41,8 +41,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use burn::module::Module;
-use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use field::optimize::KeyframeDiagnostics;
 use field::{Bounds, FrameToModel, OptimizeConfig};
@@ -52,7 +51,7 @@ use rgbd::{DatasetEntry, FramePair, Pose, RgbdFrame, Sequence};
 use super::checkpoint::{self, TrainState};
 use super::data::TrainPair;
 use super::objective::{LossValues, objective};
-use super::{Stage, TrainConfig, append_csv, batch_targets};
+use super::{Stage, TrainConfig, adam, append_csv, batch_targets};
 use crate::learned::features_and_pose;
 use crate::model::RegistrationModel;
 use crate::model::input::ModelInput;
@@ -179,15 +178,6 @@ pub fn plan(
         subs.truncate(n);
     }
     (subs, left)
-}
-
-/// The sequences of `entry`'s `split` as training sees them: every frame with colour
-/// and depth, whatever its pose, and no pose ([`DatasetEntry::unposed_sequences`]).
-pub fn unposed_sequences(
-    entry: &DatasetEntry,
-    split: Option<&str>,
-) -> anyhow::Result<Vec<Sequence>> {
-    Ok(entry.unposed_sequences(split)?)
 }
 
 /// F's registration of one keyframe onto the previous one.
@@ -331,25 +321,8 @@ pub fn train_unsupervised(
         .map_err(|e| anyhow::anyhow!("model config: {e}"))?;
     std::fs::create_dir_all(out.join("subsequences"))
         .with_context(|| format!("creating {}", out.display()))?;
-    let config_path = out.join("config.json");
-    let state = if config_path.exists() {
-        let saved = checkpoint::read_config(out)?;
-        anyhow::ensure!(
-            saved.same_run(config),
-            "{} holds a run with another configuration (see its config.json); choose a new --out",
-            out.display()
-        );
-        checkpoint::read_state(out)?
-    } else {
-        None
-    };
-    let json = serde_json::to_string_pretty(config).expect("serialisable");
-    rgbd::io::atomic_write_bytes(&config_path, json.as_bytes())?;
-    if !out.join("provenance.json").exists() {
-        let p = serde_json::to_string_pretty(&provenance).expect("serialisable");
-        rgbd::io::atomic_write_bytes(&out.join("provenance.json"), p.as_bytes())?;
-    }
-    let sequences = unposed_sequences(entry, settings.split.as_deref())?;
+    let state = checkpoint::open_run(out, config, &provenance)?;
+    let sequences = entry.unposed_sequences(settings.split.as_deref())?;
     let (subsequences, unused) = plan(&sequences, settings);
     anyhow::ensure!(
         !subsequences.is_empty(),
@@ -480,13 +453,6 @@ pub fn train_unsupervised(
         records.push(record);
     }
     Ok(records)
-}
-
-fn adam(config: &TrainConfig) -> ModuleOptimizer {
-    AdamConfig::new()
-        .with_epsilon(config.adam_epsilon)
-        .with_weight_decay(Some(WeightDecayConfig::new(config.weight_decay as f32)))
-        .init()
 }
 
 /// The records of a checkpoint directory's completed subsequences, in order (a record
