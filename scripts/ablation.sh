@@ -22,9 +22,9 @@ Usage: scripts/ablation.sh --preset tiny|cpu|paper --out DIR [options]
 Presets:
   tiny   CI-sized (minutes on 2 cores): 2 tiny scenes of each kind, 12-frame sequences,
          a few field and model iterations, frame spacings 2 and 4.
-  cpu    Fits a few hours on 2 cores: the README's warm-up set (16 scenes, 192x144),
-         8 sequences of 200 frames (6 train, 2 val), the compact model, the paper's
-         field settings, frame spacings 20 and 50.
+  cpu    About two hours on 2 cores: the README's warm-up set (16 scenes, 192x144),
+         5 sequences of 200 frames (3 train, 2 val), the compact model, the paper's
+         field settings, 4 Adam steps of F per batch, frame spacings 20 and 50.
   paper  The paper's sizes (90 scenes, 640x480, 16 spp, the paper model, 20 warm-up
          epochs); use --dry-run for its cost on this machine.
 
@@ -81,11 +81,13 @@ case "$preset" in
   cpu)
     sim_pairs=(--scenes 16 --pairs-per-scene 24 --split 12,4 --width 192 --height 144
                --spp 4 --max-depth 4 --seed 1)
-    sim_seqs=(--mode sequence --scenes 8 --split 6,2 --sequence-frames 200 --width 192
+    sim_seqs=(--mode sequence --scenes 5 --split 3,2 --sequence-frames 200 --width 192
               --height 144 --spp 4 --max-depth 4 --seed 2)
     model=compact
     warmup=(--epochs 4 --lr 1e-3 --lr-decay 0.5)
-    unsup=(--lr 1e-4)
+    # The field costs about a minute per keyframe here, so a subsequence gives F only three
+    # batches; four Adam steps on each batch (the paper: one) let three subsequences move F.
+    unsup=(--lr 1e-4 --steps-per-batch 4)
     spacings=(20 50) ;;
   paper)
     sim_pairs=(--scenes 90 --seed 1)
@@ -177,15 +179,16 @@ if [[ $dry_run -eq 1 ]]; then
   fi
   cores=$(nproc)
   awk -v c="$cores" -v p="$preset" 'BEGIN {
-    # Per preset: warm-up steps, training subsequences, keyframes per subsequence,
-    # seconds per warm-up step, per keyframe of the field, per F inference, and bench pairs.
-    if (p == "tiny")  { steps = 1;      subs = 1;  kf = 4;  step = 5;    field = 6;  inf = 1;   pairs = 20 }
-    if (p == "cpu")   { steps = 288;    subs = 6;  kf = 10; step = 7;    field = 63; inf = 1;   pairs = 120 }
-    if (p == "paper") { steps = 120000; subs = 60; kf = 10; step = 27.4; field = 63; inf = 3.1; pairs = 6000 }
+    # Per preset: warm-up steps, training subsequences, keyframes per subsequence, Adam
+    # steps per batch (about three batches a subsequence), seconds per warm-up step, per
+    # keyframe of the field, per F inference, and bench pairs.
+    if (p == "tiny")  { steps = 1;      subs = 1;  kf = 4;  k = 1; step = 5;    field = 6;  inf = 1;   pairs = 20 }
+    if (p == "cpu")   { steps = 288;    subs = 3;  kf = 10; k = 4; step = 7;    field = 63; inf = 1;   pairs = 120 }
+    if (p == "paper") { steps = 120000; subs = 60; kf = 10; k = 1; step = 27.4; field = 63; inf = 3.1; pairs = 6000 }
     s = 2 / c
     warm = steps * step * s
-    f2m = subs * kf * (field + inf) * s + subs * 3 * step * s
-    f2f = subs * kf * inf * s + subs * 3 * step * s
+    f2m = subs * kf * (field + inf) * s + subs * 3 * k * step * s
+    f2f = subs * kf * inf * s + subs * 3 * k * step * s
     bench = pairs * 6 * inf * s
     printf "  warm-up: %d steps x %.1f s = %.1f h\n", steps, step * s, warm / 3600
     printf "  frame-to-model, twice (with and without warm-up): %d subsequences x %d keyframes, %.1f h each\n", subs, kf, f2m / 3600
