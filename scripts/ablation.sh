@@ -24,7 +24,8 @@ Presets:
          a few field and model iterations, frame spacings 2 and 4.
   cpu    About two hours on 2 cores: the README's warm-up set (16 scenes, 192x144),
          5 sequences of 200 frames (3 train, 2 val), the compact model, the paper's
-         field settings, 4 Adam steps of F per batch, frame spacings 20 and 50.
+         field settings, 4 Adam steps of F per batch, frame spacings 20 and 50 with
+         every 10th start frame (the strided protocol gives only 3 pairs a sequence at 50).
   paper  The paper's sizes (90 scenes, 640x480, 16 spp, the paper model, 20 warm-up
          epochs); use --dry-run for its cost on this machine.
 
@@ -66,6 +67,7 @@ while [[ $# -gt 0 ]]; do
 done
 [[ -n "$preset" && -n "$out" ]] || { usage >&2; exit 2; }
 
+bench_pairs=()  # the bench's own default: UR&R's strided protocol
 case "$preset" in
   tiny)
     sim_pairs=(--scenes 2 --pairs-per-scene 4 --split 1,1 --objects 40 --width 96 --height 72
@@ -88,6 +90,7 @@ case "$preset" in
     # The field costs about a minute per keyframe here, so a subsequence gives F only three
     # batches; four Adam steps on each batch (the paper: one) let three subsequences move F.
     unsup=(--lr 1e-4 --steps-per-batch 4)
+    bench_pairs=(--protocol all --every 10)
     spacings=(20 50) ;;
   paper)
     sim_pairs=(--scenes 90 --seed 1)
@@ -162,10 +165,11 @@ methods="icp,fpfh,f2m:$ckpt/warmup-only"
 for run in "${runs[@]}"; do methods+=",f2m:$ckpt/$run"; done
 for s in "${spacings[@]}"; do
   stage "bench-$seq_name-$s" "$bench" --datasets "$seq_reg" --dataset "$seq_name" \
-    --dataset-split "$val_split" --setting "$s" --methods "$methods" --out "$out/bench/$seq_name-$s"
+    --dataset-split "$val_split" --setting "$s" ${bench_pairs[@]+"${bench_pairs[@]}"} \
+    --methods "$methods" --out "$out/bench/$seq_name-$s"
   for e in ${extra[@]+"${extra[@]}"}; do
     stage "bench-$e-$s" "$bench" --datasets "$registry" --dataset "$e" --setting "$s" \
-      --methods "$methods" --out "$out/bench/$e-$s"
+      ${bench_pairs[@]+"${bench_pairs[@]}"} --methods "$methods" --out "$out/bench/$e-$s"
   done
 done
 
@@ -183,7 +187,7 @@ if [[ $dry_run -eq 1 ]]; then
     # steps per batch (about three batches a subsequence), seconds per warm-up step, per
     # keyframe of the field, per F inference, and bench pairs.
     if (p == "tiny")  { steps = 1;      subs = 1;  kf = 4;  k = 1; step = 5;    field = 6;  inf = 1;   pairs = 20 }
-    if (p == "cpu")   { steps = 288;    subs = 3;  kf = 10; k = 4; step = 7;    field = 63; inf = 1;   pairs = 120 }
+    if (p == "cpu")   { steps = 288;    subs = 3;  kf = 10; k = 4; step = 7;    field = 63; inf = 1;   pairs = 100 }
     if (p == "paper") { steps = 120000; subs = 60; kf = 10; k = 1; step = 27.4; field = 63; inf = 3.1; pairs = 6000 }
     s = 2 / c
     warm = steps * step * s
