@@ -24,7 +24,8 @@ Presets:
          a few field and model iterations, frame spacings 2 and 4.
   cpu    About two hours on 2 cores: the README's warm-up set (16 scenes, 192x144),
          5 sequences of 200 frames (3 train, 2 val), the compact model, the paper's
-         field settings, 4 Adam steps of F per batch, frame spacings 20 and 50 with
+         field settings, fine-tuning on the first training subsequence with 4 Adam
+         steps of F per batch, frame spacings 20 and 50 with
          every 10th start frame (the strided protocol gives only 3 pairs a sequence at 50).
   paper  The paper's sizes (90 scenes, 640x480, 16 spp, the paper model, 20 warm-up
          epochs); use --dry-run for its cost on this machine.
@@ -87,9 +88,10 @@ case "$preset" in
               --height 144 --spp 4 --max-depth 4 --seed 2)
     model=compact
     warmup=(--epochs 4 --lr 1e-3 --lr-decay 0.5)
-    # The field costs about a minute per keyframe here, so a subsequence gives F only three
-    # batches; four Adam steps on each batch (the paper: one) let three subsequences move F.
-    unsup=(--lr 1e-4 --steps-per-batch 4)
+    # The field costs one to two minutes per keyframe here, so the stages fine-tune on the
+    # first training subsequence only (10 keyframes, three batches), with four Adam steps
+    # on each batch (the paper: one).
+    unsup=(--lr 1e-4 --steps-per-batch 4 --subsequences 1)
     bench_pairs=(--protocol all --every 10)
     spacings=(20 50) ;;
   paper)
@@ -187,7 +189,7 @@ if [[ $dry_run -eq 1 ]]; then
     # steps per batch (about three batches a subsequence), seconds per warm-up step, per
     # keyframe of the field, per F inference, and bench pairs.
     if (p == "tiny")  { steps = 1;      subs = 1;  kf = 4;  k = 1; step = 5;    field = 6;  inf = 1;   pairs = 20 }
-    if (p == "cpu")   { steps = 288;    subs = 3;  kf = 10; k = 4; step = 7;    field = 63; inf = 1;   pairs = 100 }
+    if (p == "cpu")   { steps = 288;    subs = 1;  kf = 10; k = 4; step = 7;    field = 63; inf = 1;   pairs = 100 }
     if (p == "paper") { steps = 120000; subs = 60; kf = 10; k = 1; step = 27.4; field = 63; inf = 3.1; pairs = 6000 }
     s = 2 / c
     warm = steps * step * s
