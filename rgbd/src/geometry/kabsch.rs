@@ -1,18 +1,32 @@
 //! Rigid (and similarity) alignment of corresponding points: weighted Kabsch/Umeyama.
+//!
+//! Every step is bounded, so no input can stall a caller (a RANSAC loop calls this
+//! hundreds of thousands of times per pair): non-finite points or a covariance that
+//! overflows are refused, the 3x3 SVD runs under an iteration limit, and the rotation's
+//! quaternion comes in closed form from the orthonormal factor product. nalgebra's
+//! `UnitQuaternion::from_matrix`, used here before, iterates without bound and never
+//! returns on a non-finite matrix.
 
-use nalgebra::{Matrix3, Point3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 
 use crate::pose::Pose;
 
 /// The rigid transform `dst_from_src` minimising Σ wᵢ ‖R srcᵢ + t − dstᵢ‖².
 ///
 /// `weights` default to 1. Returns `None` when there are fewer than 3 correspondences,
-/// the lengths differ, a weight is negative or non-finite, or the weights sum to 0.
+/// the lengths differ, a weight is negative or non-finite, the weights sum to 0, a
+/// coordinate is not finite, the weighted covariance overflows, or its SVD does not
+/// converge within [`SVD_MAX_ITERATIONS`].
 /// Collinear or coincident points give *a* minimiser (the rotation about the degenerate
 /// axis is then arbitrary but a proper rotation).
 pub fn kabsch(src: &[Point3<f64>], dst: &[Point3<f64>], weights: Option<&[f64]>) -> Option<Pose> {
     umeyama(src, dst, weights, false).map(|(pose, _)| pose)
 }
+
+/// Iteration limit of the covariance's 3x3 SVD (its symmetric eigensolver). Finite
+/// covariances, degenerate ones included (coincident, duplicated or collinear points),
+/// converge in far fewer.
+pub const SVD_MAX_ITERATIONS: usize = 1000;
 
 /// Umeyama's similarity alignment: `dst ≈ s R src + t`. With `with_scale == false` the
 /// scale is fixed to 1 and this is weighted Kabsch. Returns the rigid part as a
@@ -32,7 +46,8 @@ pub fn umeyama(
         return None;
     }
     let total: f64 = (0..n).map(w).sum();
-    if total <= 0.0 {
+    let finite = |p: &Point3<f64>| p.coords.iter().all(|c| c.is_finite());
+    if !(total > 0.0 && total.is_finite() && src.iter().chain(dst).all(finite)) {
         return None;
     }
     let mut c_src = Vector3::zeros();
@@ -53,7 +68,10 @@ pub fn umeyama(
     }
     h /= total;
     var_src /= total;
-    let svd = h.svd(true, true);
+    if !(h.iter().all(|x| x.is_finite()) && var_src.is_finite()) {
+        return None;
+    }
+    let svd = h.try_svd(true, true, f64::EPSILON * 5.0, SVD_MAX_ITERATIONS)?;
     let (u, v_t) = (svd.u?, svd.v_t?);
     let mut d = Matrix3::identity();
     if (u * v_t).determinant() < 0.0 {
@@ -66,7 +84,11 @@ pub fn umeyama(
         1.0
     };
     let t = c_dst - scale * r * c_src;
-    let rotation = UnitQuaternion::from_matrix(&r);
+    if !(r.iter().all(|x| x.is_finite()) && t.iter().all(|x| x.is_finite())) {
+        return None;
+    }
+    // Closed form (Shepperd) on the orthonormal product of the SVD factors.
+    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
     Some((Pose::from_parts(rotation, t), scale))
 }
 
@@ -152,6 +174,83 @@ mod tests {
         let (pose, s) = umeyama(&src, &dst, None, true).unwrap();
         assert!((s - 2.5).abs() < 1e-9);
         assert!((pose.rotation_matrix() - gt.rotation_matrix()).abs().max() < 1e-9);
+    }
+
+    /// Runs `f` on another thread and fails the test if it has not returned in 10 s.
+    fn returns_within_10_s<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || tx.send(f()));
+        rx.recv_timeout(std::time::Duration::from_secs(10))
+            .expect("kabsch did not return within 10 s (an unbounded solver stalled)")
+    }
+
+    /// Covariances that made the old rotation extraction (nalgebra's iterative
+    /// `UnitQuaternion::from_matrix`) loop forever: a NaN or infinite coordinate, and
+    /// coordinates whose covariance overflows to infinity. Each is refused at once.
+    #[test]
+    fn inputs_that_stalled_the_unbounded_solver_give_none_promptly() {
+        let good = vec![
+            Point3::new(0.1, 0.2, 1.3),
+            Point3::new(-0.4, 0.1, 2.0),
+            Point3::new(0.3, -0.5, 1.1),
+            Point3::new(0.0, 0.4, 1.7),
+        ];
+        let cases: Vec<(&str, Vec<Point3<f64>>)> = vec![
+            (
+                "nan",
+                vec![good[0], Point3::new(f64::NAN, 0.0, 1.0), good[2], good[3]],
+            ),
+            (
+                "inf",
+                vec![
+                    good[0],
+                    good[1],
+                    Point3::new(0.0, f64::INFINITY, 1.0),
+                    good[3],
+                ],
+            ),
+            ("overflow", good.iter().map(|p| p * 1e200).collect()),
+        ];
+        for (name, src) in cases {
+            let dst = good.clone();
+            let (a, b) =
+                returns_within_10_s(move || (kabsch(&src, &dst, None), kabsch(&dst, &src, None)));
+            assert!(a.is_none() && b.is_none(), "{name}: expected None");
+        }
+        // A non-finite weight is refused too.
+        let w = [1.0, f64::INFINITY, 1.0, 1.0];
+        assert!(kabsch(&good, &good, Some(&w)).is_none());
+    }
+
+    /// Degenerate but finite samples, as RANSAC draws them with replacement (a
+    /// duplicated index, one point three times, collinear triples), at Kinect-like
+    /// coordinates: all give a proper rotation that maps the sample onto itself.
+    #[test]
+    fn degenerate_samples_give_proper_rotations() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for k in 0..3000 {
+            let mut p = || {
+                Point3::new(
+                    rng.random_range(-2.0..2.0f32) as f64,
+                    rng.random_range(-1.5..1.5f32) as f64,
+                    rng.random_range(0.5..4.0f32) as f64,
+                )
+            };
+            let (a, b) = (p(), p());
+            let mid = Point3::from((a.coords + b.coords) * 0.5);
+            let src = match k % 3 {
+                0 => vec![a, a, b],
+                1 => vec![a, a, a],
+                _ => vec![a, b, mid],
+            };
+            let est = kabsch(&src, &src, None).expect("finite samples give a pose");
+            let r = est.rotation_matrix();
+            assert!((r.determinant() - 1.0).abs() < 1e-9);
+            assert!((r.transpose() * r - Matrix3::identity()).abs().max() < 1e-9);
+            for q in &src {
+                assert!((est.transform_point(q) - q).norm() < 1e-9, "sample {k}");
+            }
+        }
     }
 
     #[test]
