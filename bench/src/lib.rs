@@ -12,7 +12,8 @@
 //! Pairs come from a [`protocol`] ([`pairs`] caches them with overlap and 3D-PSNR);
 //! [`metrics`] holds the one implementation of every metric; [`splits`] the bins.
 //! Methods are reached only through `rgbd::RegistrationMethod` ([`methods`],
-//! [`external`]), so no tensor type appears here. [`inspect`] is `bench datasets`.
+//! [`external`]), each behind the per-pair [`watchdog`], so no tensor type appears here.
+//! [`inspect`] is `bench datasets`.
 //!
 //! Conventions are `rgbd`'s: estimates are `est_ref_from_src`; units are in names
 //! (`rre_deg`, `rte_cm`).
@@ -31,3 +32,4 @@ pub mod report;
 pub mod runner;
 pub mod splits;
 pub mod tables;
+pub mod watchdog;

@@ -108,7 +108,8 @@ struct JobArgs {
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = SplitKind::ALL.to_vec())]
     split: Vec<SplitKind>,
     /// Methods: identity, oracle, icp, fpfh, fpfh-svd, keypoints, and trained checkpoints as
-    /// f2m:CKPT_DIR (`f2m train`).
+    /// f2m:CKPT_DIR (`f2m train`); METHOD+icp refines any of them, or an --external by its
+    /// name, with fpfh's ICP (e.g. f2m:CKPT+icp).
     #[arg(
         long,
         value_delimiter = ',',
@@ -118,7 +119,8 @@ struct JobArgs {
     /// An external method, NAME=COMMAND (repeatable; see `bench::external`).
     #[arg(long, value_name = "NAME=COMMAND")]
     external: Vec<String>,
-    /// Per-pair timeout of external methods, seconds.
+    /// Per-pair timeout of every method, seconds: a pair past it is recorded as failed
+    /// and the run goes on (see `bench::watchdog`).
     #[arg(long, default_value_t = 120.0)]
     timeout_s: f64,
     /// 3D-PSNR convention (METHOD-SOURCES.md §8; D is recommended).
@@ -191,16 +193,35 @@ fn bar(len: usize, what: &str) -> ProgressBar {
 }
 
 fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitCode> {
+    if !(job.timeout_s > 0.0 && job.timeout_s.is_finite()) {
+        anyhow::bail!(
+            "--timeout-s must be a positive number of seconds, not {}",
+            job.timeout_s
+        );
+    }
     let entry = registry.get(&job.dataset)?;
+    let externals = job
+        .external
+        .iter()
+        .map(|e| MethodSpec::external(e, job.timeout_s))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(anyhow::Error::msg)?;
     let mut specs = job
         .methods
         .iter()
         .filter(|m| !m.is_empty())
-        .map(|m| MethodSpec::builtin(m))
+        .map(|m| MethodSpec::parse(m, &externals))
         .collect::<Result<Vec<_>, _>>()
         .map_err(anyhow::Error::msg)?;
-    for e in &job.external {
-        specs.push(MethodSpec::external(e, job.timeout_s).map_err(anyhow::Error::msg)?);
+    specs.extend(externals);
+    let mut seen = std::collections::BTreeSet::new();
+    for s in &specs {
+        if !seen.insert(s.name().to_string()) {
+            anyhow::bail!(
+                "method {} is listed twice (in --methods or --external)",
+                s.name()
+            );
+        }
     }
     let names: Vec<String> = specs.iter().map(|s| s.name().to_string()).collect();
     let source = PairSource::open(entry, job.dataset_split.as_deref())
@@ -257,7 +278,8 @@ fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitC
         }
         if matches!(stages, Stages::All | Stages::Run) {
             let pb = bar(list.pairs.len() * specs.len(), "running");
-            let summary = bench::runner::run(&list, &source, &specs, &run_dir, &|m| {
+            let timeout = std::time::Duration::from_secs_f64(job.timeout_s);
+            let summary = bench::runner::run(&list, &source, &specs, &run_dir, timeout, &|m| {
                 pb.set_message(m.to_string());
                 pb.inc(1);
             })?;
@@ -328,7 +350,7 @@ fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitC
             "pairs": key,
             "methods": names,
             "externals": job.external,
-            "external_timeout_s": job.timeout_s,
+            "timeout_s": job.timeout_s,
             "classic": registration::classic::ClassicConfig::default(),
             "limit": job.limit,
         }));

@@ -1,7 +1,9 @@
 //! The methods the bench can run, built from their names: `identity`, `oracle`,
 //! `icp`, `fpfh`, `fpfh-svd`, `keypoints`, trained checkpoints (`f2m:CKPT_DIR`, see
-//! [`registration::learned`]) and external programs (see [`crate::external`]).
+//! [`registration::learned`]) and external programs (see [`crate::external`]); any of
+//! them followed by `+icp` is refined by `fpfh`'s ICP ([`registration::classic::refine`]).
 
+use registration::classic::refine::IcpRefined;
 use registration::classic::{FpfhMethod, FpfhSvdMethod, IcpMethod, KeypointMethod};
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
 
@@ -29,6 +31,13 @@ pub enum MethodSpec {
         /// The checkpoint folder.
         checkpoint: std::path::PathBuf,
     },
+    /// Another method followed by `fpfh`'s ICP (`METHOD+icp`).
+    Refined {
+        /// `<inner>+icp`.
+        name: String,
+        /// The method refined.
+        inner: Box<MethodSpec>,
+    },
     /// An external program.
     External {
         /// Name used in tables.
@@ -41,6 +50,27 @@ pub enum MethodSpec {
 }
 
 impl MethodSpec {
+    /// Parses a `--methods` entry: a built-in name, `f2m:CKPT_DIR`, or either of them,
+    /// or the name of one of `externals`, followed by `+icp`.
+    pub fn parse(name: &str, externals: &[MethodSpec]) -> Result<MethodSpec, String> {
+        if let Some(base) = name.strip_suffix("+icp") {
+            let inner = match externals.iter().find(|e| e.name() == base) {
+                Some(e) => e.clone(),
+                None => MethodSpec::builtin(base)?,
+            };
+            return Ok(MethodSpec::refined(inner));
+        }
+        MethodSpec::builtin(name)
+    }
+
+    /// `inner` followed by ICP.
+    pub fn refined(inner: MethodSpec) -> MethodSpec {
+        MethodSpec::Refined {
+            name: format!("{}+icp", inner.name()),
+            inner: Box::new(inner),
+        }
+    }
+
     /// Parses a built-in method name.
     pub fn builtin(name: &str) -> Result<MethodSpec, String> {
         if let Some(dir) = name.strip_prefix("f2m:") {
@@ -56,7 +86,8 @@ impl MethodSpec {
             other => {
                 return Err(format!(
                     "unknown method {other:?} (built in: identity, oracle, icp, fpfh, fpfh-svd, keypoints; \
-                     checkpoints as f2m:CKPT_DIR; add programs with --external NAME=COMMAND)"
+                     checkpoints as f2m:CKPT_DIR; add programs with --external NAME=COMMAND; \
+                     METHOD+icp refines any of them with ICP)"
                 ));
             }
         })
@@ -107,7 +138,9 @@ impl MethodSpec {
             MethodSpec::Fpfh => "fpfh",
             MethodSpec::FpfhSvd => "fpfh-svd",
             MethodSpec::Keypoints => "keypoints",
-            MethodSpec::Learned { name, .. } | MethodSpec::External { name, .. } => name,
+            MethodSpec::Learned { name, .. }
+            | MethodSpec::External { name, .. }
+            | MethodSpec::Refined { name, .. } => name,
         }
     }
 
@@ -137,12 +170,28 @@ impl MethodSpec {
             } => {
                 serde_json::json!({ "command": command, "timeout_s": timeout_s })
             }
+            MethodSpec::Refined { inner, .. } => {
+                serde_json::json!({ "inner": inner.fingerprint(), "icp": classic() })
+            }
         };
         serde_json::json!({
             "method": self.name(),
             "settings": settings,
             "toolkit": env!("CARGO_PKG_VERSION"),
         })
+    }
+
+    /// The watchdog's per-pair limit for this method under the run's `timeout`: an
+    /// external program keeps its own timeout (it kills the process) plus 10 s of grace,
+    /// so that its own answer comes first.
+    pub fn watchdog_timeout(&self, timeout: std::time::Duration) -> std::time::Duration {
+        match self {
+            MethodSpec::External { timeout_s, .. } => {
+                std::time::Duration::from_secs_f64(*timeout_s) + std::time::Duration::from_secs(10)
+            }
+            MethodSpec::Refined { inner, .. } => inner.watchdog_timeout(timeout),
+            _ => timeout,
+        }
     }
 
     /// A fresh instance (one per worker thread).
@@ -167,6 +216,7 @@ impl MethodSpec {
                     }),
                 }
             }
+            MethodSpec::Refined { inner, .. } => Box::new(IcpRefined::new(inner.build(work_dir))),
             MethodSpec::External {
                 name,
                 command,
@@ -221,5 +271,45 @@ impl RegistrationMethod for Oracle {
         pair.gt_ref_from_src
             .map(Estimate::new)
             .ok_or_else(|| MethodError::InsufficientData("pair has no ground truth".into()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn refinement_parses_for_builtins_and_externals_and_names_its_inner_method() {
+        let ext = MethodSpec::external("mine=python3 x.py", 30.0).unwrap();
+        let externals = [ext.clone()];
+        let r = MethodSpec::parse("keypoints+icp", &externals).unwrap();
+        assert_eq!(r.name(), "keypoints+icp");
+        assert_eq!(r, MethodSpec::refined(MethodSpec::Keypoints));
+        let r = MethodSpec::parse("mine+icp", &externals).unwrap();
+        assert_eq!(r.name(), "mine+icp");
+        assert_eq!(r, MethodSpec::refined(ext));
+        // The refined external keeps its own timeout and grace under the watchdog.
+        assert_eq!(
+            r.watchdog_timeout(Duration::from_secs(5)),
+            Duration::from_secs(40)
+        );
+        assert_eq!(
+            MethodSpec::Icp.watchdog_timeout(Duration::from_secs(5)),
+            Duration::from_secs(5)
+        );
+        let err = MethodSpec::parse("nope+icp", &externals).unwrap_err();
+        assert!(err.contains("unknown method \"nope\""), "{err}");
+        // The fingerprint names the inner method, so a resumed run notices a change.
+        assert_ne!(
+            MethodSpec::refined(MethodSpec::Icp).fingerprint(),
+            MethodSpec::refined(MethodSpec::Fpfh).fingerprint()
+        );
+        assert_eq!(
+            MethodSpec::refined(MethodSpec::Icp)
+                .build(std::path::Path::new("."))
+                .name(),
+            "icp+icp"
+        );
     }
 }

@@ -11,16 +11,17 @@
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::time::Instant;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
-use rayon::prelude::*;
 use rgbd::Pose;
 use serde::{Deserialize, Serialize};
 
 use crate::methods::MethodSpec;
 use crate::metrics::inlier_ratio;
 use crate::pairs::{PairList, PairSource};
+use crate::watchdog::{Factory, Watched};
 
 /// One pair's result for one method.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -89,12 +90,14 @@ pub struct RunSummary {
     pub wall_s: BTreeMap<String, f64>,
 }
 
-/// Runs `methods` on the pairs of `list` that `run_dir` does not hold yet.
+/// Runs `methods` on the pairs of `list` that `run_dir` does not hold yet, each pair
+/// under the [`crate::watchdog`] with `timeout` (a pair past it is recorded as failed).
 pub fn run(
     list: &PairList,
     source: &PairSource,
     methods: &[MethodSpec],
     run_dir: &Path,
+    timeout: Duration,
     on_done: &(dyn Fn(&str) + Sync),
 ) -> rgbd::Result<RunSummary> {
     std::fs::create_dir_all(run_dir).map_err(|e| rgbd::Error::io(run_dir, e))?;
@@ -127,55 +130,76 @@ pub fn run(
             .map_err(|e| rgbd::Error::io(&path, e))?;
         let writer = Mutex::new((file, Vec::<(String, f64, String)>::new()));
         let started = Instant::now();
-        todo.par_iter()
-            .map_init(
-                || spec.build(run_dir),
-                |method, &i| -> rgbd::Result<()> {
-                    let record = &list.pairs[i];
-                    let loaded = source.load(record);
-                    let t0 = Instant::now();
-                    let result = loaded.map(|pair| (method.register(&pair), pair));
-                    let elapsed = t0.elapsed().as_secs_f64();
-                    let (line, stages) = match result {
-                        Err(e) => (
-                            failed(&record.pair_id, format!("loading the pair: {e}")),
-                            String::new(),
-                        ),
-                        Ok((Err(e), _)) => (failed(&record.pair_id, e.to_string()), String::new()),
-                        Ok((Ok(est), _)) => {
-                            let stages = est
-                                .timings
-                                .iter()
-                                .map(|(k, d)| format!("{k}={:.4}", d.as_secs_f64()))
-                                .collect::<Vec<_>>()
-                                .join(";");
-                            (
-                                EstimateRecord {
-                                    pair_id: record.pair_id.clone(),
-                                    status: Status::Ok,
-                                    est_ref_from_src: Some(est.est_ref_from_src),
-                                    error: None,
-                                    inlier_ratio: est
-                                        .correspondences
-                                        .as_deref()
-                                        .and_then(|c| inlier_ratio(c, &record.gt_ref_from_src)),
-                                },
-                                stages,
-                            )
+        let (spec_, dir) = (spec.clone(), run_dir.to_path_buf());
+        let factory: Factory = Arc::new(move || spec_.build(&dir));
+        let register_one = |method: &mut Watched, i: usize| -> rgbd::Result<()> {
+            let record = &list.pairs[i];
+            let loaded = source.load(record);
+            let t0 = Instant::now();
+            let result = loaded.map(|pair| method.register(pair));
+            let elapsed = t0.elapsed().as_secs_f64();
+            let (line, stages) = match result {
+                Err(e) => (
+                    failed(&record.pair_id, format!("loading the pair: {e}")),
+                    String::new(),
+                ),
+                Ok(Err(e)) => (failed(&record.pair_id, e.to_string()), String::new()),
+                Ok(Ok(est)) => {
+                    let stages = est
+                        .timings
+                        .iter()
+                        .map(|(k, d)| format!("{k}={:.4}", d.as_secs_f64()))
+                        .collect::<Vec<_>>()
+                        .join(";");
+                    (
+                        EstimateRecord {
+                            pair_id: record.pair_id.clone(),
+                            status: Status::Ok,
+                            est_ref_from_src: Some(est.est_ref_from_src),
+                            error: None,
+                            inlier_ratio: est
+                                .correspondences
+                                .as_deref()
+                                .and_then(|c| inlier_ratio(c, &record.gt_ref_from_src)),
+                        },
+                        stages,
+                    )
+                }
+            };
+            let json = serde_json::to_string(&line).expect("serialisable");
+            let mut w = writer.lock().expect("writer lock");
+            writeln!(w.0, "{json}")
+                .and_then(|_| w.0.flush())
+                .map_err(|e| rgbd::Error::io(&path, e))?;
+            w.1.push((record.pair_id.clone(), elapsed, stages));
+            drop(w);
+            on_done(&name);
+            Ok(())
+        };
+        // Pair-level workers are plain threads, not rayon's: each blocks while its
+        // watchdog waits, and the methods themselves use the rayon pool inside.
+        let next = AtomicUsize::new(0);
+        let workers = rayon::current_num_threads().clamp(1, todo.len().max(1));
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..workers)
+                .map(|_| {
+                    scope.spawn(|| -> rgbd::Result<()> {
+                        let mut method = Watched::new(
+                            &name,
+                            Arc::clone(&factory),
+                            spec.watchdog_timeout(timeout),
+                        );
+                        while let Some(&i) = todo.get(next.fetch_add(1, Ordering::Relaxed)) {
+                            register_one(&mut method, i)?;
                         }
-                    };
-                    let json = serde_json::to_string(&line).expect("serialisable");
-                    let mut w = writer.lock().expect("writer lock");
-                    writeln!(w.0, "{json}")
-                        .and_then(|_| w.0.flush())
-                        .map_err(|e| rgbd::Error::io(&path, e))?;
-                    w.1.push((record.pair_id.clone(), elapsed, stages));
-                    drop(w);
-                    on_done(&name);
-                    Ok(())
-                },
-            )
-            .collect::<rgbd::Result<()>>()?;
+                        Ok(())
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .try_for_each(|h| h.join().expect("a bench pair worker panicked"))
+        })?;
         summary
             .wall_s
             .insert(name.clone(), started.elapsed().as_secs_f64());

@@ -13,6 +13,24 @@ use bench::runner::{Status, estimates_path, read_estimates, run};
 use rgbd::Registry;
 use rgbd::geometry::overlap::OverlapParams;
 
+/// `run` with the default timeout and no progress.
+fn run_all(
+    list: &PairList,
+    source: &PairSource,
+    specs: &[MethodSpec],
+    dir: &Path,
+) -> bench::runner::RunSummary {
+    run(
+        list,
+        source,
+        specs,
+        dir,
+        std::time::Duration::from_secs(120),
+        &|_| {},
+    )
+    .unwrap()
+}
+
 fn icl(protocol: Protocol) -> (PairSource, PairList) {
     let registry =
         Registry::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets.toml")).unwrap();
@@ -42,7 +60,7 @@ fn oracle_is_perfect_and_identity_scores_the_motion() {
     assert_eq!(list.pairs.len(), 9, "UR&R strided: ceil(211/20) - 2 pairs");
     let dir = tempfile::tempdir().unwrap();
     let specs = [MethodSpec::Identity, MethodSpec::Oracle];
-    run(&list, &source, &specs, dir.path(), &|_| {}).unwrap();
+    run_all(&list, &source, &specs, dir.path());
     let names: Vec<String> = specs.iter().map(|s| s.name().to_string()).collect();
     let eval = evaluate(&list, &source, &names, dir.path(), &|| {}).unwrap();
     let all = &eval.splits["all"][0];
@@ -109,14 +127,7 @@ esac
     )
     .unwrap();
     let spec = MethodSpec::external(&format!("flaky=sh {}", script.display()), 2.0).unwrap();
-    run(
-        &list,
-        &source,
-        std::slice::from_ref(&spec),
-        dir.path(),
-        &|_| {},
-    )
-    .unwrap();
+    run_all(&list, &source, std::slice::from_ref(&spec), dir.path());
     let records = read_estimates(&estimates_path(dir.path(), "flaky")).unwrap();
     assert_eq!(records.len(), list.pairs.len(), "nothing is dropped");
     for (i, r) in records.iter().enumerate() {
@@ -153,7 +164,7 @@ fn an_interrupted_run_resumes_without_recomputing() {
     });
     let dir = tempfile::tempdir().unwrap();
     let specs = [MethodSpec::Icp];
-    let first = run(&list, &source, &specs, dir.path(), &|_| {}).unwrap();
+    let first = run_all(&list, &source, &specs, dir.path());
     assert_eq!(first.computed["icp"], list.pairs.len());
     let path = estimates_path(dir.path(), "icp");
     let complete = std::fs::read(&path).unwrap();
@@ -165,7 +176,7 @@ fn an_interrupted_run_resumes_without_recomputing() {
     torn.push('\n');
     torn.push_str(&lines[keep - 1][..lines[keep - 1].len() / 2]);
     std::fs::write(&path, torn).unwrap();
-    let second = run(&list, &source, &specs, dir.path(), &|_| {}).unwrap();
+    let second = run_all(&list, &source, &specs, dir.path());
     assert_eq!(second.computed["icp"], 3);
     assert_eq!(second.resumed["icp"], list.pairs.len() - 3);
     let resumed = std::fs::read(&path).unwrap();

@@ -1,5 +1,6 @@
 //! Classic registration baselines, usable outside the bench: point-to-plane ICP,
-//! FPFH + RANSAC (+ ICP refinement), and visual keypoints lifted to 3-D + RANSAC.
+//! FPFH + RANSAC (+ ICP refinement), visual keypoints lifted to 3-D + RANSAC, and ICP
+//! refinement of any method's estimate ([`refine`]).
 //! Each is a [`rgbd::RegistrationMethod`]. Their defaults are the well-tuned settings
 //! of METHOD-SOURCES.md §11 (2.5 cm voxels, 12.5 cm FPFH radius, 3.75 cm RANSAC
 //! distance, edge checker 0.9, 100k iterations at 0.999, ICP at 0.10 then 0.05 m).
@@ -12,6 +13,7 @@ pub mod fpfh;
 pub mod icp;
 pub mod keypoints;
 pub mod ransac;
+pub mod refine;
 
 use std::time::Instant;
 
