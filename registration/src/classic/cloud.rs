@@ -57,7 +57,7 @@ pub fn estimate_normals(
         .par_iter()
         .map(|p| {
             let towards_camera = (-p.coords).try_normalize(1e-9).unwrap_or(Vector3::z());
-            let mut nbrs = tree.k_nearest(p, max_nn);
+            let mut nbrs = tree.k_nearest_within(p, max_nn, radius_m);
             nbrs.retain(|n| n.distance <= radius_m);
             if nbrs.len() < 3 {
                 return towards_camera;

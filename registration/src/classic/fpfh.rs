@@ -63,7 +63,7 @@ pub fn compute_fpfh(cloud: &PreparedCloud, radius_m: f64, max_nn: usize) -> Vec<
         .points
         .par_iter()
         .map(|p| {
-            let mut n = cloud.tree.k_nearest(p, max_nn);
+            let mut n = cloud.tree.k_nearest_within(p, max_nn, r);
             n.retain(|x| x.distance <= r);
             n.into_iter()
                 .map(|x| (x.index, f64::from(x.distance) * f64::from(x.distance)))

@@ -44,7 +44,7 @@ fn correspondences(
         .enumerate()
         .filter_map(|(i, p)| {
             let q = ref_from_src.transform_point_f32(p);
-            let nn = reference.tree.nearest(&q)?;
+            let nn = reference.tree.nearest_within(&q, max)?;
             (nn.distance <= max).then_some((i, nn.index, nn.distance))
         })
         .collect()

@@ -70,6 +70,55 @@ impl NearestNeighbors {
         Some(neighbor(r.item, r.distance))
     }
 
+    /// Squared distance to the nearest indexed point, in double precision
+    /// (`f64::INFINITY` when the tree is empty).
+    pub fn nearest_squared(&self, q: &Point3<f32>) -> f64 {
+        let Some(tree) = self.tree.as_ref() else {
+            return f64::INFINITY;
+        };
+        tree.query(&[f64::from(q.x), f64::from(q.y), f64::from(q.z)])
+            .nearest_one::<SquaredEuclidean<f64>>()
+            .execute()
+            .distance
+    }
+
+    /// `min(bound_squared, squared distance to the nearest indexed point)`: a search
+    /// that prunes everything farther than the bound, so it is cheap when the bound is
+    /// tight.
+    pub fn nearest_squared_below(&self, q: &Point3<f32>, bound_squared: f64) -> f64 {
+        let Some(tree) = self.tree.as_ref() else {
+            return bound_squared;
+        };
+        tree.query(&[f64::from(q.x), f64::from(q.y), f64::from(q.z)])
+            .nearest_n::<SquaredEuclidean<f64>>(NonZeroUsize::MIN)
+            .within(bound_squared)
+            .execute()
+            .first()
+            .map_or(bound_squared, |r| r.distance.min(bound_squared))
+    }
+
+    /// The nearest indexed point if it is within `radius` (inclusive); the search
+    /// prunes everything farther, so queries far from the set cost little.
+    pub fn nearest_within(&self, q: &Point3<f32>, radius: f32) -> Option<Neighbor> {
+        self.k_nearest_within(q, 1, radius).into_iter().next()
+    }
+
+    /// The `k` nearest indexed points within `radius` (inclusive), closest first: the
+    /// k-nearest search of [`Self::k_nearest`] with everything farther pruned (Open3D's
+    /// hybrid search).
+    pub fn k_nearest_within(&self, q: &Point3<f32>, k: usize, radius: f32) -> Vec<Neighbor> {
+        let (Some(tree), Some(k)) = (self.tree.as_ref(), NonZeroUsize::new(k)) else {
+            return Vec::new();
+        };
+        tree.query(&[f64::from(q.x), f64::from(q.y), f64::from(q.z)])
+            .nearest_n::<SquaredEuclidean<f64>>(k)
+            .within(f64::from(radius) * f64::from(radius))
+            .execute()
+            .into_iter()
+            .map(|r| neighbor(r.item, r.distance))
+            .collect()
+    }
+
     /// The `k` nearest indexed points, closest first.
     pub fn k_nearest(&self, q: &Point3<f32>, k: usize) -> Vec<Neighbor> {
         let (Some(tree), Some(k)) = (self.tree.as_ref(), NonZeroUsize::new(k)) else {
@@ -162,9 +211,24 @@ mod tests {
             assert_eq!(knn.len(), 5);
             assert!(knn.windows(2).all(|w| w[0].distance <= w[1].distance));
             assert!((knn[0].distance - bd).abs() < 1e-6);
+            let mut bounded = nn.k_nearest(q, 5);
+            bounded.retain(|n| n.distance <= 1.01 * knn[2].distance);
+            assert_eq!(nn.k_nearest_within(q, 5, 1.01 * knn[2].distance), bounded);
             let r = 0.08;
             let brute = pts.iter().filter(|p| (*p - q).norm() <= r).count();
             assert_eq!(nn.within(q, r).len(), brute);
+            assert_eq!(nn.nearest_within(q, 2.0 * bd), Some(got));
+            assert_eq!(nn.nearest_within(q, 0.5 * bd), None);
+            // Squared, in f64 from the f32 coordinates, as a reference would compute it.
+            let bd2 = pts
+                .iter()
+                .map(|p| (p.cast::<f64>() - q.cast::<f64>()).norm_squared())
+                .fold(f64::INFINITY, f64::min);
+            let d2 = nn.nearest_squared(q);
+            assert!((d2 - bd2).abs() <= 1e-12 * bd2, "{d2} vs {bd2}");
+            // A bound above the nearest finds it; one below returns the bound.
+            assert_eq!(nn.nearest_squared_below(q, 1.5 * bd2 + 1e-12), d2);
+            assert_eq!(nn.nearest_squared_below(q, 0.5 * bd2), 0.5 * bd2);
         }
     }
 
@@ -172,6 +236,8 @@ mod tests {
     fn empty_tree_answers_nothing() {
         let nn = NearestNeighbors::new(&[]);
         assert!(nn.nearest(&Point3::origin()).is_none());
+        assert_eq!(nn.nearest_squared(&Point3::origin()), f64::INFINITY);
+        assert_eq!(nn.nearest_squared_below(&Point3::origin(), 2.0), 2.0);
         assert_eq!(
             nn.nearest_distances(&[Point3::origin()]),
             vec![f32::INFINITY]
