@@ -11,7 +11,7 @@ use rgbd::geometry::backproject::backproject_dense;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::aggregate::{Outcome, Summary, failure_penalty, summarize};
-use crate::metrics::{PairErrors, pair_errors};
+use crate::metrics::{PairErrors, PairMetrics};
 use crate::pairs::{PairList, PairSource};
 use crate::runner::{EstimateRecord, Status, estimates_path, read_estimates};
 use crate::splits::SplitKind;
@@ -80,8 +80,8 @@ pub fn evaluate(
             let pair = source.load(record)?;
             let src = backproject_dense(&pair.src_frame.depth, &pair.src_frame.intrinsics);
             let reference = backproject_dense(&pair.ref_frame.depth, &pair.ref_frame.intrinsics);
-            let gt = record.gt_ref_from_src;
-            let identity = pair_errors(&Pose::identity(), &gt, &src, &reference);
+            let metrics = PairMetrics::new(&src, &reference, &record.gt_ref_from_src);
+            let identity = metrics.errors(&Pose::identity());
             let evals = methods
                 .iter()
                 .zip(&estimates)
@@ -94,11 +94,7 @@ pub fn evaluate(
                         ),
                         Some(e) if e.status == Status::Failed => (None, None, e.error.clone()),
                         Some(e) => match e.est_ref_from_src {
-                            Some(p) => (
-                                Some(pair_errors(&p, &gt, &src, &reference)),
-                                e.inlier_ratio,
-                                None,
-                            ),
+                            Some(p) => (Some(metrics.errors(&p)), e.inlier_ratio, None),
                             None => (None, None, Some("ok without an estimate".into())),
                         },
                     };

@@ -6,12 +6,24 @@
 //! (both 2 x 16384 points). The distance is pytorch3d's default `chamfer_distance`:
 //! squared nearest-neighbour distances, the mean per cloud, the two directions summed,
 //! then x1000. The unit is therefore 1e-3 m², although papers label it "mm".
+//!
+//! [`chamfer_urr`] computes that definition directly. [`ChamferPair`] computes the same
+//! value for many estimates of one pair, faster, from three exact observations:
+//! - `P0` is in both joint clouds, so its points contribute zero in both directions;
+//! - the ground-truth cloud does not depend on the estimate, so its k-d tree and the
+//!   distances from `src_from_ref_gt · P1` to `P0` are computed once per pair;
+//! - a reference pixel's predicted and ground-truth positions are in opposite clouds, so
+//!   the distance between them bounds both its searches, with the distance to `P0`
+//!   (known) bounding the second too. A bounded search prunes all that is farther, so
+//!   a good estimate costs little.
 
 use nalgebra::Point3;
+use rayon::prelude::*;
 use rgbd::Pose;
 use rgbd::geometry::knn::NearestNeighbors;
 
-/// The Chamfer distance of UR&R for one pair (see the module doc).
+/// The Chamfer distance of UR&R for one pair, straight from the definition (see the
+/// module doc). [`ChamferPair`] gives the same value when a pair has several estimates.
 pub fn chamfer_urr(
     src_dense: &[Point3<f32>],
     ref_dense: &[Point3<f32>],
@@ -19,15 +31,10 @@ pub fn chamfer_urr(
     gt_ref_from_src: &Pose,
 ) -> f64 {
     let joint = |ref_from_src: &Pose| -> Vec<Point3<f32>> {
-        let src_from_ref = ref_from_src.inverse();
         src_dense
             .iter()
             .copied()
-            .chain(
-                ref_dense
-                    .iter()
-                    .map(|p| src_from_ref.transform_point_f32(p)),
-            )
+            .chain(moved(ref_dense, &ref_from_src.inverse()))
             .collect()
     };
     let pred = joint(est_ref_from_src);
@@ -42,27 +49,129 @@ pub fn mean_squared_nn(queries: &[Point3<f32>], targets: &[Point3<f32>]) -> f64 
     }
     // Zero-depth pixels repeat the same point thousands of times; the distances do not
     // depend on duplicates in the searched set, so index each position once.
-    let unique = unique_points(targets);
-    let tree = NearestNeighbors::new(&unique);
-    let dists = tree.nearest_distances(queries);
-    dists
-        .iter()
-        .map(|d| f64::from(*d) * f64::from(*d))
-        .sum::<f64>()
-        / queries.len() as f64
+    let tree = NearestNeighbors::new(&unique_points(targets).0);
+    let squared: Vec<f64> = queries
+        .par_iter()
+        .map(|q| tree.nearest_squared(q))
+        .collect();
+    squared.iter().sum::<f64>() / queries.len() as f64
 }
 
-fn unique_points(points: &[Point3<f32>]) -> Vec<Point3<f32>> {
+/// The ground-truth side of one pair's Chamfer distance, built once and shared by every
+/// estimate of the pair (see the module doc).
+pub struct ChamferPair {
+    /// The reference's distinct dense points (its camera frame) and how many pixels each
+    /// stands for.
+    ref_points: Vec<Point3<f32>>,
+    ref_counts: Vec<u32>,
+    /// Points in one joint cloud: `|P0| + |P1|`.
+    joint_len: usize,
+    /// The whole ground-truth joint cloud, indexed.
+    gt_tree: NearestNeighbors,
+    /// `src_from_ref_gt · P1` (distinct points, in `ref_points` order).
+    gt_ref_points: Vec<Point3<f32>>,
+    /// Their squared distances to `P0`.
+    gt_ref_to_src_m2: Vec<f64>,
+}
+
+impl ChamferPair {
+    /// Indexes the pair's dense clouds under its ground truth.
+    pub fn new(
+        src_dense: &[Point3<f32>],
+        ref_dense: &[Point3<f32>],
+        gt_ref_from_src: &Pose,
+    ) -> Self {
+        let (ref_points, ref_counts) = unique_points(ref_dense);
+        let (src_unique, _) = unique_points(src_dense);
+        let gt_ref_points = moved(&ref_points, &gt_ref_from_src.inverse()).collect::<Vec<_>>();
+        let src_tree = NearestNeighbors::new(&src_unique);
+        let gt_joint = unique_points(&[src_unique.as_slice(), &gt_ref_points].concat()).0;
+        let gt_ref_to_src_m2 = gt_ref_points
+            .par_iter()
+            .map(|q| src_tree.nearest_squared(q))
+            .collect();
+        ChamferPair {
+            ref_points,
+            ref_counts,
+            joint_len: src_dense.len() + ref_dense.len(),
+            gt_tree: NearestNeighbors::new(&gt_joint),
+            gt_ref_points,
+            gt_ref_to_src_m2,
+        }
+    }
+
+    /// The Chamfer distance of `est_ref_from_src`; equal to [`chamfer_urr`] up to the
+    /// order of summation.
+    pub fn distance(&self, est_ref_from_src: &Pose) -> f64 {
+        if self.joint_len == 0 {
+            return 0.0;
+        }
+        let pred_ref: Vec<Point3<f32>> =
+            moved(&self.ref_points, &est_ref_from_src.inverse()).collect();
+        let pred_ref_tree = NearestNeighbors::new(&pred_ref);
+        // Each reference pixel's own move between the two clouds bounds its searches.
+        let moved_m2: Vec<f64> = pred_ref
+            .par_iter()
+            .zip(&self.gt_ref_points)
+            .map(|(p, q)| (p.cast::<f64>() - q.cast::<f64>()).norm_squared())
+            .collect();
+        // Predicted -> ground truth: P0's points are at zero; the moved reference
+        // points search the ground-truth joint cloud.
+        let pred_to_gt: Vec<f64> = pred_ref
+            .par_iter()
+            .zip(&moved_m2)
+            .map(|(p, &bound)| self.gt_tree.nearest_squared_below(p, bound))
+            .collect();
+        // Ground truth -> predicted: the distance to P0 is known; the search among the
+        // moved reference points only has to beat it.
+        let gt_to_pred: Vec<f64> = self
+            .gt_ref_points
+            .par_iter()
+            .zip(&self.gt_ref_to_src_m2)
+            .zip(&moved_m2)
+            .map(|((q, &to_src), &bound)| pred_ref_tree.nearest_squared_below(q, to_src.min(bound)))
+            .collect();
+        let weighted = |d: &[f64]| -> f64 {
+            d.iter()
+                .zip(&self.ref_counts)
+                .map(|(d, &c)| d * f64::from(c))
+                .sum()
+        };
+        1000.0 * (weighted(&pred_to_gt) + weighted(&gt_to_pred)) / self.joint_len as f64
+    }
+}
+
+fn moved<'a>(
+    points: &'a [Point3<f32>],
+    a_from_b: &'a Pose,
+) -> impl Iterator<Item = Point3<f32>> + 'a {
+    points.iter().map(|p| a_from_b.transform_point_f32(p))
+}
+
+/// The distinct points, sorted by bit pattern, and how many times each occurs.
+fn unique_points(points: &[Point3<f32>]) -> (Vec<Point3<f32>>, Vec<u32>) {
     let mut keyed: Vec<[u32; 3]> = points
         .iter()
         .map(|p| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()])
         .collect();
     keyed.sort_unstable();
-    keyed.dedup();
-    keyed
-        .into_iter()
-        .map(|[x, y, z]| Point3::new(f32::from_bits(x), f32::from_bits(y), f32::from_bits(z)))
-        .collect()
+    let mut unique: Vec<Point3<f32>> = Vec::with_capacity(keyed.len());
+    let mut counts: Vec<u32> = Vec::with_capacity(keyed.len());
+    let mut last = None;
+    for k in keyed {
+        if last == Some(k) {
+            *counts.last_mut().expect("a point was pushed") += 1;
+        } else {
+            unique.push(Point3::new(
+                f32::from_bits(k[0]),
+                f32::from_bits(k[1]),
+                f32::from_bits(k[2]),
+            ));
+            counts.push(1);
+            last = Some(k);
+        }
+    }
+    (unique, counts)
 }
 
 #[cfg(test)]
@@ -83,6 +192,93 @@ mod tests {
         let est = Pose::from_parts(UnitQuaternion::identity(), Vector3::new(0.4, 0.0, 0.0));
         let c = chamfer_urr(&src, &reference, &est, &gt);
         assert!((c - 1000.0 * (0.005 + 0.005)).abs() < 1e-4, "{c}");
+        let pair = ChamferPair::new(&src, &reference, &gt);
+        assert_eq!(pair.distance(&gt), 0.0);
+        assert!((pair.distance(&est) - c).abs() < 1e-9);
+    }
+
+    /// The definition by brute force: every query against every target point.
+    fn brute_force(src: &[Point3<f32>], reference: &[Point3<f32>], est: &Pose, gt: &Pose) -> f64 {
+        let joint = |t: &Pose| -> Vec<Point3<f64>> {
+            src.iter()
+                .copied()
+                .chain(moved(reference, &t.inverse()))
+                .map(|p| p.cast())
+                .collect()
+        };
+        let (pred, truth) = (joint(est), joint(gt));
+        let one_way = |a: &[Point3<f64>], b: &[Point3<f64>]| {
+            a.iter()
+                .map(|p| {
+                    b.iter()
+                        .map(|q| (p - q).norm_squared())
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .sum::<f64>()
+                / a.len() as f64
+        };
+        1000.0 * (one_way(&pred, &truth) + one_way(&truth, &pred))
+    }
+
+    #[test]
+    fn shared_pair_matches_the_definition_and_brute_force() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        // Dense-like clouds: a bumpy surface with a run of zero-depth pixels at the
+        // origin, as backproject_dense leaves them.
+        let mut cloud = |n: usize| -> Vec<Point3<f32>> {
+            (0..n)
+                .map(|i| {
+                    if i % 7 == 0 {
+                        Point3::origin()
+                    } else {
+                        let (x, y): (f32, f32) =
+                            (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+                        Point3::new(x, y, 2.0 + 0.1 * (3.0 * x).sin() * y)
+                    }
+                })
+                .collect()
+        };
+        let (src, reference) = (cloud(600), cloud(600));
+        let gt = Pose::from_parts(
+            UnitQuaternion::from_euler_angles(0.1, -0.05, 0.2),
+            Vector3::new(0.3, -0.1, 0.05),
+        );
+        let pair = ChamferPair::new(&src, &reference, &gt);
+        for (k, est) in [
+            gt,
+            Pose::identity(),
+            Pose::from_parts(
+                UnitQuaternion::from_euler_angles(0.0, 0.01, 0.0),
+                Vector3::zeros(),
+            ) * gt,
+            Pose::from_parts(
+                UnitQuaternion::from_euler_angles(1.0, 0.5, -2.0),
+                Vector3::new(2.0, 0.0, -1.0),
+            ),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let reference_value = brute_force(&src, &reference, est, &gt);
+            let direct = chamfer_urr(&src, &reference, est, &gt);
+            let shared = pair.distance(est);
+            let tol = 1e-9 * reference_value.max(1.0);
+            assert!(
+                (direct - reference_value).abs() <= tol,
+                "{k}: {direct} vs {reference_value}"
+            );
+            assert!(
+                (shared - reference_value).abs() <= tol,
+                "{k}: {shared} vs {reference_value}"
+            );
+            if k > 0 {
+                assert!(
+                    reference_value > 1e-3,
+                    "{k}: the estimate must move the cloud"
+                );
+            }
+        }
     }
 
     #[test]

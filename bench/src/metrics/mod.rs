@@ -89,16 +89,43 @@ impl PairErrors {
 }
 
 /// All errors of `est` against `gt` on a pair whose dense 128x128 clouds are given.
+/// For several estimates of one pair, [`PairMetrics`] shares the ground-truth work.
 pub fn pair_errors(
     est: &Pose,
     gt: &Pose,
     src_dense: &[Point3<f32>],
     ref_dense: &[Point3<f32>],
 ) -> PairErrors {
-    PairErrors {
-        rre_deg: rotation_error_deg(est, gt),
-        rte_cm: 100.0 * translation_error_m(est, gt),
-        chamfer: chamfer::chamfer_urr(src_dense, ref_dense, est, gt),
+    PairMetrics::new(src_dense, ref_dense, gt).errors(est)
+}
+
+/// One pair's ground truth, prepared once for the errors of every estimate on it.
+pub struct PairMetrics {
+    gt_ref_from_src: Pose,
+    chamfer: chamfer::ChamferPair,
+}
+
+impl PairMetrics {
+    /// Prepares the pair (see [`chamfer::ChamferPair`]).
+    pub fn new(
+        src_dense: &[Point3<f32>],
+        ref_dense: &[Point3<f32>],
+        gt_ref_from_src: &Pose,
+    ) -> Self {
+        PairMetrics {
+            gt_ref_from_src: *gt_ref_from_src,
+            chamfer: chamfer::ChamferPair::new(src_dense, ref_dense, gt_ref_from_src),
+        }
+    }
+
+    /// The errors of one estimate.
+    pub fn errors(&self, est_ref_from_src: &Pose) -> PairErrors {
+        let gt = &self.gt_ref_from_src;
+        PairErrors {
+            rre_deg: rotation_error_deg(est_ref_from_src, gt),
+            rte_cm: 100.0 * translation_error_m(est_ref_from_src, gt),
+            chamfer: self.chamfer.distance(est_ref_from_src),
+        }
     }
 }
 
