@@ -227,7 +227,7 @@ fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitC
     let source = PairSource::open(entry, job.dataset_split.as_deref())
         .with_context(|| format!("opening dataset {}", job.dataset))?;
     let mut setup = Setup {
-        command: std::env::args().collect::<Vec<_>>().join(" "),
+        command: rgbd::provenance::shell_words(&std::env::args().collect::<Vec<_>>()),
         ..Default::default()
     };
     let mut configs = Vec::new();
