@@ -85,7 +85,8 @@ impl ChamferPair {
         let (src_unique, _) = unique_points(src_dense);
         let gt_ref_points = moved(&ref_points, &gt_ref_from_src.inverse()).collect::<Vec<_>>();
         let src_tree = NearestNeighbors::new(&src_unique);
-        let gt_joint = unique_points(&[src_unique.as_slice(), &gt_ref_points].concat()).0;
+        // Both parts are distinct already; a point in both costs the tree nothing.
+        let gt_joint = [src_unique.as_slice(), &gt_ref_points].concat();
         let gt_ref_to_src_m2 = gt_ref_points
             .par_iter()
             .map(|q| src_tree.nearest_squared(q))
