@@ -64,7 +64,9 @@ pub struct OptimizeConfig {
     pub sampling: SamplingConfig,
     /// Loss weights.
     pub losses: LossConfig,
-    /// Which pixels' colour the losses use.
+    /// Which pixels' colour the losses use. The default drops a 4 px band at depth
+    /// edges, for colour of unknown registration; callers that know how the colour was
+    /// stored take [`ColorMask::for_registration`] (as `f2m` does).
     pub color_mask: ColorMask,
     /// Learn a per-keyframe affine brightness (auto-exposure) with the poses. Off by
     /// default: on a sequence whose exposure is fixed (ICL-NUIM) the two extra unknowns
@@ -137,7 +139,8 @@ impl Default for OptimizeConfig {
     /// 20 frames apart, where Co-SLAM maps every 5th frame 10 times), a batch of 5
     /// keyframes, tracking on fixed samples from two starts (the given pose and the
     /// constant-velocity one) with learning rates from 10x down to 1x the pose rates,
-    /// colour dropped within 4 px of depth edges, no exposure model, and a 32^3
+    /// colour dropped within 4 px of depth edges (see [`ColorMask::for_registration`]
+    /// for colour stored registered), no exposure model, and a 32^3
     /// smoothness block instead of Co-SLAM's 64^3 (a 64^3 block is 4.6x the points of
     /// the rays of one keyframe on the CPU).
     fn default() -> Self {
@@ -145,7 +148,9 @@ impl Default for OptimizeConfig {
             field: FieldConfig::default(),
             sampling: SamplingConfig::default(),
             losses: LossConfig::default(),
-            color_mask: ColorMask { edge_px: 4 },
+            color_mask: ColorMask {
+                edge_px: ColorMask::UNREGISTERED_EDGE_PX,
+            },
             exposure: false,
             rays_per_keyframe: 1024,
             tracking_iters: 100,

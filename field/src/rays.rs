@@ -24,6 +24,27 @@ pub struct ColorMask {
     pub edge_px: u32,
 }
 
+impl ColorMask {
+    /// The edge band of colour that the dataset did not store on the depth grid.
+    pub const UNREGISTERED_EDGE_PX: u32 = 4;
+
+    /// The mask for colour stored as `registration` says. Colour stored registered at
+    /// the depth's size (ICL-NUIM, TUM, Redwood, the simple layout) keeps every pixel: its
+    /// edges are the depth's, and dropping them only removes information (on ICL-NUIM the
+    /// band costs 0.15 cm of the chained-ICP translation median, reports/pose-refinement/).
+    /// Colour resampled or reprojected from another camera (ScanNet, 7-Scenes with the
+    /// registry's `color_camera`) still disagrees with depth near its edges, so it is
+    /// dropped within [`ColorMask::UNREGISTERED_EDGE_PX`] of them.
+    pub fn for_registration(registration: &rgbd::sequence::ColorRegistration) -> Self {
+        let edge_px = match registration {
+            rgbd::sequence::ColorRegistration::SameSize => 0,
+            rgbd::sequence::ColorRegistration::ResampleToDepth
+            | rgbd::sequence::ColorRegistration::Reproject(_) => Self::UNREGISTERED_EDGE_PX,
+        };
+        ColorMask { edge_px }
+    }
+}
+
 /// Below this fraction of pixels with usable colour (neither clipped nor black) a
 /// keyframe's colour is not used at all.
 pub const MIN_USABLE_COLOR_FRACTION: f64 = 0.05;
@@ -278,6 +299,32 @@ mod tests {
             assert!((f64::from(d[0] * z) - p.x).abs() < 1e-5);
             assert!((f64::from(d[1] * z) - p.y).abs() < 1e-5);
             assert!((d[2] - 1.0).abs() < 1e-12);
+        }
+    }
+
+    /// Colour stored registered keeps its edges; colour resampled or reprojected from
+    /// another camera loses the band.
+    #[test]
+    fn the_colour_mask_follows_how_the_colour_was_stored() {
+        use rgbd::sequence::ColorRegistration;
+        let camera = rgbd::ColorCamera {
+            fx: 528.0,
+            fy: 528.0,
+            cx: 319.0,
+            cy: 239.0,
+            color_from_depth_translation_m: [-0.02, 0.0, 0.0],
+        };
+        assert_eq!(
+            ColorMask::for_registration(&ColorRegistration::SameSize).edge_px,
+            0
+        );
+        for stored in [
+            ColorRegistration::ResampleToDepth,
+            ColorRegistration::Reproject(camera),
+        ] {
+            let mask = ColorMask::for_registration(&stored);
+            assert_eq!(mask.edge_px, ColorMask::UNREGISTERED_EDGE_PX, "{stored:?}");
+            assert!(mask.edge_px > 0);
         }
     }
 

@@ -272,6 +272,8 @@ struct OptimizeArgs {
     #[arg(long)]
     ignore_color_camera: bool,
     /// Drop colour within this many pixels of depth edges and holes (0: keep all).
+    /// Default: 4 where the dataset's colour is resampled or reprojected from another
+    /// camera (ScanNet, a registry `color_camera`), 0 where it is stored registered.
     #[arg(long, value_name = "PX")]
     color_edge_px: Option<u32>,
     /// Learn a per-keyframe affine brightness with the poses (default: where the
@@ -330,10 +332,15 @@ fn main() -> ExitCode {
 
 /// The run's settings; `auto_exposure` (the registry entry's) turns exposure modelling
 /// on under the default settings.
-fn config_from(args: &OptimizeArgs, auto_exposure: bool) -> OptimizeConfig {
+fn config_from(
+    args: &OptimizeArgs,
+    auto_exposure: bool,
+    stored: &rgbd::sequence::ColorRegistration,
+) -> OptimizeConfig {
     let start = match args.settings {
         SettingsArg::Default => OptimizeConfig {
             exposure: auto_exposure,
+            color_mask: field::rays::ColorMask::for_registration(stored),
             ..OptimizeConfig::default()
         },
         SettingsArg::CoSlam => OptimizeConfig::co_slam_baseline(),
@@ -399,6 +406,8 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
     }
     let (mut sequence, auto_exposure) =
         open_sequence_of_entry(datasets, &args.dataset, args.sequence.as_deref())?;
+    // The colour mask follows how the dataset stored its colour, not the ablation below.
+    let stored = sequence.color_registration;
     if args.ignore_color_camera {
         sequence.color_registration = rgbd::sequence::ColorRegistration::SameSize;
     }
@@ -428,7 +437,7 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
             keyframes[*i].id
         );
     }
-    let config = config_from(args, auto_exposure);
+    let config = config_from(args, auto_exposure, &stored);
     log::info!(
         "{}: {} keyframes (frames {}..{end} every {}), init {init_label}, {} rays x {} samples, {} tracking + {} mapping iterations",
         sequence.name,
@@ -841,6 +850,9 @@ fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
     settings.init_checkpoint = u.init_checkpoint.as_ref().map(|p| p.display().to_string());
     let field = &mut settings.field;
     field.exposure = entry.auto_exposure.unwrap_or(false);
+    if let Some(first) = entry.unposed_sequences(None)?.first() {
+        field.color_mask = field::rays::ColorMask::for_registration(&first.color_registration);
+    }
     field.batch_size = u.batch_keyframes;
     field.tracking_iters = u.tracking_iters;
     if let Some(v) = u.mapping_iters {
