@@ -125,16 +125,17 @@ fn same_seed_same_bytes_and_shards_merge_into_the_same_dataset() {
     let o = other.output().unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("another configuration"));
-    // Exporters.
+    // Exporters (what their peers read: simgen/tests/export_peers.rs). Pairs mode goes
+    // to the fragment benchmark; the RGB-D layouts need sequence mode and say so.
     let scannet = dir.path().join("scannet");
     let mut e = simgen();
     e.args(["export", "--format", "scannet", "--from"])
         .arg(&a)
         .arg("--out")
         .arg(&scannet);
-    run_ok(e);
-    assert!(scannet.join("train/scans/scene_0000/pose/3.txt").exists());
-    assert!(scannet.join("val/scans/scene_0001/depth/0.png").exists());
+    let o = e.output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--mode sequence"));
     let frag = dir.path().join("3dmatch");
     let mut e = simgen();
     e.args(["export", "--format", "threedmatch", "--from"])
@@ -142,8 +143,9 @@ fn same_seed_same_bytes_and_shards_merge_into_the_same_dataset() {
         .arg("--out")
         .arg(&frag);
     run_ok(e);
-    let log = rgbd::formats::log::read_gt_log(&frag.join("scene_0000/gt.log")).unwrap();
+    let log = rgbd::formats::log::read_gt_log(&frag.join("scene_0000-evaluation/gt.log")).unwrap();
     assert_eq!(log.len(), 2);
+    assert_eq!((log[0].ref_index, log[0].src_index), (0, 2));
     assert!(frag.join("scene_0000/cloud_bin_3.ply").exists());
 }
 

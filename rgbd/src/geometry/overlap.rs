@@ -12,6 +12,7 @@ use crate::frame::RgbdFrame;
 use crate::geometry::knn::NearestNeighbors;
 use crate::geometry::voxel::voxel_downsample;
 use crate::pose::Pose;
+use nalgebra::Point3;
 
 /// The two lengths that define the overlap ratio.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -58,6 +59,18 @@ pub fn overlap_prepared(
     if src.voxels.is_empty() {
         return 0.0;
     }
+    let hits = overlapping_source_voxels(reference, src, gt_ref_from_src, params).len();
+    hits as f64 / src.voxels.len() as f64
+}
+
+/// The source voxels (in the source frame) that overlap the reference under
+/// `gt_ref_from_src`: those the overlap ratio counts.
+pub fn overlapping_source_voxels(
+    reference: &PreparedCloud,
+    src: &PreparedCloud,
+    gt_ref_from_src: &Pose,
+    params: &OverlapParams,
+) -> Vec<Point3<f32>> {
     let moved: Vec<_> = src
         .voxels
         .positions
@@ -65,13 +78,14 @@ pub fn overlap_prepared(
         .map(|p| gt_ref_from_src.transform_point_f32(p))
         .collect();
     let r = params.radius_m as f32;
-    let hits = reference
+    reference
         .index
         .nearest_distances(&moved)
         .iter()
-        .filter(|d| **d < r)
-        .count();
-    hits as f64 / moved.len() as f64
+        .zip(&src.voxels.positions)
+        .filter(|(d, _)| **d < r)
+        .map(|(_, p)| *p)
+        .collect()
 }
 
 /// Overlap of the source cloud onto the reference cloud, each in its camera frame.

@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use simgen::export::layouts::{Layout, export};
+use simgen::export::layouts::{ExportOptions, Layout, export};
 use simgen::generate::{
     GenerateConfig, Mode, RunStats, claim_output, generate_scene, registry_entry, write_manifest,
 };
@@ -33,18 +33,43 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Writes a finished dataset in another layout (ScanNet or 3DMatch fragments).
-    Export {
-        /// The simgen output folder.
-        #[arg(long)]
-        from: PathBuf,
-        /// The layout to write.
-        #[arg(long, value_enum)]
-        format: Layout,
-        /// Where to write it.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    /// Writes a finished dataset in the layouts other registration code reads
+    /// (ScanNet, 3DMatch RGB-D, 3DMatch fragments with gt.log / gt.info).
+    ///
+    /// The ScanNet and 3DMatch RGB-D layouts need `--mode sequence` data (their loaders
+    /// pair frames i and i + view_spacing of a scene); the fragment benchmark takes
+    /// both modes. The export is written to OUT.partial and renamed to OUT when
+    /// complete; an OUT that holds anything else is refused.
+    Export(ExportArgs),
+}
+
+#[derive(Args, Debug)]
+struct ExportArgs {
+    /// The simgen output folder.
+    #[arg(long)]
+    from: PathBuf,
+    /// The layout to write.
+    #[arg(long, value_enum)]
+    format: Layout,
+    /// Where to write it (absent, or an empty folder).
+    #[arg(long)]
+    out: PathBuf,
+    /// Output split folders and the simgen split each holds (ScanNet: FOLDER/scans/;
+    /// 3DMatch RGB-D: the tags of 3dmatch_splits.txt). A split named twice is written
+    /// once and hard-linked.
+    #[arg(long, default_value = "train=train,valid=val,test=val")]
+    split_folders: simgen::export::layouts::SplitFolders,
+    /// 3DMatch fragments of sequence-mode scenes: a fragment every this many frames.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..))]
+    fragment_every: u32,
+    /// 3DMatch fragments of sequence-mode scenes: list the pairs whose overlap exceeds
+    /// this (the benchmark's 0.3).
+    #[arg(long, default_value_t = 0.3)]
+    min_overlap: f64,
+    /// Export the finished scenes of an incomplete dataset (export.json lists the
+    /// missing ones).
+    #[arg(long)]
+    allow_incomplete: bool,
 }
 
 #[derive(Args, Debug)]
@@ -429,9 +454,33 @@ fn main() -> Result<()> {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
     match cli.command {
-        Some(Command::Export { from, format, out }) => {
-            let n = export(&from, format, &out)?;
-            println!("wrote {n} frames as {format:?} to {}", out.display());
+        Some(Command::Export(a)) => {
+            let options = ExportOptions {
+                layout: a.format,
+                split_folders: a.split_folders,
+                fragment_every: a.fragment_every as usize,
+                min_overlap: a.min_overlap,
+                allow_incomplete: a.allow_incomplete,
+            };
+            let r = export(&a.from, &a.out, &options)?;
+            if !r.missing_scenes.is_empty() {
+                log::warn!(
+                    "the source is incomplete; not exported: {}",
+                    r.missing_scenes.join(", ")
+                );
+            }
+            println!(
+                "wrote {} scenes, {} frames{} as {:?} to {} (export.json)",
+                r.scenes.len(),
+                r.frames,
+                if r.pairs > 0 {
+                    format!(", {} pairs", r.pairs)
+                } else {
+                    String::new()
+                },
+                a.format,
+                a.out.display()
+            );
             Ok(())
         }
         None => run_generate(cli.generate),
