@@ -34,4 +34,5 @@ pub mod render;
 pub use model::{Bounds, Field, FieldConfig};
 pub use optimize::{
     FrameToModel, OptimizeConfig, OptimizeError, PoseRefinement, Progress, optimize_poses,
+    optimize_poses_with_recovery,
 };

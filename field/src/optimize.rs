@@ -231,9 +231,11 @@ pub struct KeyframeDiagnostics {
     pub index: usize,
     /// Pose before tracking (chained from the initial relative pose).
     pub untracked: Pose,
-    /// The start tracking kept: `given` (the untracked pose) or `constant velocity`.
+    /// The start tracking kept: `given` (the untracked pose), `constant velocity`, or
+    /// the label of a recovery start ([`FrameToModel::add_keyframe_with_recovery`]).
     pub tracking_start: String,
-    /// Best tracking loss from each start tried, in the order given, constant velocity.
+    /// Best tracking loss from each start tried, in the order given, constant velocity,
+    /// recovery.
     pub tracking_start_losses: Vec<f64>,
     /// Pose after tracking.
     pub tracked: Pose,
@@ -966,7 +968,24 @@ impl FrameToModel {
         frame: &RgbdFrame,
         untracked: Pose,
     ) -> Result<Added<'_>, OptimizeError> {
-        self.add(frame, untracked, true)
+        self.add(frame, untracked, true, None)
+    }
+
+    /// As [`FrameToModel::add_keyframe`], with a second chance: when tracking from the
+    /// untracked and constant-velocity starts fails the depth-agreement gate (it did
+    /// not converge), `recovery` is asked for another relative pose `prev_from_this`
+    /// (from the previous keyframe to this one, e.g. a global registration that needs
+    /// no start) with its label; tracking runs again from the previous keyframe's pose
+    /// composed with it, on the same rays, and the keyframe is kept and mapped when that
+    /// passes the gate. `recovery` is called only for keyframes that fail, so it may be
+    /// expensive.
+    pub fn add_keyframe_with_recovery(
+        &mut self,
+        frame: &RgbdFrame,
+        untracked: Pose,
+        recovery: &mut dyn FnMut() -> Option<(String, Pose)>,
+    ) -> Result<Added<'_>, OptimizeError> {
+        self.add(frame, untracked, true, Some(recovery))
     }
 
     /// Adds `frame` at `untracked` without tracking it (its tracked pose is the untracked
@@ -977,7 +996,7 @@ impl FrameToModel {
         frame: &RgbdFrame,
         untracked: Pose,
     ) -> Result<Added<'_>, OptimizeError> {
-        self.add(frame, untracked, false)
+        self.add(frame, untracked, false, None)
     }
 
     fn add(
@@ -985,6 +1004,7 @@ impl FrameToModel {
         frame: &RgbdFrame,
         untracked: Pose,
         tracking: bool,
+        recovery: Option<&mut dyn FnMut() -> Option<(String, Pose)>>,
     ) -> Result<Added<'_>, OptimizeError> {
         let config = self.config.clone();
         let i = self.poses.len();
@@ -1083,13 +1103,66 @@ impl FrameToModel {
         record.tracking_best_iter = tracked.best_iter;
         record.non_finite |= tracked.note.is_some();
         record.notes.extend(tracked.note.clone());
+        let mut tracked = tracked;
         if record.tracking_depth_agreement < config.tracking_min_depth_agreement {
-            record.skipped = Some(format!(
-                "tracking did not converge: rendered depth agrees with the measured depth on {:.0} % of the rays (fewer than {:.0} %); the untracked pose is kept and the keyframe is not mapped",
-                100.0 * record.tracking_depth_agreement,
-                100.0 * config.tracking_min_depth_agreement
-            ));
-            return Ok(self.skip(record));
+            let first_try = record.tracking_depth_agreement;
+            let mut recovered = None;
+            if let Some((label, prev_from_this)) = recovery.and_then(|r| r()) {
+                let pose = Pose(self.poses[i - 1].0 * prev_from_this.0);
+                let again = track(
+                    &frozen,
+                    &pixels,
+                    batch.clone(),
+                    &pose,
+                    record.exposure,
+                    &objective,
+                    &mut rng.clone(),
+                );
+                record.tracking_start_losses.push(again.best);
+                let agreement = objective.depth_agreement(&frozen, &batch, &again.pose);
+                record.tracking_s = start.elapsed().as_secs_f64();
+                recovered = Some((label, again, agreement));
+            }
+            match recovered {
+                Some((label, again, agreement))
+                    if agreement >= config.tracking_min_depth_agreement =>
+                {
+                    record.notes.push(format!(
+                        "recovered: tracking from the {} start did not converge (depth agreement {:.2}); tracked from {label} instead (agreement {:.2})",
+                        record.tracking_start, first_try, agreement
+                    ));
+                    record.tracking_start = label;
+                    record.tracking_depth_agreement = agreement;
+                    record.tracked = again.pose;
+                    record.tracking_loss_first = again.first;
+                    record.tracking_loss_best = again.best;
+                    record.tracking_best_iter = again.best_iter;
+                    record.non_finite |= again.note.is_some();
+                    record.notes.extend(again.note.clone());
+                    record.tracking_loss_sampling_std = sampling_spread(
+                        &frozen,
+                        &batch,
+                        &again,
+                        &objective,
+                        &mut rng_for(config.seed, i, 5),
+                    );
+                    tracked = again;
+                }
+                other => {
+                    let also = match other {
+                        Some((label, _, agreement)) => {
+                            format!(", {:.0} % from {label}", 100.0 * agreement)
+                        }
+                        None => String::new(),
+                    };
+                    record.skipped = Some(format!(
+                        "tracking did not converge: rendered depth agrees with the measured depth on {:.0} % of the rays{also} (fewer than {:.0} %); the untracked pose is kept and the keyframe is not mapped",
+                        100.0 * first_try,
+                        100.0 * config.tracking_min_depth_agreement
+                    ));
+                    return Ok(self.skip(record));
+                }
+            }
         }
         let exposure = config.exposure.then_some(tracked.exposure);
         Ok(self.join_and_map(record, pixels, tracked.pose, exposure))
@@ -1286,6 +1359,28 @@ pub fn optimize_poses(
     initial_world_from_camera: &[Pose],
     config: &OptimizeConfig,
     device: &Device,
+    progress: impl FnMut(&Progress),
+) -> Result<PoseRefinement, OptimizeError> {
+    optimize_poses_with_recovery(
+        keyframes,
+        initial_world_from_camera,
+        config,
+        device,
+        |_| None,
+        progress,
+    )
+}
+
+/// [`optimize_poses`], where a keyframe whose tracking does not converge gets a second
+/// start from `recovery(i)`: a relative pose from keyframe `i - 1` to `i` and its label
+/// (see [`FrameToModel::add_keyframe_with_recovery`]); it is asked only for those
+/// keyframes.
+pub fn optimize_poses_with_recovery(
+    keyframes: &[RgbdFrame],
+    initial_world_from_camera: &[Pose],
+    config: &OptimizeConfig,
+    device: &Device,
+    mut recovery: impl FnMut(usize) -> Option<(String, Pose)>,
     mut progress: impl FnMut(&Progress),
 ) -> Result<PoseRefinement, OptimizeError> {
     if keyframes.len() != initial_world_from_camera.len() {
@@ -1328,7 +1423,8 @@ pub fn optimize_poses(
         let prev_from_this =
             initial_world_from_camera[i - 1].inverse().0 * initial_world_from_camera[i].0;
         let untracked = Pose(session.poses()[i - 1].0 * prev_from_this);
-        let added = session.add_keyframe(&keyframes[i], untracked)?;
+        let added =
+            session.add_keyframe_with_recovery(&keyframes[i], untracked, &mut || recovery(i))?;
         progress(&Progress::Keyframe {
             index: i,
             total: keyframes.len(),

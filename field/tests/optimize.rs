@@ -314,6 +314,84 @@ fn a_keyframe_tracking_cannot_explain_keeps_its_untracked_pose() {
     assert!(out.keyframes[1].skipped.is_none(), "{:?}", out.keyframes[1]);
 }
 
+/// A keyframe whose given pose is far off (40 deg, 0.5 m: what a failed frame-to-frame
+/// registration gives) does not converge from it; a recovery start at its true relative
+/// pose brings it back, and it is kept and mapped with the recovery named. A recovery
+/// that is as wrong leaves it skipped, with both agreements in the reason. Keyframes
+/// that converge never ask for the recovery.
+#[test]
+fn a_keyframe_that_does_not_converge_is_recovered_from_a_second_start() {
+    let frames = keyframes()[..3].to_vec();
+    let gt: Vec<Pose> = frames
+        .iter()
+        .map(|f| f.world_from_camera.unwrap())
+        .collect();
+    let wrong = Pose::from_parts(
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 40f64.to_radians()),
+        Vector3::new(0.5, 0.0, 0.0),
+    );
+    let mut init = gt.clone();
+    for i in 1..3 {
+        init[i] = Pose(init[i - 1].0 * gt[i - 1].inverse().0 * gt[i].0);
+    }
+    // Keyframe 1's relative pose is off by `wrong`; keyframe 2's is right.
+    let true_rel = Pose(gt[0].inverse().0 * gt[1].0);
+    init[1] = Pose(gt[0].0 * true_rel.0 * wrong.0);
+    init[2] = Pose(init[1].0 * gt[1].inverse().0 * gt[2].0);
+    let config = OptimizeConfig {
+        tracking_iters: 20,
+        tracking_constant_velocity: false,
+        ..small_config()
+    };
+    let mut asked = Vec::new();
+    let out = field::optimize_poses_with_recovery(
+        &frames,
+        &init,
+        &config,
+        &Device::flex(),
+        |i| {
+            asked.push(i);
+            Some((
+                "test recovery".into(),
+                Pose(gt[i - 1].inverse().0 * gt[i].0),
+            ))
+        },
+        |_| {},
+    )
+    .unwrap();
+    let k1 = &out.keyframes[0];
+    eprintln!("{k1:?}");
+    assert_eq!(asked, vec![1], "only the keyframe that failed asks");
+    assert!(k1.skipped.is_none(), "{k1:?}");
+    assert_eq!(k1.tracking_start, "test recovery");
+    assert!(
+        k1.notes.iter().any(|n| n.starts_with("recovered")),
+        "{k1:?}"
+    );
+    assert_eq!(k1.tracking_start_losses.len(), 2);
+    let e = relative_errors(&out.world_from_camera, &gt);
+    assert!(e[0].0 < 2.0 && e[0].1 < 0.05, "recovered pair: {e:?}");
+    // The same wrong pose as the recovery: still skipped, and the reason says so.
+    let out = field::optimize_poses_with_recovery(
+        &frames,
+        &init,
+        &config,
+        &Device::flex(),
+        |i| {
+            let given = Pose(init[i - 1].inverse().0 * init[i].0);
+            Some(("a wrong recovery".into(), given))
+        },
+        |_| {},
+    )
+    .unwrap();
+    let why = out.keyframes[0].skipped.as_deref().unwrap_or_default();
+    assert!(
+        why.contains("did not converge") && why.contains("from a wrong recovery"),
+        "{:?}",
+        out.keyframes[0]
+    );
+}
+
 /// A keyframe recorded 20 % darker (the camera's auto-exposure): with `exposure` its
 /// affine brightness comes out near a gain of 0.8, while an unchanged keyframe's stays
 /// near 1.

@@ -28,10 +28,11 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 use clap::{Args, Parser, Subcommand};
-use field::{OptimizeConfig, Progress, optimize_poses};
+use field::{OptimizeConfig, Progress, optimize_poses_with_recovery};
 use indicatif::{ProgressBar, ProgressStyle};
-use registration::classic::IcpMethod;
+use registration::classic::{FpfhMethod, IcpMethod};
 use registration::pose_refinement::{RelativeErrors, chained_registration, perturbed_chain};
+use rgbd::RegistrationMethod as _;
 use rgbd::{Pose, Registry, RgbdFrame};
 use sha2::Digest as _;
 
@@ -302,6 +303,21 @@ struct OptimizeArgs {
     /// Tracking also starts from the constant-velocity pose and keeps the lower loss.
     #[arg(long, value_name = "BOOL", action = clap::ArgAction::Set)]
     tracking_constant_velocity: Option<bool>,
+    /// A keyframe whose tracking does not converge (the depth-agreement gate) is
+    /// tracked again from this registration of it onto the previous keyframe: `fpfh`
+    /// (FPFH + RANSAC + ICP, which needs no start), or `none` (keep its untracked pose
+    /// and do not map it).
+    #[arg(long, value_enum, default_value = "fpfh")]
+    recovery: RecoveryArg,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+enum RecoveryArg {
+    /// FPFH + RANSAC + ICP between the two keyframes.
+    Fpfh,
+    /// No second start.
+    None,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -458,45 +474,65 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
     );
     bar.set_message("mapping the anchor");
     let start = Instant::now();
-    let refined = optimize_poses(&keyframes, &init, &config, &Device::flex(), |p| match p {
-        Progress::FirstMapping { loss } => {
-            bar.inc(1);
-            bar.set_message(format!("anchor mapped, loss {loss:.4}"));
-            bar.suspend(|| log::info!("keyframe 0 (anchor) mapped, loss {loss:.4}"));
+    let recovery = |i: usize| -> Option<(String, Pose)> {
+        if args.recovery == RecoveryArg::None {
+            return None;
         }
-        Progress::Keyframe {
-            index,
-            total,
-            diagnostics: d,
-        } => {
-            bar.inc(1);
-            let mut line = match &d.skipped {
-                Some(why) => format!("keyframe {index}/{}: skipped: {why}", total - 1),
-                None => format!(
-                    "keyframe {index}/{}: tracking loss {:.4} -> {:.4} (best at iteration {}, {:.1} s), mapping loss {:.4} ({:.1} s), exposure gain {:.3} bias {:+.3}",
-                    total - 1,
-                    d.tracking_loss_first,
-                    d.tracking_loss_best,
-                    d.tracking_best_iter,
-                    d.tracking_s,
-                    d.mapping_loss_last,
-                    d.mapping_s,
-                    d.exposure[0].exp(),
-                    d.exposure[1]
-                ),
-            };
-            for note in &d.notes {
-                line.push_str(&format!("; {note}"));
+        let pair = rgbd::FramePair::new(keyframes[i - 1].clone(), keyframes[i].clone());
+        match FpfhMethod::default().register(&pair) {
+            Ok(e) => Some(("fpfh recovery".into(), e.est_ref_from_src)),
+            Err(e) => {
+                log::warn!("keyframe {i}: the fpfh recovery registration failed: {e}");
+                None
             }
-            bar.suspend(|| {
-                if d.skipped.is_some() || !d.notes.is_empty() {
-                    log::warn!("{line}")
-                } else {
-                    log::info!("{line}")
-                }
-            });
         }
-    })?;
+    };
+    let refined = optimize_poses_with_recovery(
+        &keyframes,
+        &init,
+        &config,
+        &Device::flex(),
+        recovery,
+        |p| match p {
+            Progress::FirstMapping { loss } => {
+                bar.inc(1);
+                bar.set_message(format!("anchor mapped, loss {loss:.4}"));
+                bar.suspend(|| log::info!("keyframe 0 (anchor) mapped, loss {loss:.4}"));
+            }
+            Progress::Keyframe {
+                index,
+                total,
+                diagnostics: d,
+            } => {
+                bar.inc(1);
+                let mut line = match &d.skipped {
+                    Some(why) => format!("keyframe {index}/{}: skipped: {why}", total - 1),
+                    None => format!(
+                        "keyframe {index}/{}: tracking loss {:.4} -> {:.4} (best at iteration {}, {:.1} s), mapping loss {:.4} ({:.1} s), exposure gain {:.3} bias {:+.3}",
+                        total - 1,
+                        d.tracking_loss_first,
+                        d.tracking_loss_best,
+                        d.tracking_best_iter,
+                        d.tracking_s,
+                        d.mapping_loss_last,
+                        d.mapping_s,
+                        d.exposure[0].exp(),
+                        d.exposure[1]
+                    ),
+                };
+                for note in &d.notes {
+                    line.push_str(&format!("; {note}"));
+                }
+                bar.suspend(|| {
+                    if d.skipped.is_some() || !d.notes.is_empty() {
+                        log::warn!("{line}")
+                    } else {
+                        log::info!("{line}")
+                    }
+                });
+            }
+        },
+    )?;
     bar.finish();
     let wall_s = start.elapsed().as_secs_f64();
     let stamped: Vec<(f64, Pose)> = keyframes
@@ -569,6 +605,15 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
     )?;
     writeln!(
         report,
+        "Recovery: {}.\n",
+        match args.recovery {
+            RecoveryArg::Fpfh =>
+                "a keyframe whose tracking does not converge is tracked again from FPFH + RANSAC + ICP onto the previous keyframe",
+            RecoveryArg::None => "none",
+        }
+    )?;
+    writeln!(
+        report,
         "Command: `{}`\n\nRevision {}, {}, {} UTC.\n",
         rgbd::provenance::shell_words(&std::env::args().collect::<Vec<_>>()),
         rgbd::provenance::git_revision().unwrap_or_else(|| "unknown".into()),
@@ -602,6 +647,7 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
         "sequence": sequence.name,
         "keyframe_indices": indices,
         "init": init_label,
+        "recovery": args.recovery,
         "color_registration": color_registration,
         "command": std::env::args().collect::<Vec<_>>(),
         "git_revision": rgbd::provenance::git_revision(),
