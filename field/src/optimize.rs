@@ -978,7 +978,9 @@ impl FrameToModel {
     /// no start) with its label; tracking runs again from the previous keyframe's pose
     /// composed with it, on the same rays, and the keyframe is kept and mapped when that
     /// passes the gate. `recovery` is called only for keyframes that fail, so it may be
-    /// expensive.
+    /// expensive. The previous keyframe's pose is whatever it kept: its mapped pose, or
+    /// its untracked one if it was skipped itself (then a recovery from it can fail the
+    /// gate too, and the keyframe is skipped, as without one).
     pub fn add_keyframe_with_recovery(
         &mut self,
         frame: &RgbdFrame,
@@ -1107,7 +1109,11 @@ impl FrameToModel {
         if record.tracking_depth_agreement < config.tracking_min_depth_agreement {
             let first_try = record.tracking_depth_agreement;
             let mut recovered = None;
-            if let Some((label, prev_from_this)) = recovery.and_then(|r| r()) {
+            let asked = Instant::now();
+            let alternative = recovery.and_then(|r| r());
+            // The registration's own time is not tracking time.
+            let registration_s = asked.elapsed().as_secs_f64();
+            if let Some((label, prev_from_this)) = alternative {
                 let pose = Pose(self.poses[i - 1].0 * prev_from_this.0);
                 let again = track(
                     &frozen,
@@ -1120,7 +1126,10 @@ impl FrameToModel {
                 );
                 record.tracking_start_losses.push(again.best);
                 let agreement = objective.depth_agreement(&frozen, &batch, &again.pose);
-                record.tracking_s = start.elapsed().as_secs_f64();
+                record.tracking_s = start.elapsed().as_secs_f64() - registration_s;
+                record.notes.push(format!(
+                    "{label}: registration {registration_s:.1} s, depth agreement {agreement:.2}"
+                ));
                 recovered = Some((label, again, agreement));
             }
             match recovered {

@@ -34,7 +34,10 @@ impl ColorMask {
     /// band costs 0.15 cm of the chained-ICP translation median, reports/pose-refinement/).
     /// Colour resampled or reprojected from another camera (ScanNet, 7-Scenes with the
     /// registry's `color_camera`) still disagrees with depth near its edges, so it is
-    /// dropped within [`ColorMask::UNREGISTERED_EDGE_PX`] of them.
+    /// dropped within [`ColorMask::UNREGISTERED_EDGE_PX`] of them. A registry entry of
+    /// unregistered colour without a `color_camera` (7-Scenes as stored) is read as
+    /// registered and gets no band: declare its `color_camera`
+    /// (`bench datasets calibrate-color`) or pass `--color-edge-px`.
     pub fn for_registration(registration: &rgbd::sequence::ColorRegistration) -> Self {
         let edge_px = match registration {
             rgbd::sequence::ColorRegistration::SameSize => 0,

@@ -88,14 +88,17 @@ fn depth_m(path: &Path) -> (u32, u32, Vec<f64>) {
     )
 }
 
-/// Back-projection at pixel centres, valid depth only, in the camera frame.
+/// Back-projection as UR&R's loader does it (METHOD-SOURCES §1.4): pixel (u, v) at
+/// (u + 0.5, v + 0.5) through the stored K, valid depth only, camera frame. The export
+/// writes K as simgen (and ScanNet) state it, pixel centres at integer coordinates, so
+/// the peers see it half a pixel off, as they see ScanNet.
 fn points(depth: &(u32, u32, Vec<f64>), k: &Matrix3<f64>) -> Vec<Point3<f64>> {
     let (w, _, d) = depth;
     d.iter()
         .enumerate()
         .filter(|(_, z)| **z > 0.0)
         .map(|(i, &z)| {
-            let (u, v) = ((i as u32 % w) as f64, (i as u32 / w) as f64);
+            let (u, v) = ((i as u32 % w) as f64 + 0.5, (i as u32 / w) as f64 + 0.5);
             Point3::new(
                 (u - k[(0, 2)]) * z / k[(0, 0)],
                 (v - k[(1, 2)]) * z / k[(1, 1)],
@@ -320,7 +323,7 @@ fn scannet_and_3dmatch_rgbd_exports_load_as_the_peers_load_them() {
     let (ok, text) = run(export(&data, "threedmatch-rgbd", &scannet));
     assert!(!ok && text.contains("another export"), "{text}");
     let again = run_ok(export(&data, "scannet", &scannet));
-    assert!(again.contains("wrote"), "{again}");
+    assert!(again.contains("nothing written"), "{again}");
     let other = dir.path().join("other");
     std::fs::create_dir(&other).unwrap();
     std::fs::write(other.join("notes.txt"), "mine").unwrap();
@@ -428,8 +431,9 @@ fn check_fragment_benchmark(root: &Path, scene: &str) -> usize {
         let j = read_ply(&root.join(scene).join(format!("cloud_bin_{}.ply", meta[1])));
         assert_aligned(&j, &i, gt, &format!("{scene} {meta:?}"));
         assert!(inf.information[0] > 0.0, "{meta:?}: no overlapping points");
-        // A perfect estimate scores 0 (recalled at the benchmark's 0.04); one off by a
-        // visible 10 cm scores about 0.01 per axis and is still measured, not NaN.
+        // A perfect estimate scores 0 (recalled at the benchmark's 0.04); one 30 cm off
+        // along x scores 0.3^2 = 0.09 (translation comes first and [0][0] counts the
+        // points), a number, not NaN.
         let p = benchmark_error(gt, gt, &inf.information);
         recalled += usize::from(p < 0.04);
         let mut off = *gt;
@@ -508,6 +512,24 @@ fn the_fragment_benchmark_export_is_counted_by_the_evaluators_in_both_modes() {
             "{name}"
         );
     }
+    // A stale partial folder of an earlier export is replaced; a folder of that name
+    // that the exporter did not start is refused and left alone.
+    let stale = dir.path().join("frag-stale");
+    let stale_partial = dir.path().join("frag-stale.partial");
+    std::fs::create_dir_all(stale_partial.join("scene_0000")).unwrap();
+    std::fs::write(stale_partial.join(".simgen-export-partial"), "").unwrap();
+    std::fs::write(stale_partial.join("scene_0000/cloud_bin_9.ply"), "junk").unwrap();
+    run_ok(export(&pairs, "threedmatch", &stale));
+    assert!(!stale_partial.exists() && !stale.join("scene_0000/cloud_bin_9.ply").exists());
+    let mine = dir.path().join("frag-mine");
+    std::fs::create_dir_all(dir.path().join("frag-mine.partial")).unwrap();
+    std::fs::write(dir.path().join("frag-mine.partial/notes.txt"), "mine").unwrap();
+    let (ok, text) = run(export(&pairs, "threedmatch", &mine));
+    assert!(
+        !ok && text.contains("not an interrupted simgen export"),
+        "{text}"
+    );
+    assert!(dir.path().join("frag-mine.partial/notes.txt").exists());
     // A corrupt scene record is an error that names it.
     let scene_json = pairs.join("scenes/scene_0000/scene.json");
     let good = std::fs::read(&scene_json).unwrap();

@@ -274,7 +274,8 @@ struct OptimizeArgs {
     ignore_color_camera: bool,
     /// Drop colour within this many pixels of depth edges and holes (0: keep all).
     /// Default: 4 where the dataset's colour is resampled or reprojected from another
-    /// camera (ScanNet, a registry `color_camera`), 0 where it is stored registered.
+    /// camera (ScanNet, a registry `color_camera`), 0 where it is stored registered;
+    /// 0 under `--settings co-slam`.
     #[arg(long, value_name = "PX")]
     color_edge_px: Option<u32>,
     /// Learn a per-keyframe affine brightness with the poses (default: where the
@@ -896,7 +897,9 @@ fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
     settings.init_checkpoint = u.init_checkpoint.as_ref().map(|p| p.display().to_string());
     let field = &mut settings.field;
     field.exposure = entry.auto_exposure.unwrap_or(false);
-    if let Some(first) = entry.unposed_sequences(None)?.first() {
+    // The mask follows how the training split stores its colour (one registry entry,
+    // one layout); the trainer has no per-run override.
+    if let Some(first) = entry.unposed_sequences(u.split.as_deref())?.first() {
         field.color_mask = field::rays::ColorMask::for_registration(&first.color_registration);
     }
     field.batch_size = u.batch_keyframes;

@@ -25,9 +25,14 @@
 //! the benchmark's own rule.
 //!
 //! Nothing half-written looks complete: the export is written into `<out>.partial`
-//! and renamed to `<out>` when every file is in place, with `export.json` (format,
-//! options, the source manifest's SHA-256, counts). An `<out>` that holds anything
-//! else is refused; the same export again is a no-op.
+//! (marked as the exporter's, so an interrupted one is replaced and a user's folder of
+//! that name is refused) and renamed to `<out>` when every file is in place, with
+//! `export.json` (format, options, the source manifest's SHA-256, counts). An `<out>`
+//! that holds anything else is refused; the same export again is a no-op.
+//!
+//! Intrinsics are written as simgen states them (and ScanNet and 3DMatch do): pixel
+//! centres at integer coordinates. UR&R and its followers back-project pixel `u` at
+//! `u + 0.5` through them, half a pixel off, as they do on ScanNet.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -242,10 +247,14 @@ pub fn export(dataset: &Path, out: &Path, options: &ExportOptions) -> rgbd::Resu
             ),
         ));
     }
-    let staging = staging_path(out);
+    let out = &std::path::absolute(out).map_err(|e| rgbd::Error::io(out, e))?;
+    let staging = staging_path(out)?;
     if let Some(previous) = existing_export(out)? {
         if previous.options == *options && previous.source_manifest_sha256 == sha {
-            log::info!("{} already holds this export", out.display());
+            println!(
+                "{} already holds this export; nothing written",
+                out.display()
+            );
             return Ok(previous);
         }
         return Err(invalid(
@@ -254,9 +263,22 @@ pub fn export(dataset: &Path, out: &Path, options: &ExportOptions) -> rgbd::Resu
         ));
     }
     if staging.exists() {
+        // Only a folder this exporter started (it holds the marker) is removed.
+        if !staging.join(STAGING_MARKER).exists() {
+            return Err(invalid(
+                &staging,
+                format!(
+                    "exists and is not an interrupted simgen export (no {STAGING_MARKER}); move it away"
+                ),
+            ));
+        }
         std::fs::remove_dir_all(&staging).map_err(|e| rgbd::Error::io(&staging, e))?;
     }
     std::fs::create_dir_all(&staging).map_err(|e| rgbd::Error::io(&staging, e))?;
+    rgbd::io::atomic_write_bytes(
+        &staging.join(STAGING_MARKER),
+        b"an unfinished simgen export\n",
+    )?;
     let mut record = ExportRecord {
         format: "simgen-export/1".into(),
         options: options.clone(),
@@ -281,6 +303,7 @@ pub fn export(dataset: &Path, out: &Path, options: &ExportOptions) -> rgbd::Resu
         }
     }
     let text = serde_json::to_string_pretty(&record).expect("serialisable") + "\n";
+    std::fs::remove_file(staging.join(STAGING_MARKER)).map_err(|e| rgbd::Error::io(&staging, e))?;
     rgbd::io::atomic_write_bytes(&staging.join("export.json"), text.as_bytes())?;
     if out.exists() {
         // Empty (checked by existing_export): make room for the rename.
@@ -290,11 +313,17 @@ pub fn export(dataset: &Path, out: &Path, options: &ExportOptions) -> rgbd::Resu
     Ok(record)
 }
 
-/// `<out>.partial`, beside `out`.
-fn staging_path(out: &Path) -> PathBuf {
-    let mut name = out.file_name().unwrap_or_default().to_os_string();
+/// The file that marks a staging folder as this exporter's.
+const STAGING_MARKER: &str = ".simgen-export-partial";
+
+/// `<out>.partial`, beside `out` (absolute).
+fn staging_path(out: &Path) -> rgbd::Result<PathBuf> {
+    let name = out
+        .file_name()
+        .ok_or_else(|| invalid(out, "--out must name a folder (not / or ..)"))?;
+    let mut name = name.to_os_string();
     name.push(".partial");
-    out.with_file_name(name)
+    Ok(out.with_file_name(name))
 }
 
 /// The record of the export already at `out`; `None` when `out` is absent or an empty
@@ -322,19 +351,42 @@ fn existing_export(out: &Path) -> rgbd::Result<Option<ExportRecord>> {
         .map_err(|e| invalid(&path, format!("line {}: {e}", e.line())))
 }
 
-/// The scenes of each split folder, in order, from the scenes' simgen splits.
+/// The scenes of each split folder, in order, from the scenes' simgen splits. A scene
+/// whose split no folder names is an error (it would be left out silently); a folder
+/// whose split has no scene is kept, empty, and logged.
 pub(crate) fn scenes_by_folder<'a>(
     scenes: &'a [SourceScene],
     folders: &SplitFolders,
-) -> BTreeMap<String, Vec<&'a SourceScene>> {
-    folders
+) -> rgbd::Result<BTreeMap<String, Vec<&'a SourceScene>>> {
+    if let Some(s) = scenes
+        .iter()
+        .find(|s| !folders.0.iter().any(|(_, split)| split == &s.record.split))
+    {
+        return Err(invalid(
+            &s.sequence.root.join("scene.json"),
+            format!(
+                "split {:?} is in no --split-folders entry ({})",
+                s.record.split,
+                folders
+                    .0
+                    .iter()
+                    .map(|(f, s)| format!("{f}={s}"))
+                    .collect::<Vec<_>>()
+                    .join(",")
+            ),
+        ));
+    }
+    Ok(folders
         .0
         .iter()
         .map(|(folder, split)| {
-            let list = scenes.iter().filter(|s| &s.record.split == split).collect();
+            let list: Vec<_> = scenes.iter().filter(|s| &s.record.split == split).collect();
+            if list.is_empty() {
+                log::warn!("split folder {folder} ({split}) has no scene");
+            }
             (folder.clone(), list)
         })
-        .collect()
+        .collect())
 }
 
 /// Writes `bytes` to `to`, or hard-links `to` to `from` when `from` holds them already

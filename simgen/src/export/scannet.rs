@@ -20,7 +20,10 @@ pub(crate) fn write(
 ) -> rgbd::Result<usize> {
     let mut frames = 0;
     let mut written: std::collections::HashMap<&str, std::path::PathBuf> = Default::default();
-    for (folder, list) in scenes_by_folder(scenes, folders) {
+    for (folder, list) in scenes_by_folder(scenes, folders)? {
+        // The peers list `<folder>/scans`: it exists even when the split is empty.
+        let scans = out.join(&folder).join("scans");
+        std::fs::create_dir_all(&scans).map_err(|e| rgbd::Error::io(&scans, e))?;
         for scene in list {
             let dir = out.join(&folder).join("scans").join(&scene.record.name);
             if let Some(first) = written.get(scene.record.name.as_str()) {

@@ -125,6 +125,15 @@ pub(crate) fn write(
                 ))
             })
             .collect();
+        if let Some((p, _)) = kept.iter().find(|(_, info)| info[0] == 0.0) {
+            return Err(rgbd::Error::invalid(
+                &scene_json,
+                format!(
+                    "frames {} and {}: no source voxel overlaps the reference under the ground truth, so the benchmark could not score the pair (its information matrix would be zero)",
+                    order[p.reference], order[p.source]
+                ),
+            ));
+        }
         let dir = out.join(name);
         for (k, &f) in order.iter().enumerate() {
             frames[f]

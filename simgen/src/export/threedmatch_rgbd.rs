@@ -17,7 +17,7 @@ pub(crate) fn write(
 ) -> rgbd::Result<usize> {
     let mut frames = 0;
     let mut splits = String::new();
-    for (folder, list) in scenes_by_folder(scenes, folders) {
+    for (folder, list) in scenes_by_folder(scenes, folders)? {
         for scene in list {
             let _ = writeln!(splits, "{}, {}", folder.to_uppercase(), scene.record.name);
         }
