@@ -19,7 +19,7 @@ error is what the comparison with it measures.
 
 Simple layout only (color/ depth/ poses.txt intrinsics.txt). Prints Markdown: per pair,
 rotation (deg) / translation (cm) of each estimate against the reference and against
-the hybrid chain.
+the direct hybrid alignment of the two keyframes (from the chain's estimate).
 """
 
 import argparse
@@ -138,7 +138,10 @@ def main():
             p = [np.array(m, float) for m in poses]
             estimates[f"{label} {tag}"] = [np.linalg.inv(p[k]) @ p[k + 1] for k in range(len(pairs))]
     ref = [np.linalg.inv(reference[a]) @ reference[b] for a, b in pairs]
-    hybrid = estimates["Open3D hybrid chain"]
+    # The second reference: the direct two-keyframe alignment (the chain drifts by about
+    # a degree over 20 steps even where ICP and the reference agree).
+    second = "Open3D hybrid direct"
+    hybrid = estimates[second]
 
     print(f"# {os.path.basename(os.path.normpath(args.root))}: Open3D {o3d.__version__} odometry over "
           f"frames 0-{args.frames - 1}, keyframes every {args.every}\n")
@@ -147,12 +150,12 @@ def main():
               + (f" (frames {f}; the previous step's motion was kept)" if f else ""))
     header = "| estimate | " + " | ".join(f"{a}-{b}" for a, b in pairs) + " | mean | median |"
     rule = "|---|" + "---|" * (len(pairs) + 2)
-    for title, against in (("against the reference", ref), ("against the Open3D hybrid chain", hybrid)):
+    for title, against in (("against the reference", ref), (f"against the {second} alignment", hybrid)):
         print(f"\nPer pair, rotation (deg) / translation (cm), {title}:\n")
         print(header)
         print(rule)
         for name, rel in estimates.items():
-            if against is hybrid and name == "Open3D hybrid chain":
+            if against is hybrid and name == second:
                 rel = ref
                 name = "reference"
             e = np.array([relative_error(r, g) for r, g in zip(rel, against)])
