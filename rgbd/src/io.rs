@@ -39,6 +39,93 @@ pub fn atomic_write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
     atomic_write(path, |w| w.write_all(bytes))
 }
 
+/// An exclusive advisory lock on a file (`flock`), held until dropped. The kernel
+/// releases it when the holder exits in any way, so a killed process leaves no lock
+/// that blocks the next one: a lock file that exists is not a held lock. Processes on
+/// other machines see it through file systems with working locks (local, NFSv4,
+/// Lustre and GPFS with locking on).
+#[derive(Debug)]
+pub struct FileLock {
+    file: File,
+    path: PathBuf,
+}
+
+impl FileLock {
+    /// Takes the lock on `path` (created if absent), or says who holds it: `Ok(Err(note))`
+    /// with the holder's note (`pid P on HOST`), without waiting. The holder's note is
+    /// written into the file.
+    pub fn try_acquire(path: &Path) -> Result<std::result::Result<FileLock, String>> {
+        let file = Self::open(path)?;
+        match file.try_lock() {
+            Ok(()) => {
+                let lock = FileLock {
+                    file,
+                    path: path.to_path_buf(),
+                };
+                lock.write_note()?;
+                Ok(Ok(lock))
+            }
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let note = std::fs::read_to_string(path).unwrap_or_default();
+                let note = note.trim();
+                Ok(Err(if note.is_empty() {
+                    "another process".into()
+                } else {
+                    note.to_string()
+                }))
+            }
+            Err(std::fs::TryLockError::Error(e)) => Err(Error::io(path, e)),
+        }
+    }
+
+    /// Takes the lock on `path` (created if absent), waiting for its holder. Writes no
+    /// note: the file stays empty, for locks whose file is part of an output.
+    pub fn acquire(path: &Path) -> Result<FileLock> {
+        let file = Self::open(path)?;
+        file.lock().map_err(|e| Error::io(path, e))?;
+        Ok(FileLock {
+            file,
+            path: path.to_path_buf(),
+        })
+    }
+
+    fn open(path: &Path) -> Result<File> {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        }
+        std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(path)
+            .map_err(|e| Error::io(path, e))
+    }
+
+    fn write_note(&self) -> Result<()> {
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .ok()
+            .map(|h| h.trim().to_string())
+            .filter(|h| !h.is_empty())
+            .unwrap_or_else(|| "this machine".into());
+        let note = format!("pid {} on {host}\n", std::process::id());
+        let mut f = &self.file;
+        f.set_len(0)
+            .and_then(|()| f.write_all(note.as_bytes()))
+            .map_err(|e| Error::io(&self.path, e))
+    }
+
+    /// Removes the lock file, then releases the lock: for a lock on work that is now
+    /// done (a process that waited on the old file finds the work done when it gets
+    /// it, so callers check for the work's completion after acquiring).
+    pub fn remove(self) -> Result<()> {
+        match std::fs::remove_file(&self.path) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(&self.path, e)),
+            _ => Ok(()),
+        }
+    }
+}
+
 fn temp_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();
     name.push(format!(".{}.tmp", std::process::id()));
@@ -48,6 +135,27 @@ fn temp_path(path: &Path) -> PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_held_lock_names_its_holder_and_is_free_once_dropped() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sub/x.lock");
+        let held = FileLock::try_acquire(&path).unwrap().unwrap();
+        let note = FileLock::try_acquire(&path).unwrap().unwrap_err();
+        assert!(
+            note.contains(&format!("pid {}", std::process::id())),
+            "{note}"
+        );
+        drop(held);
+        // The file is still there, but no longer held.
+        assert!(path.exists());
+        let again = FileLock::try_acquire(&path).unwrap().unwrap();
+        again.remove().unwrap();
+        assert!(!path.exists());
+        let waited = FileLock::acquire(&path).unwrap();
+        assert!(FileLock::try_acquire(&path).unwrap().is_err());
+        drop(waited);
+    }
 
     #[test]
     fn failed_writes_leave_nothing_behind() {

@@ -4,7 +4,9 @@
 //! [`RgbdFrame`], [`Sequence`] (frames decoded lazily), [`FramePair`] and [`PointCloud`],
 //! plus the geometry each needs once ([`geometry`]), the readers and writers of the
 //! layouts users bring ([`formats`]), the dataset registry ([`registry`]) and the
-//! [`RegistrationMethod`] trait. It depends on no sibling crate, no learning framework
+//! [`RegistrationMethod`] trait, and what the toolkit's commands share around them: atomic
+//! writes and locks ([`io`]), shards of a job ([`shard`]), progress ([`progress`]) and
+//! provenance ([`provenance`]). It depends on no sibling crate, no learning framework
 //! and no ray tracer.
 //!
 //! # Conventions (they hold everywhere in the toolkit)
@@ -47,9 +49,11 @@ pub mod method;
 pub mod pair;
 pub mod pose;
 pub mod preprocess;
+pub mod progress;
 pub mod provenance;
 pub mod registry;
 pub mod sequence;
+pub mod shard;
 pub mod synthetic;
 
 pub use cloud::PointCloud;

@@ -56,11 +56,24 @@ pub fn resident_memory_mib() -> Option<(f64, f64)> {
 
 /// The current time, UTC, as `YYYY-MM-DD HH:MM`.
 pub fn utc_now() -> String {
+    let [y, mo, d, h, m, _] = utc_fields();
+    format!("{y:04}-{mo:02}-{d:02} {h:02}:{m:02}")
+}
+
+/// The current time, UTC, to the second, as ISO 8601 writes it: `YYYY-MM-DDTHH:MM:SSZ`
+/// (the stamp of log lines).
+pub fn utc_timestamp() -> String {
+    let [y, mo, d, h, m, s] = utc_fields();
+    format!("{y:04}-{mo:02}-{d:02}T{h:02}:{m:02}:{s:02}Z")
+}
+
+/// Year, month, day, hour, minute, second of now, UTC.
+fn utc_fields() -> [i64; 6] {
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
     let days = secs / 86_400;
-    let (h, m) = ((secs % 86_400) / 3600, (secs % 3600) / 60);
+    let (h, m, s) = ((secs % 86_400) / 3600, (secs % 3600) / 60, secs % 60);
     // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
     let z = days as i64 + 719_468;
     let era = z.div_euclid(146_097);
@@ -71,7 +84,7 @@ pub fn utc_now() -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let mo = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(mo <= 2);
-    format!("{y:04}-{mo:02}-{d:02} {h:02}:{m:02}")
+    [y, mo, d, h as i64, m as i64, s as i64]
 }
 
 /// `argv` quoted for a POSIX shell, so that it pastes back: words made only of safe

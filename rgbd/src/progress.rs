@@ -1,0 +1,131 @@
+//! Progress of the toolkit's long commands, for people at a terminal and for log files.
+//!
+//! On a terminal, an `indicatif` bar on standard error. Anywhere else (a Slurm output
+//! file, `nohup`, a pipe) a bar draws nothing, so the same bar is reported as a line on
+//! standard error every `F2M_PROGRESS_EVERY_S` seconds (default 60):
+//!
+//! ```text
+//! 2026-12-23T18:40:00Z simgen: 120/1600 frames (7.5 %), 0.42 frames/s, ETA 58 minutes, scene 3
+//! ```
+//!
+//! The line says the UTC time, since such logs carry none of their own.
+
+use std::io::IsTerminal as _;
+use std::time::{Duration, Instant};
+
+use indicatif::{HumanDuration, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+/// The environment variable that sets the interval between progress lines, in seconds.
+pub const EVERY_S_VAR: &str = "F2M_PROGRESS_EVERY_S";
+
+/// The interval between progress lines: `F2M_PROGRESS_EVERY_S` (positive seconds) or
+/// 60 s.
+pub fn interval() -> Duration {
+    std::env::var(EVERY_S_VAR)
+        .ok()
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .map_or(Duration::from_secs(60), Duration::from_secs_f64)
+}
+
+/// A bar of `len` items in `template` (indicatif's syntax), shown as [`show`] says;
+/// `what` names the job and `unit` its items in the log lines ("simgen", "frames").
+pub fn bar(len: u64, template: &str, what: &str, unit: &str) -> ProgressBar {
+    let bar = ProgressBar::hidden();
+    bar.set_length(len);
+    bar.set_style(
+        ProgressStyle::with_template(template)
+            .expect("a valid progress template")
+            .progress_chars("=> "),
+    );
+    show(&bar, what, unit);
+    bar
+}
+
+/// Shows `bar` on standard error when that is a terminal; otherwise reports it as a
+/// line every [`interval`] until it is finished or dropped.
+pub fn show(bar: &ProgressBar, what: &str, unit: &str) {
+    if std::io::stderr().is_terminal() {
+        bar.set_draw_target(ProgressDrawTarget::stderr());
+        return;
+    }
+    let every = interval();
+    let weak = bar.downgrade();
+    let (what, unit) = (what.to_string(), unit.to_string());
+    // The thread ends with the bar; a process that exits does not wait for it.
+    let _ = std::thread::Builder::new()
+        .name("progress-lines".into())
+        .spawn(move || {
+            let mut last = Instant::now();
+            loop {
+                std::thread::sleep(every.min(Duration::from_millis(250)));
+                let Some(bar) = weak.upgrade() else { return };
+                if bar.is_finished() {
+                    return;
+                }
+                if last.elapsed() >= every {
+                    eprintln!(
+                        "{} {}",
+                        crate::provenance::utc_timestamp(),
+                        line(&bar, &what, &unit)
+                    );
+                    last = Instant::now();
+                }
+            }
+        });
+}
+
+/// One progress line for `bar`: done / total, share, rate, ETA and the bar's message.
+pub fn line(bar: &ProgressBar, what: &str, unit: &str) -> String {
+    let pos = bar.position();
+    let mut s = format!("{what}: {pos}");
+    if let Some(len) = bar.length() {
+        s.push_str(&format!("/{len} {unit}"));
+        if len > 0 {
+            s.push_str(&format!(" ({:.1} %)", 100.0 * pos as f64 / len as f64));
+        }
+    } else {
+        s.push_str(&format!(" {unit}"));
+    }
+    let rate = bar.per_sec();
+    if pos > 0 && rate.is_finite() && rate > 0.0 {
+        if rate >= 1.0 {
+            s.push_str(&format!(", {rate:.1} {unit}/s"));
+        } else {
+            s.push_str(&format!(", {:.1} s each", 1.0 / rate));
+        }
+        if bar.length().is_some_and(|len| len > pos) {
+            s.push_str(&format!(", ETA {}", HumanDuration(bar.eta())));
+        }
+    }
+    let msg = bar.message();
+    if !msg.is_empty() {
+        s.push_str(", ");
+        s.push_str(&msg);
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_line_says_done_total_share_rate_and_message() {
+        let bar = ProgressBar::hidden();
+        bar.set_length(40);
+        assert_eq!(
+            line(&bar, "simgen", "frames"),
+            "simgen: 0/40 frames (0.0 %)"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+        bar.inc(10);
+        bar.set_message("scene 3");
+        let l = line(&bar, "simgen", "frames");
+        assert!(l.starts_with("simgen: 10/40 frames (25.0 %), "), "{l}");
+        assert!(l.contains("ETA ") && l.ends_with(", scene 3"), "{l}");
+        assert!(l.contains("frames/s") || l.contains(" s each"), "{l}");
+        bar.set_length(10);
+        assert!(!line(&bar, "simgen", "frames").contains("ETA"));
+    }
+}
