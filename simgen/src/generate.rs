@@ -225,6 +225,19 @@ pub enum GenerateError {
     /// The ray caster could not be built.
     #[error(transparent)]
     Accel(#[from] accel::AccelError),
+    /// Another process is writing the scene.
+    #[error(
+        "scene {scene} is being written by {holder} (it holds {}); skipped here, rerun when it is done",
+        lock.display()
+    )]
+    Busy {
+        /// Scene index.
+        scene: u32,
+        /// Who holds the lock.
+        holder: String,
+        /// The lock file.
+        lock: PathBuf,
+    },
     /// No acceptable pair was found.
     #[error(
         "scene {scene}, pair {pair}: no candidate reached overlap > {min_overlap} in {tries} tries (best {best:.3}); lower --min-overlap or check the scene"
@@ -557,16 +570,46 @@ pub fn generate_scene(
     let name = scene_name(index);
     let dir = out.join("scenes").join(&name);
     let record_path = dir.join("scene.json");
-    if record_path.exists() {
+    let done = |stats: &mut RunStats| -> Result<SceneRecord, GenerateError> {
         let text =
             std::fs::read_to_string(&record_path).map_err(|e| rgbd::Error::io(&record_path, e))?;
         let record: SceneRecord = serde_json::from_str(&text)
             .map_err(|e| rgbd::Error::invalid(&record_path, format!("line {}: {e}", e.line())))?;
         stats.scenes_skipped += 1;
         progress.inc(u64::from(record.frames));
-        return Ok(record);
+        Ok(record)
+    };
+    let lock_path = dir.join(SCENE_LOCK);
+    if record_path.exists() {
+        // A writer killed between its record and removing its lock left the file.
+        if lock_path.exists()
+            && let Ok(lock) = rgbd::io::FileLock::try_acquire(&lock_path)?
+        {
+            lock.remove()?;
+        }
+        return done(stats);
     }
-    remove_stale_temporaries(&dir, true);
+    // One writer per scene: two tasks given the same scene (a requeued task whose
+    // first run still lives, overlapping shard sets) never interleave. The second one
+    // skips it; the lock dies with its holder.
+    let lock = match rgbd::io::FileLock::try_acquire(&lock_path)? {
+        Ok(lock) => lock,
+        Err(holder) => {
+            return Err(GenerateError::Busy {
+                scene: index,
+                holder,
+                lock: lock_path,
+            });
+        }
+    };
+    if record_path.exists() {
+        // Finished by the holder we raced with.
+        lock.remove()?;
+        return done(stats);
+    }
+    // Under the lock, every temporary file here that is not this process's is a killed
+    // writer's, whichever machine it ran on.
+    remove_stale_temporaries(&dir, true, true);
     let t0 = Instant::now();
     let setup = build_scene(&config.recipe, library, config.seed, index)?;
     let base = accel::build(config.backend()?, &setup.scene.mesh)?;
@@ -680,14 +723,25 @@ pub fn generate_scene(
     };
     let text = serde_json::to_string_pretty(&record).expect("serialisable") + "\n";
     rgbd::io::atomic_write_bytes(&record_path, text.as_bytes())?;
+    lock.remove()?;
     stats.write_s += t3.elapsed().as_secs_f64();
     stats.scenes_done += 1;
     Ok(record)
 }
 
-/// Whether a temporary file of `rgbd::io::atomic_write` (`NAME.<pid>.tmp`) belongs to a
-/// process that is gone (unknown when `/proc` is not there: then it is kept).
-fn is_stale_temporary(path: &Path) -> bool {
+/// The lock file of a scene being written (`scenes/<name>/.simgen.lock`, removed when
+/// the scene is complete).
+pub const SCENE_LOCK: &str = ".simgen.lock";
+
+/// The lock file that serialises the dataset's shared files (`simgen.json`,
+/// `manifest.json`, `splits/`) between shards; it stays, empty.
+pub const DATASET_LOCK: &str = ".simgen-dataset.lock";
+
+/// Whether a temporary file of `rgbd::io::atomic_write` (`NAME.<pid>.tmp`) is another
+/// process's: any other process's when `others_are_dead` (the caller holds the lock of
+/// everything written there), else one that is gone from this machine's `/proc`
+/// (unknown when `/proc` is not there: then it is kept).
+fn is_stale_temporary(path: &Path, others_are_dead: bool) -> bool {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -698,13 +752,14 @@ fn is_stale_temporary(path: &Path) -> bool {
     let Some(pid) = stem.rsplit('.').next().and_then(|p| p.parse::<u32>().ok()) else {
         return false;
     };
-    Path::new("/proc").is_dir()
-        && pid != std::process::id()
-        && !Path::new(&format!("/proc/{pid}")).exists()
+    pid != std::process::id()
+        && (others_are_dead
+            || (Path::new("/proc").is_dir() && !Path::new(&format!("/proc/{pid}")).exists()))
 }
 
-/// Removes the temporary files killed runs left under `dir` (recursively when `deep`).
-fn remove_stale_temporaries(dir: &Path, deep: bool) {
+/// Removes the temporary files killed runs left under `dir` (recursively when `deep`;
+/// `others_are_dead` as for [`is_stale_temporary`]).
+fn remove_stale_temporaries(dir: &Path, deep: bool, others_are_dead: bool) {
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
@@ -713,7 +768,7 @@ fn remove_stale_temporaries(dir: &Path, deep: bool) {
                 if deep {
                     stack.push(p);
                 }
-            } else if is_stale_temporary(&p) {
+            } else if is_stale_temporary(&p, others_are_dead) {
                 let _ = std::fs::remove_file(&p);
             }
         }
@@ -722,8 +777,11 @@ fn remove_stale_temporaries(dir: &Path, deep: bool) {
 
 /// The top-level `simgen.json`: refuses to mix configs in one folder.
 pub fn claim_output(out: &Path, config: &GenerateConfig) -> Result<(), GenerateError> {
-    remove_stale_temporaries(out, false);
-    remove_stale_temporaries(&out.join("splits"), false);
+    // Shards claim the folder and write its manifest one at a time; under that lock,
+    // the temporaries of the shared files are killed writers'.
+    let _lock = rgbd::io::FileLock::acquire(&out.join(DATASET_LOCK))?;
+    remove_stale_temporaries(out, false, true);
+    remove_stale_temporaries(&out.join("splits"), false, true);
     let path = out.join("simgen.json");
     let json = serde_json::json!({
         "config_hash": config.hash(),
@@ -750,6 +808,8 @@ pub fn claim_output(out: &Path, config: &GenerateConfig) -> Result<(), GenerateE
 /// Rebuilds `manifest.json` and the split files from the finished scenes found in
 /// `out`; returns whether every scene is there.
 pub fn write_manifest(out: &Path, config: &GenerateConfig) -> Result<bool, GenerateError> {
+    // The last shard to write reads every other shard's finished scenes.
+    let _lock = rgbd::io::FileLock::acquire(&out.join(DATASET_LOCK))?;
     let mut scenes = Vec::new();
     let mut missing = Vec::new();
     for i in 0..config.scenes {
@@ -848,16 +908,24 @@ mod tests {
         let dead = dir.path().join("a.png.4000000000.tmp");
         let mine = dir.path().join(format!("b.png.{}.tmp", std::process::id()));
         let plain = dir.path().join("c.png");
-        for p in [&dead, &mine, &plain] {
+        // Process 1 is alive: its file is stale only to a holder of the folder's lock.
+        let alive = dir.path().join("d.png.1.tmp");
+        for p in [&dead, &mine, &plain, &alive] {
             std::fs::write(p, b"x").unwrap();
         }
         if Path::new("/proc").is_dir() {
-            assert!(is_stale_temporary(&dead));
+            assert!(is_stale_temporary(&dead, false));
+            assert!(!is_stale_temporary(&alive, false));
         }
-        assert!(!is_stale_temporary(&mine));
-        assert!(!is_stale_temporary(&plain));
-        remove_stale_temporaries(dir.path(), false);
-        assert!(mine.exists() && plain.exists());
+        assert!(is_stale_temporary(&alive, true));
+        for others_are_dead in [false, true] {
+            assert!(!is_stale_temporary(&mine, others_are_dead));
+            assert!(!is_stale_temporary(&plain, others_are_dead));
+        }
+        remove_stale_temporaries(dir.path(), false, false);
+        assert!(mine.exists() && plain.exists() && alive.exists());
+        remove_stale_temporaries(dir.path(), false, true);
+        assert!(mine.exists() && plain.exists() && !alive.exists());
     }
 
     #[test]

@@ -18,7 +18,7 @@
 //! [`prefetch`]); outputs ([`output`]); the Mitsuba exporter and
 //! dataset layouts ([`export`]); the Sim-RGBD generator: objects ([`objects`]), the
 //! scene recipe ([`recipe`]), camera poses ([`poses`]), the run with its layout and
-//! manifest ([`generate`], [`contact_sheet`]); and test scenes ([`clutter`],
+//! manifest ([`generate`], [`contact_sheet`]), as a Slurm job array ([`slurm`]); and test scenes ([`clutter`],
 //! [`testscenes`], the timed ones in [`speed_scenes`]).
 
 #![deny(missing_docs)]
@@ -42,6 +42,7 @@ pub mod prefetch;
 pub mod recipe;
 pub mod sampler;
 pub mod scene;
+pub mod slurm;
 pub mod speed_scenes;
 pub mod testscenes;
 pub mod texture;

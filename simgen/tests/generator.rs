@@ -307,3 +307,55 @@ fn sequence_mode_writes_readable_trajectories_and_registers_the_dataset() {
         .norm();
     assert!(step < 0.03, "{step}");
 }
+
+#[test]
+fn a_scene_another_process_is_writing_is_skipped_never_interleaved() {
+    let dir = tempfile::tempdir().unwrap();
+    let (full, shared) = (dir.path().join("full"), dir.path().join("shared"));
+    run_ok(tiny(&full));
+    // Another writer holds scene 0 (as a second Slurm task given the same scene would).
+    let lock_path = shared.join("scenes/scene_0000/.simgen.lock");
+    let lock = rgbd::io::FileLock::try_acquire(&lock_path)
+        .unwrap()
+        .expect("the lock is free");
+    let text = run_ok(tiny(&shared));
+    let holder = format!("pid {}", std::process::id());
+    assert!(
+        text.contains("scene 0 is being written by")
+            && text.contains(&holder)
+            && text.contains("1 being written by another process"),
+        "{text}"
+    );
+    assert!(!shared.join("scenes/scene_0000/scene.json").exists());
+    assert!(shared.join("scenes/scene_0001/scene.json").exists());
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(shared.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["complete"], false);
+    // The holder goes (its lock with it, whatever its file says); a rerun finishes the
+    // scene and removes the lock file: the same bytes as one uninterrupted run.
+    drop(lock);
+    run_ok(tiny(&shared));
+    assert_same(&full, &shared);
+}
+
+#[test]
+fn logs_that_are_not_a_terminal_get_progress_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = tiny(&dir.path().join("out"));
+    c.env("F2M_PROGRESS_EVERY_S", "0.05");
+    let text = run_ok(c);
+    let line = text
+        .lines()
+        .find(|l| l.contains(" simgen: ") && l.contains(" frames ("))
+        .unwrap_or_else(|| panic!("no progress line in\n{text}"));
+    // `<UTC time> simgen: done/total frames (share), rate, ...`
+    let (time, rest) = line.split_once(' ').unwrap();
+    assert!(time.ends_with('Z') && time.contains('T'), "{line}");
+    let done_total = rest
+        .strip_prefix("simgen: ")
+        .and_then(|r| r.split(' ').next())
+        .unwrap();
+    let (done, total) = done_total.split_once('/').unwrap();
+    assert!(done.parse::<u64>().unwrap() <= total.parse::<u64>().unwrap());
+    assert_eq!(total, "8", "2 scenes x 2 pairs x 2 frames: {line}");
+}

@@ -6,7 +6,6 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 use simgen::export::layouts::{ExportOptions, Layout, export};
 use simgen::generate::{
     GenerateConfig, Mode, RunStats, claim_output, generate_scene, registry_entry, write_manifest,
@@ -41,6 +40,50 @@ enum Command {
     /// both modes. The export is written to OUT.partial and renamed to OUT when
     /// complete; an OUT that holds anything else is refused.
     Export(ExportArgs),
+    /// Writes Slurm scripts that generate a dataset as a job array: one task per shard,
+    /// a finishing job that checks the dataset is complete, and submit.sh.
+    ///
+    /// Give the generation's own arguments after `--`, as for a plain run, e.g.
+    /// `simgen slurm --script-dir jobs/sim --tasks 90 --cpus-per-task 32 -- --scenes 90
+    /// --out /shared/sim-rgbd`. Memory and the time limit come from a dry run of scene 0
+    /// here unless given.
+    Slurm(SlurmArgs),
+}
+
+#[derive(Args, Debug)]
+struct SlurmArgs {
+    /// Where the scripts (and the tasks' logs, under logs/) go.
+    #[arg(long)]
+    script_dir: PathBuf,
+    /// Array tasks, one shard each (default: one per scene).
+    #[arg(long)]
+    tasks: Option<u32>,
+    /// At most this many tasks at once (the array's %LIMIT).
+    #[arg(long)]
+    max_running: Option<u32>,
+    /// CPUs per task (the renderer's threads).
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..))]
+    cpus_per_task: u32,
+    /// Memory per task, MiB (default: 1.5x the peak measured on scene 0 here, plus
+    /// frame buffers and 512 MiB).
+    #[arg(long)]
+    mem_mib: Option<u64>,
+    /// Time limit per task, as Slurm takes it (default: 3x the estimate for the
+    /// largest task, scaled from this machine's speed per core, plus 10 minutes).
+    #[arg(long)]
+    time: Option<String>,
+    /// Partition.
+    #[arg(long)]
+    partition: Option<String>,
+    /// Account.
+    #[arg(long)]
+    account: Option<String>,
+    /// The simgen binary the cluster runs (default: this one).
+    #[arg(long)]
+    simgen: Option<PathBuf>,
+    /// The generation's arguments, as for a plain run.
+    #[arg(last = true, required = true, value_name = "GENERATE_ARGS")]
+    generate: Vec<String>,
 }
 
 #[derive(Args, Debug)]
@@ -134,15 +177,23 @@ struct GenerateArgs {
     /// Do not write instance-id images.
     #[arg(long)]
     no_instances: bool,
-    /// Only the scenes of shard I of N (by scene index), e.g. 1/2.
-    #[arg(long, value_parser = parse_shard)]
-    shard: Option<(u32, u32)>,
+    /// Only the scenes of shard I of N (scene k is shard k mod N + 1), e.g. 1/2; `auto`
+    /// reads it from a Slurm job array (SLURM_ARRAY_TASK_ID, _MIN, _MAX), `auto/N` also
+    /// from a Kubernetes Indexed Job (JOB_COMPLETION_INDEX). Shards write into one
+    /// folder; the last to finish marks it complete.
+    #[arg(long, value_name = "I/N|auto|auto/N")]
+    shard: Option<rgbd::shard::ShardArg>,
     /// Ray-casting backend.
     #[arg(long, default_value = "embree", value_parser = ["embree", "obvhs"])]
     backend: String,
     /// Print the plan and the estimated time, generate nothing.
     #[arg(long)]
     dry_run: bool,
+    /// Generate nothing: rebuild manifest.json from the scenes the shards finished,
+    /// then print (or, with --register, add) the registry entry; fails, naming the
+    /// missing scenes, while any is missing. The last step of a cluster job.
+    #[arg(long, conflicts_with_all = ["dry_run", "shard"])]
+    finish: bool,
     /// Registry to append the finished dataset to (with --register).
     #[arg(long)]
     datasets: Option<PathBuf>,
@@ -168,18 +219,6 @@ fn parse_pair_f64(s: &str) -> Result<[f64; 2], String> {
         .map(|x| x.trim().parse().map_err(|e| format!("{x:?}: {e}")))
         .collect::<Result<_, _>>()?;
     <[f64; 2]>::try_from(v).map_err(|_| "expected two numbers, e.g. 0.3,1.2".into())
-}
-
-fn parse_shard(s: &str) -> Result<(u32, u32), String> {
-    let (i, n) = s.split_once('/').ok_or("expected I/N, e.g. 1/2")?;
-    let (i, n): (u32, u32) = (
-        i.parse().map_err(|e| format!("{e}"))?,
-        n.parse().map_err(|e| format!("{e}"))?,
-    );
-    if n == 0 || i == 0 || i > n {
-        return Err(format!("shard {i}/{n}: need 1 <= I <= N"));
-    }
-    Ok((i, n))
 }
 
 fn library(spec: &str) -> Result<Box<dyn ObjectLibrary>> {
@@ -248,7 +287,54 @@ fn config_of(a: &GenerateArgs) -> GenerateConfig {
 }
 
 /// Renders a 48x36 image of scene 0 (after a warm-up) to measure this machine's speed, for --dry-run.
-fn estimate(config: &GenerateConfig, lib: &dyn ObjectLibrary, scenes: u32) -> Result<()> {
+/// What the dry run measures here on scene 0.
+struct Measured {
+    /// Seconds to build one scene (objects, BVHs, material tables).
+    build_s: f64,
+    /// Path samples per second on this machine's cores.
+    samples_per_s: f64,
+    /// Cores used for that.
+    cores: usize,
+    /// Peak resident memory of the process after building and rendering scene 0, MiB.
+    peak_mib: Option<f64>,
+    triangles: usize,
+    objects: usize,
+    lights: usize,
+}
+
+impl Measured {
+    /// Seconds of rendering and filtering for `scenes` scenes on `cores` cores like
+    /// these (rendering scales with cores; scene builds are counted single-threaded).
+    fn seconds(&self, config: &GenerateConfig, scenes: u32, cores: usize) -> [f64; 3] {
+        let speed = self.samples_per_s * cores as f64 / self.cores.max(1) as f64;
+        let frames = f64::from(scenes) * f64::from(config.frames_per_scene());
+        let pixels = f64::from(config.width * config.height);
+        let render_s = frames * pixels * f64::from(config.spp) / speed;
+        // The overlap filter casts two depth images per candidate; about 1.5 candidates
+        // per kept pair.
+        let filter_s = if config.mode == Mode::Pairs {
+            frames * 1.5 * pixels / 5e6 * self.cores.max(1) as f64 / cores as f64
+        } else {
+            0.0
+        };
+        [render_s, filter_s, self.build_s * f64::from(scenes)]
+    }
+}
+
+/// The process's peak resident memory (VmHWM), MiB.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kib: f64 = status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()?;
+    Some(kib / 1024.0)
+}
+
+fn measure(config: &GenerateConfig, lib: &dyn ObjectLibrary) -> Result<Measured> {
     let t0 = Instant::now();
     let setup = simgen::recipe::build_scene(&config.recipe, lib, config.seed, 0)?;
     let scene = simgen::recipe::with_lights(&setup.scene, &setup.lights);
@@ -285,30 +371,160 @@ fn estimate(config: &GenerateConfig, lib: &dyn ObjectLibrary, scenes: u32) -> Re
     let t1 = Instant::now();
     simgen::integrator::render(&scene, caster.as_ref(), &camera, &settings);
     let samples_per_s = f64::from(48 * 36 * config.spp) / t1.elapsed().as_secs_f64();
+    Ok(Measured {
+        build_s,
+        samples_per_s,
+        cores: rayon::current_num_threads(),
+        peak_mib: peak_rss_mib(),
+        triangles: scene.mesh.triangles.len(),
+        objects: setup.objects.len(),
+        lights: setup.lights.len(),
+    })
+}
+
+fn estimate(config: &GenerateConfig, lib: &dyn ObjectLibrary, scenes: u32) -> Result<()> {
+    let m = measure(config, lib)?;
+    let [render_s, filter_s, build_s] = m.seconds(config, scenes, m.cores);
+    let total = render_s + filter_s + build_s;
     let frames = f64::from(scenes) * f64::from(config.frames_per_scene());
-    let pixels = f64::from(config.width * config.height);
-    let render_s = frames * pixels * f64::from(config.spp) / samples_per_s;
-    // The overlap filter casts two depth images per candidate; about 1.5 candidates per kept pair.
-    let filter_s = if config.mode == Mode::Pairs {
-        frames * 1.5 * pixels / 5e6
-    } else {
-        0.0
-    };
-    let total = render_s + filter_s + build_s * f64::from(scenes);
     println!(
-        "scene 0: {} triangles, {} objects, {} lights; built in {build_s:.2} s",
-        scene.mesh.triangles.len(),
-        setup.objects.len(),
-        setup.lights.len()
+        "scene 0: {} triangles, {} objects, {} lights; built in {:.2} s",
+        m.triangles, m.objects, m.lights, m.build_s
     );
-    println!("measured {:.2} Msamples/s here", samples_per_s / 1e6);
+    println!(
+        "measured {:.2} Msamples/s here ({} threads){}",
+        m.samples_per_s / 1e6,
+        m.cores,
+        m.peak_mib
+            .map_or(String::new(), |p| format!(", peak memory {p:.0} MiB"))
+    );
     println!(
         "estimate: {:.1} h in all ({:.1} h colour, {:.1} h depth filter, {:.2} h scene builds); {:.2} s per frame",
         total / 3600.0,
         render_s / 3600.0,
         filter_s / 3600.0,
-        build_s * f64::from(scenes) / 3600.0,
+        build_s / 3600.0,
         total / frames.max(1.0)
+    );
+    println!(
+        "cost: {:.1} core-hours ({:.0} core-seconds per frame, rendering scaling with cores)",
+        (render_s + filter_s) * m.cores as f64 / 3600.0 + build_s / 3600.0,
+        (render_s + filter_s) * m.cores as f64 / frames.max(1.0)
+    );
+    Ok(())
+}
+
+/// `simgen slurm`: the job array's scripts for a generation.
+fn run_slurm(a: SlurmArgs) -> Result<()> {
+    let cli = Cli::try_parse_from(std::iter::once("simgen".to_string()).chain(a.generate.clone()))
+        .context("the generation arguments after --")?;
+    if cli.command.is_some() {
+        bail!("after --, give the generation's arguments, not a subcommand");
+    }
+    let g = cli.generate;
+    if g.shard.is_some() || g.dry_run || g.finish {
+        bail!(
+            "after --, give a plain run's arguments: the scripts add --shard and --finish themselves"
+        );
+    }
+    let out = g
+        .out
+        .clone()
+        .context("the generation arguments need --out DIR (where the dataset goes)")?;
+    let config = config_of(&g);
+    config.validate()?;
+    let tasks = a.tasks.unwrap_or(config.scenes);
+    if tasks == 0 || tasks > config.scenes {
+        bail!(
+            "--tasks {tasks}: need 1 ..= {} (one scene at least per task)",
+            config.scenes
+        );
+    }
+    let lib = library(&g.objects_from)?;
+    let m = measure(&config, lib.as_ref())?;
+    let largest = config.scenes.div_ceil(tasks);
+    let [render_s, filter_s, build_s] = m.seconds(&config, largest, a.cpus_per_task as usize);
+    let task_s = render_s + filter_s + build_s;
+    let time = match &a.time {
+        Some(t) => t.clone(),
+        None => simgen::slurm::slurm_time(3.0 * task_s + 600.0),
+    };
+    let peak = m.peak_mib.unwrap_or(2048.0);
+    // Output images and the frame buffers come on top of the scene.
+    let frame_mib = f64::from(config.width * config.height) * 64.0 / (1024.0 * 1024.0);
+    let mem_mib = a
+        .mem_mib
+        .unwrap_or_else(|| ((1.5 * peak + 4.0 * frame_mib + 512.0) / 256.0).ceil() as u64 * 256);
+    let here = std::env::current_dir()?;
+    let absolute = |p: &Path| {
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            here.join(p)
+        }
+    };
+    let script_dir = absolute(&a.script_dir);
+    let simgen = match &a.simgen {
+        Some(p) => absolute(p),
+        None => std::env::current_exe()?,
+    };
+    let name = format!(
+        "simgen-{}",
+        out.file_name()
+            .map_or("sim".into(), |n| n.to_string_lossy().into_owned())
+    );
+    let job = simgen::slurm::SlurmJob {
+        name,
+        tasks,
+        max_running: a.max_running,
+        cpus_per_task: a.cpus_per_task,
+        mem_mib,
+        time: time.clone(),
+        partition: a.partition.clone(),
+        account: a.account.clone(),
+        chdir: here,
+        log_dir: script_dir.join("logs"),
+    };
+    let made_by = format!(
+        "Written by {} at revision {} on {}, {} UTC.",
+        rgbd::provenance::shell_words(&std::env::args().collect::<Vec<_>>()),
+        rgbd::provenance::git_revision().unwrap_or_else(|| "unknown".into()),
+        rgbd::provenance::machine(),
+        rgbd::provenance::utc_now()
+    );
+    let scripts = simgen::slurm::scripts(&job, &simgen, &a.generate, &made_by);
+    std::fs::create_dir_all(script_dir.join("logs"))
+        .with_context(|| format!("creating {}", script_dir.display()))?;
+    for (file, text) in [
+        ("generate.sbatch", &scripts.generate),
+        ("finish.sbatch", &scripts.finish),
+        ("submit.sh", &scripts.submit),
+    ] {
+        let path = script_dir.join(file);
+        rgbd::io::atomic_write_bytes(&path, text.as_bytes())?;
+        use std::os::unix::fs::PermissionsExt as _;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755))
+            .with_context(|| format!("making {} executable", path.display()))?;
+    }
+    println!(
+        "{} tasks of at most {largest} scenes, {} CPUs and {mem_mib} MiB each, time limit {time}{}",
+        tasks,
+        a.cpus_per_task,
+        if a.time.is_none() {
+            format!(
+                " (3x the {:.1} h estimated per task from {:.2} Msamples/s on {} threads here, plus 10 min)",
+                task_s / 3600.0,
+                m.samples_per_s / 1e6,
+                m.cores
+            )
+        } else {
+            String::new()
+        }
+    );
+    println!(
+        "wrote {}/{{generate.sbatch,finish.sbatch,submit.sh}}; submit with: {}",
+        script_dir.display(),
+        rgbd::provenance::shell_words(&[script_dir.join("submit.sh").display().to_string()])
     );
     Ok(())
 }
@@ -321,12 +537,18 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
     let config = config_of(&a);
     config.validate()?;
     let lib = library(&a.objects_from)?;
-    let (shard, shards) = a.shard.unwrap_or((1, 1));
+    let env = |k: &str| std::env::var(k).ok();
+    let shard = rgbd::shard::resolve(a.shard, &env)?;
+    if a.shard.is_none() && rgbd::shard::in_slurm_array(&env) {
+        log::warn!(
+            "this is a Slurm array task but no --shard was given: it generates every scene (give --shard auto to split them)"
+        );
+    }
     let mine: Vec<u32> = (0..config.scenes)
-        .filter(|i| i % shards == shard - 1)
+        .filter(|&i| shard.owns(u64::from(i)))
         .collect();
     println!(
-        "simgen: {} scenes ({} in shard {shard}/{shards}), {} {} each, {} objects from {}, {}x{} at {} spp, max depth {}, seed {}",
+        "simgen: {} scenes ({} in shard {shard}), {} {} each, {} objects from {}, {}x{} at {} spp, max depth {}, seed {}",
         config.scenes,
         mine.len(),
         config.frames_per_scene(),
@@ -351,22 +573,62 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
         );
         return estimate(&config, lib.as_ref(), mine.len() as u32);
     }
+    if a.finish {
+        if !out.join("simgen.json").is_file() {
+            bail!(
+                "--finish: {} holds no simgen dataset (no simgen.json); generate it first",
+                out.display()
+            );
+        }
+        claim_output(&out, &config)?;
+        if !write_manifest(&out, &config)? {
+            let path = out.join("manifest.json");
+            let manifest: serde_json::Value = serde_json::from_slice(
+                &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
+            )
+            .with_context(|| format!("{}", path.display()))?;
+            let missing: Vec<&str> = manifest["missing_scenes"]
+                .as_array()
+                .map(|m| m.iter().filter_map(|v| v.as_str()).collect())
+                .unwrap_or_default();
+            bail!(
+                "{} is incomplete: {} of {} scenes missing ({}); rerun the tasks of their shards (scene k is shard k mod N + 1), finished scenes are kept",
+                out.display(),
+                missing.len(),
+                config.scenes,
+                missing.join(", ")
+            );
+        }
+        println!(
+            "dataset: {} is complete ({} scenes; manifest.json, scenes/, splits/)",
+            out.display(),
+            config.scenes
+        );
+        return register_or_print(&a, &out, &config);
+    }
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     claim_output(&out, &config)?;
     let total = mine.len() as u64 * u64::from(config.frames_per_scene());
-    let progress = ProgressBar::new(total);
-    progress.set_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} frames, ETA {eta} {msg}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
+    let progress = rgbd::progress::bar(
+        total,
+        "{elapsed_precise} [{bar:30}] {pos}/{len} frames, ETA {eta} {msg}",
+        "simgen",
+        "frames",
     );
     let mut stats = RunStats::default();
+    let mut busy = 0u32;
     let t0 = Instant::now();
     for &i in &mine {
         progress.set_message(format!("scene {i}"));
-        let r = generate_scene(&config, lib.as_ref(), &out, i, &mut stats, &progress)?;
+        let r = match generate_scene(&config, lib.as_ref(), &out, i, &mut stats, &progress) {
+            Ok(r) => r,
+            Err(e @ simgen::generate::GenerateError::Busy { .. }) => {
+                busy += 1;
+                progress.suspend(|| println!("{e}"));
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
         let line = format!(
             "scene {i}: {} frames, {} pairs, {} objects{} -> {}",
             r.frames,
@@ -386,7 +648,7 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
     let complete = write_manifest(&out, &config)?;
     let secs = t0.elapsed().as_secs_f64();
     println!(
-        "done in {secs:.1} s: {} scenes generated, {} already there; {} frames rendered ({:.2} s each), {} candidate pairs rejected",
+        "done in {secs:.1} s: {} scenes generated, {} already there, {busy} being written by another process; {} frames rendered ({:.2} s each), {} candidate pairs rejected",
         stats.scenes_done,
         stats.scenes_skipped,
         stats.frames_rendered,
@@ -415,12 +677,18 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
         );
         return Ok(());
     }
+    register_or_print(&a, &out, &config)
+}
+
+/// The finished dataset's registry entry: appended to the registry with --register (an
+/// identical entry there already is fine), else printed.
+fn register_or_print(a: &GenerateArgs, out: &Path, config: &GenerateConfig) -> Result<()> {
     let name = a.name.clone().unwrap_or_else(|| {
         out.file_name().map_or("sim_rgbd".into(), |n| {
             n.to_string_lossy().replace(['-', '.'], "_")
         })
     });
-    let entry = registry_entry(&name, &out, &config);
+    let entry = registry_entry(&name, out, config);
     if a.register {
         // An explicit registry that does not exist yet is created.
         let registry = match a.datasets.as_deref() {
@@ -433,6 +701,10 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
         } else {
             String::new()
         };
+        if existing.contains(entry.trim()) {
+            println!("already registered as {name} in {}", registry.display());
+            return Ok(());
+        }
         if existing.contains(&format!("[datasets.{name}]")) {
             bail!(
                 "{} already has a dataset {name:?}; pass --name",
@@ -483,6 +755,7 @@ fn main() -> Result<()> {
             );
             Ok(())
         }
+        Some(Command::Slurm(a)) => run_slurm(a),
         None => run_generate(cli.generate),
     }
 }
