@@ -16,7 +16,7 @@ use bench::protocol::Protocol;
 use bench::report::Setup;
 use bench::splits::SplitKind;
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use rgbd::Registry;
 use rgbd::geometry::overlap::OverlapParams;
 
@@ -129,6 +129,12 @@ struct JobArgs {
     /// Only the first N pairs of each setting (smoke runs).
     #[arg(long)]
     limit: Option<usize>,
+    /// `bench run` only: the pairs of shard I of N (pair k is shard k mod N + 1) into
+    /// the shard's own files under runs/; `bench eval` merges the shards. `auto` reads
+    /// the shard from a Slurm array task (--array=0-(N-1)), `auto/N` also from a
+    /// resubmitted subset or a Kubernetes Indexed Job (JOB_COMPLETION_INDEX).
+    #[arg(long, value_name = "I/N|auto|auto/N")]
+    shard: Option<rgbd::shard::ShardArg>,
     /// Report folder (e.g. reports/NAME).
     #[arg(long)]
     out: PathBuf,
@@ -182,13 +188,15 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
     }
 }
 
-fn bar(len: usize, what: &str) -> ProgressBar {
-    ProgressBar::new(len as u64).with_style(
-        ProgressStyle::with_template(&format!(
+/// A progress bar (a line every so often in logs) over `len` `unit`.
+fn bar(len: usize, what: &str, unit: &str) -> ProgressBar {
+    rgbd::progress::bar(
+        len as u64,
+        &format!(
             "{{spinner}} {what} {{msg}} [{{bar:30}}] {{pos}}/{{len}} ({{per_sec}}, eta {{eta}})"
-        ))
-        .expect("valid template")
-        .progress_chars("=> "),
+        ),
+        &format!("bench {what}"),
+        unit,
     )
 }
 
@@ -197,6 +205,18 @@ fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitC
         anyhow::bail!(
             "--timeout-s must be a positive number of seconds, not {}",
             job.timeout_s
+        );
+    }
+    if job.shard.is_some() && stages != Stages::Run {
+        bail!(
+            "--shard is for `bench run` only: run the shards with `bench run ... --shard I/N`, then `bench eval` and `bench report` once (eval merges the shards)"
+        );
+    }
+    let env = |k: &str| std::env::var(k).ok();
+    let shard = rgbd::shard::resolve(job.shard, &env)?;
+    if job.shard.is_none() && stages == Stages::Run && rgbd::shard::in_slurm_array(&env) {
+        log::warn!(
+            "this is a Slurm array task but no --shard was given: it runs every pair (give --shard auto to split them)"
         );
     }
     let entry = registry.get(&job.dataset)?;
@@ -269,7 +289,7 @@ fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitC
         }
         let run_dir = dir.join("runs");
         if stages == Stages::Export {
-            let pb = bar(list.pairs.len(), "exporting");
+            let pb = bar(list.pairs.len(), "exporting", "pairs");
             let path =
                 bench::external::export_pairs(&list, &source, &dir.join("frames"), &|| pb.inc(1))?;
             pb.finish_and_clear();
@@ -277,12 +297,25 @@ fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitC
             continue;
         }
         if matches!(stages, Stages::All | Stages::Run) {
-            let pb = bar(list.pairs.len() * specs.len(), "running");
+            let mine = (0..list.pairs.len())
+                .filter(|&k| shard.owns(k as u64))
+                .count();
+            if shard != rgbd::shard::Shard::ALL {
+                log::info!(
+                    "{}: shard {shard}: {mine} of {} pairs",
+                    protocol.label(),
+                    list.pairs.len()
+                );
+            }
+            let pb = bar(mine * specs.len(), "running", "estimates");
             let timeout = std::time::Duration::from_secs_f64(job.timeout_s);
-            let summary = bench::runner::run(&list, &source, &specs, &run_dir, timeout, &|m| {
+            let on_done = |m: &str| {
                 pb.set_message(m.to_string());
                 pb.inc(1);
-            })?;
+            };
+            let summary = bench::runner::run_shard(
+                &list, &source, &specs, &run_dir, timeout, shard, &on_done,
+            )?;
             pb.finish_and_clear();
             for (m, s) in &summary.wall_s {
                 setup
@@ -311,7 +344,16 @@ fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitC
         }
         if matches!(stages, Stages::All | Stages::Eval) {
             let t0 = Instant::now();
-            let pb = bar(list.pairs.len(), "evaluating");
+            for m in bench::runner::merge_shards(&list, &names, &run_dir)? {
+                log::info!(
+                    "{}: {}: merged {} shards, {} pairs",
+                    protocol.label(),
+                    m.method,
+                    m.shards,
+                    m.pairs
+                );
+            }
+            let pb = bar(list.pairs.len(), "evaluating", "pairs");
             let eval = bench::eval::evaluate(&list, &source, &names, &run_dir, &|| pb.inc(1))?;
             pb.finish_and_clear();
             bench::eval::write_evaluation(&eval, &list, &dir)?;
@@ -377,6 +419,9 @@ fn pair_list(
     path: &Path,
     limit: Option<usize>,
 ) -> Result<PairList> {
+    // Shards started together build the list once: the others wait, then read it.
+    // (Removing the lock file is safe: whoever holds a lock reads the cache first.)
+    let lock = rgbd::io::FileLock::acquire(&path.with_extension("lock"))?;
     let mut list = match PairList::read(path) {
         Ok(cached) if cached.key == key => {
             log::info!("pairs: reusing {}", path.display());
@@ -387,7 +432,7 @@ fn pair_list(
                 .sequences()
                 .map(|s| bench::pairs::sequence_pairs(s, &key.protocol).len())
                 .sum();
-            let pb = bar(n, "measuring pairs");
+            let pb = bar(n, "measuring pairs", "pairs");
             let list = build_pair_list(source, key, &|| pb.inc(1))?;
             pb.finish_and_clear();
             list.write(path)?;
@@ -395,6 +440,7 @@ fn pair_list(
             list
         }
     };
+    lock.remove()?;
     if let Some(n) = limit {
         list.pairs.truncate(n);
     }
@@ -489,7 +535,7 @@ fn check(registry: &Registry, name: &str, split: Option<&str>) -> Result<ExitCod
         sequences.len(),
         entry.root.display()
     );
-    let pb = bar(total, "checking");
+    let pb = bar(total, "checking", "frames");
     let mut reports = Vec::new();
     for seq in &sequences {
         pb.set_message(seq.name.clone());

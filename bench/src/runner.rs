@@ -7,6 +7,12 @@
 //! because the correspondences themselves are not stored. Timings, which differ from
 //! run to run, go to `runs/<method>.timings.csv`, so the estimates file is the same
 //! bytes for the same inputs.
+//!
+//! A shard of a run (`bench run --shard I/N`, one Slurm array task) runs the pairs `k`
+//! with `k mod N = I - 1` into its own parts, `runs/<method>.shard-II-of-NN.jsonl` and
+//! `.timings.csv`, so that tasks never write one file; [`merge_shards`] (run by
+//! `bench eval`) checks that every shard is there and complete and writes the merged
+//! `runs/<method>.jsonl`, the same bytes as an unsharded run's.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
@@ -16,6 +22,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use rgbd::Pose;
+use rgbd::shard::Shard;
 use serde::{Deserialize, Serialize};
 
 use crate::methods::MethodSpec;
@@ -54,6 +61,22 @@ pub enum Status {
 /// Path of a method's estimates.
 pub fn estimates_path(run_dir: &Path, method: &str) -> PathBuf {
     run_dir.join(format!("{method}.jsonl"))
+}
+
+/// The estimates and timings files of `shard` of a run (the plain files for the whole).
+fn shard_paths(run_dir: &Path, method: &str, shard: Shard) -> (PathBuf, PathBuf) {
+    if shard == Shard::ALL {
+        (
+            estimates_path(run_dir, method),
+            run_dir.join(format!("{method}.timings.csv")),
+        )
+    } else {
+        let stem = shard.file_stem();
+        (
+            run_dir.join(format!("{method}.{stem}.jsonl")),
+            run_dir.join(format!("{method}.{stem}.timings.csv")),
+        )
+    }
 }
 
 /// Reads the complete lines of an estimates file (a torn last line from an
@@ -100,11 +123,27 @@ pub fn run(
     timeout: Duration,
     on_done: &(dyn Fn(&str) + Sync),
 ) -> rgbd::Result<RunSummary> {
+    run_shard(list, source, methods, run_dir, timeout, Shard::ALL, on_done)
+}
+
+/// [`run`] on the pairs of `shard` only, into that shard's parts (see the module doc).
+pub fn run_shard(
+    list: &PairList,
+    source: &PairSource,
+    methods: &[MethodSpec],
+    run_dir: &Path,
+    timeout: Duration,
+    shard: Shard,
+    on_done: &(dyn Fn(&str) + Sync),
+) -> rgbd::Result<RunSummary> {
     std::fs::create_dir_all(run_dir).map_err(|e| rgbd::Error::io(run_dir, e))?;
     let mut summary = RunSummary::default();
+    let mine: Vec<usize> = (0..list.pairs.len())
+        .filter(|&k| shard.owns(k as u64))
+        .collect();
     for spec in methods {
         let name = spec.name().to_string();
-        let path = estimates_path(run_dir, &name);
+        let (path, timings_path) = shard_paths(run_dir, &name, shard);
         check_fingerprint(
             &run_dir.join(format!("{name}.method.json")),
             &spec.fingerprint(),
@@ -115,13 +154,15 @@ pub fn run(
             .collect();
         // Rewrite without a torn tail, then append.
         write_sorted(&path, list, &done)?;
-        let todo: Vec<usize> = (0..list.pairs.len())
+        let todo: Vec<usize> = mine
+            .iter()
+            .copied()
             .filter(|&i| !done.contains_key(&list.pairs[i].pair_id))
             .collect();
         summary
             .resumed
-            .insert(name.clone(), list.pairs.len() - todo.len());
-        for _ in 0..list.pairs.len() - todo.len() {
+            .insert(name.clone(), mine.len() - todo.len());
+        for _ in 0..mine.len() - todo.len() {
             on_done(&name);
         }
         let file = std::fs::OpenOptions::new()
@@ -211,9 +252,161 @@ pub fn run(
             .map(|(r, line)| (r.pair_id, line))
             .collect();
         write_sorted(&path, list, &all)?;
-        append_timings(&run_dir.join(format!("{name}.timings.csv")), &timings)?;
+        append_timings(&timings_path, &timings)?;
     }
     Ok(summary)
+}
+
+/// What [`merge_shards`] found for one method.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Merged {
+    /// The method.
+    pub method: String,
+    /// The shard count of its parts.
+    pub shards: u32,
+    /// Pairs in the merged estimates.
+    pub pairs: usize,
+}
+
+/// Merges the shard parts of each of `methods` in `run_dir` (see the module doc) into
+/// its estimates file, and their timings into its timings file; methods without parts
+/// are left as they are. Refuses parts of two shard counts, a missing shard (naming
+/// the `--shard` to run), a shard that has not finished its pairs, and a pair whose
+/// estimate differs between a part and the estimates file.
+pub fn merge_shards(
+    list: &PairList,
+    methods: &[String],
+    run_dir: &Path,
+) -> rgbd::Result<Vec<Merged>> {
+    let mut out = Vec::new();
+    for method in methods {
+        let parts = shard_parts(run_dir, method)?;
+        let Some(&(first, _)) = parts.first() else {
+            continue;
+        };
+        if let Some((other, path)) = parts.iter().find(|(s, _)| s.count != first.count) {
+            return Err(rgbd::Error::invalid(
+                path,
+                format!(
+                    "{method}: shard parts of {} and of {} shards are both in {}; remove the parts of the run you do not want",
+                    first.count,
+                    other.count,
+                    run_dir.display()
+                ),
+            ));
+        }
+        let merged_path = estimates_path(run_dir, method);
+        let mut lines: HashMap<String, String> = read_lines(&merged_path)?
+            .into_iter()
+            .map(|(r, l)| (r.pair_id, l))
+            .collect();
+        let mut timings = String::new();
+        for index in 1..=first.count {
+            let shard = Shard {
+                index,
+                count: first.count,
+            };
+            let (path, timings_path) = shard_paths(run_dir, method, shard);
+            if !path.exists() {
+                return Err(rgbd::Error::invalid(
+                    &path,
+                    format!(
+                        "{method}: shard {shard} has not run (no such file); run `bench run ... --shard {shard}`"
+                    ),
+                ));
+            }
+            let got = read_lines(&path)?;
+            let owned = (0..list.pairs.len())
+                .filter(|&k| shard.owns(k as u64))
+                .count();
+            let ids: std::collections::HashSet<&str> =
+                got.iter().map(|(r, _)| r.pair_id.as_str()).collect();
+            let have = list
+                .pairs
+                .iter()
+                .enumerate()
+                .filter(|(k, p)| shard.owns(*k as u64) && ids.contains(p.pair_id.as_str()))
+                .count();
+            if have < owned {
+                return Err(rgbd::Error::invalid(
+                    &path,
+                    format!(
+                        "{method}: shard {shard} holds {have} of its {owned} pairs: it did not finish; run `bench run ... --shard {shard}` again (it resumes)"
+                    ),
+                ));
+            }
+            for (r, line) in got {
+                match lines.get(&r.pair_id) {
+                    Some(old) if *old != line => {
+                        return Err(rgbd::Error::invalid(
+                            &path,
+                            format!(
+                                "{method}: pair {} has another estimate in {}; remove one of the two",
+                                r.pair_id,
+                                merged_path.display()
+                            ),
+                        ));
+                    }
+                    _ => {
+                        lines.insert(r.pair_id, line);
+                    }
+                }
+            }
+            if let Ok(text) = std::fs::read_to_string(&timings_path) {
+                for row in text.lines().skip(1) {
+                    timings.push_str(row);
+                    timings.push('\n');
+                }
+            }
+        }
+        write_sorted(&merged_path, list, &lines)?;
+        if !timings.is_empty() {
+            let path = run_dir.join(format!("{method}.timings.csv"));
+            rgbd::io::atomic_write_bytes(
+                &path,
+                format!("pair_id,seconds,stages\n{timings}").as_bytes(),
+            )?;
+        }
+        out.push(Merged {
+            method: method.clone(),
+            shards: first.count,
+            pairs: list
+                .pairs
+                .iter()
+                .filter(|p| lines.contains_key(&p.pair_id))
+                .count(),
+        });
+    }
+    Ok(out)
+}
+
+/// The shard parts of `method`'s estimates in `run_dir`, sorted.
+fn shard_parts(run_dir: &Path, method: &str) -> rgbd::Result<Vec<(Shard, PathBuf)>> {
+    let mut parts = Vec::new();
+    let Ok(entries) = std::fs::read_dir(run_dir) else {
+        return Ok(parts);
+    };
+    let prefix = format!("{method}.shard-");
+    for entry in entries {
+        let entry = entry.map_err(|e| rgbd::Error::io(run_dir, e))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(rest) = name
+            .strip_prefix(&prefix)
+            .and_then(|r| r.strip_suffix(".jsonl"))
+        else {
+            continue;
+        };
+        // `II-of-NN`; a method name that itself continues with `.shard-` would not parse.
+        let parsed = rest.split_once("-of-").and_then(|(i, n)| {
+            let (index, count) = (i.parse::<u32>().ok()?, n.parse::<u32>().ok()?);
+            (index >= 1 && index <= count).then_some(Shard { index, count })
+        });
+        if let Some(shard) = parsed {
+            parts.push((shard, entry.path()));
+        }
+    }
+    parts.sort_by_key(|(s, _)| (s.count, s.index));
+    Ok(parts)
 }
 
 /// Refuses to resume estimates made by a differently configured method; records the

@@ -118,3 +118,69 @@ fn a_broken_frame_is_reported_by_name_and_fails_the_check() {
     );
     assert!(out.contains("1 of 2 frames failed"), "{out}");
 }
+
+#[test]
+fn shard_arguments_that_cannot_be_right_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let registry = checkout_registry();
+    let job = |extra: &[&str], env: &[(&str, &str)]| {
+        let mut args = vec![
+            "--datasets",
+            &registry,
+            "run",
+            "--dataset",
+            "iclnuim_livingroom1_clean_211",
+            "--methods",
+            "identity",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let mut c = Command::new(env!("CARGO_BIN_EXE_bench"));
+        c.args(&args);
+        for v in [
+            "SLURM_ARRAY_TASK_ID",
+            "SLURM_ARRAY_TASK_MIN",
+            "SLURM_ARRAY_TASK_MAX",
+            "SLURM_ARRAY_TASK_COUNT",
+            "JOB_COMPLETION_INDEX",
+        ] {
+            c.env_remove(v);
+        }
+        c.envs(env.iter().copied());
+        c.output().expect("bench runs")
+    };
+    let refused = |o: &Output, needle: &str| {
+        assert!(
+            !o.status.success() && text(o).contains(needle),
+            "expected a refusal naming {needle:?}:\n{}",
+            text(o)
+        );
+    };
+    refused(&job(&["--shard", "5/4"], &[]), "shard 5/4 is out of range");
+    refused(
+        &job(&["--shard", "auto"], &[]),
+        "neither SLURM_ARRAY_TASK_ID",
+    );
+    let task_2_of_4 = [
+        ("SLURM_ARRAY_TASK_ID", "2"),
+        ("SLURM_ARRAY_TASK_MIN", "0"),
+        ("SLURM_ARRAY_TASK_MAX", "3"),
+        ("SLURM_ARRAY_TASK_COUNT", "4"),
+    ];
+    refused(
+        &job(&["--shard", "1/4"], &task_2_of_4),
+        "--shard 1/4 disagrees with this Slurm array task's shard 3/4",
+    );
+    refused(
+        &job(&["--shard", "auto/4"], &[("JOB_COMPLETION_INDEX", "4")]),
+        "out of range",
+    );
+    // Shards are for the run stage; eval merges them.
+    let mut eval = vec!["--datasets", &registry, "eval"];
+    eval.extend(["--dataset", "iclnuim_livingroom1_clean_211"]);
+    eval.extend(["--out", out.to_str().unwrap(), "--shard", "1/2"]);
+    refused(&bench(&eval), "--shard is for `bench run` only");
+    assert!(!out.join("strided-20/runs").exists(), "nothing was run");
+}

@@ -185,3 +185,104 @@ fn an_interrupted_run_resumes_without_recomputing() {
         "a resumed run must give the same bytes as an uninterrupted one"
     );
 }
+
+#[test]
+fn shards_merge_into_the_bytes_of_one_run() {
+    use bench::runner::{merge_shards, run_shard};
+    use rgbd::shard::Shard;
+    let (source, list) = icl(Protocol::AllPairs {
+        spacing: 20,
+        every: 30,
+    });
+    let specs = [MethodSpec::Icp, MethodSpec::Identity];
+    let names: Vec<String> = specs.iter().map(|s| s.name().to_string()).collect();
+    let whole = tempfile::tempdir().unwrap();
+    run_all(&list, &source, &specs, whole.path());
+    let sharded = tempfile::tempdir().unwrap();
+    let timeout = std::time::Duration::from_secs(120);
+    let shard = |index| Shard { index, count: 3 };
+    let mut ran = 0;
+    for index in [3, 1] {
+        let s = run_shard(
+            &list,
+            &source,
+            &specs,
+            sharded.path(),
+            timeout,
+            shard(index),
+            &|_| {},
+        )
+        .unwrap();
+        ran += s.computed["icp"];
+    }
+    // Shard 2 has not run: the merge names it and the command that runs it.
+    let err = merge_shards(&list, &names, sharded.path())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("icp.shard-02-of-03.jsonl") && err.contains("--shard 2/3"),
+        "{err}"
+    );
+    let s = run_shard(
+        &list,
+        &source,
+        &specs,
+        sharded.path(),
+        timeout,
+        shard(2),
+        &|_| {},
+    )
+    .unwrap();
+    ran += s.computed["icp"];
+    assert_eq!(ran, list.pairs.len(), "the shards cover every pair once");
+    // A shard killed mid-run (its last line lost) is refused until it is rerun.
+    let part = sharded.path().join("icp.shard-02-of-03.jsonl");
+    let complete_part = std::fs::read_to_string(&part).unwrap();
+    let lines: Vec<&str> = complete_part.lines().collect();
+    assert!(lines.len() >= 2, "a fixture where the loss shows");
+    std::fs::write(&part, format!("{}\n", lines[..lines.len() - 1].join("\n"))).unwrap();
+    let err = merge_shards(&list, &names, sharded.path())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("did not finish"), "{err}");
+    let s = run_shard(
+        &list,
+        &source,
+        &specs,
+        sharded.path(),
+        timeout,
+        shard(2),
+        &|_| {},
+    )
+    .unwrap();
+    assert_eq!(s.computed["icp"], 1, "the rerun resumes");
+    let merged = merge_shards(&list, &names, sharded.path()).unwrap();
+    assert_eq!(merged.len(), 2);
+    assert!(
+        merged
+            .iter()
+            .all(|m| m.shards == 3 && m.pairs == list.pairs.len())
+    );
+    for m in &names {
+        let a = std::fs::read(estimates_path(whole.path(), m)).unwrap();
+        let b = std::fs::read(estimates_path(sharded.path(), m)).unwrap();
+        assert!(a == b, "{m}: merged shards differ from one run");
+    }
+    let a = evaluate(&list, &source, &names, whole.path(), &|| {}).unwrap();
+    let b = evaluate(&list, &source, &names, sharded.path(), &|| {}).unwrap();
+    // (As JSON: empty bins hold NaN means, which no `==` equals.)
+    assert_eq!(
+        serde_json::to_string(&a).unwrap(),
+        serde_json::to_string(&b).unwrap()
+    );
+    // Merging again changes nothing; parts of another shard count are refused.
+    merge_shards(&list, &names, sharded.path()).unwrap();
+    std::fs::write(sharded.path().join("icp.shard-01-of-02.jsonl"), "").unwrap();
+    let err = merge_shards(&list, &names, sharded.path())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("of 2 and of 3 shards") || err.contains("of 3 and of 2 shards"),
+        "{err}"
+    );
+}
