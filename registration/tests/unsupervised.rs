@@ -99,6 +99,11 @@ const TINY: [&str; 20] = [
 /// `f2m train` with [`TINY`], whose values `extra` overrides (`--flag value` pairs or
 /// bare switches).
 fn train(registry: &Path, stage: &str, out: &Path, extra: &[&str]) -> Output {
+    train_on(registry, "seq", stage, out, extra)
+}
+
+/// [`train`] on dataset `dataset` of `registry`.
+fn train_on(registry: &Path, dataset: &str, stage: &str, out: &Path, extra: &[&str]) -> Output {
     let mut args = vec![
         "--datasets",
         registry.to_str().unwrap(),
@@ -106,7 +111,7 @@ fn train(registry: &Path, stage: &str, out: &Path, extra: &[&str]) -> Output {
         "--stage",
         stage,
         "--dataset",
-        "seq",
+        dataset,
         "--out",
         out.to_str().unwrap(),
     ];
@@ -354,4 +359,95 @@ fn frame_to_frame_and_the_ablations_share_the_loop_and_bad_input_is_recorded() {
         "{}",
         text(&o)
     );
+}
+
+#[test]
+fn keyframes_that_fail_the_gate_are_tracked_again_from_the_fpfh_recovery() {
+    // ICL-NUIM (../shared/data), keyframes 0, 20, 40, 60: F untrained registers them
+    // far off, and three tracking iterations from its poses do not pass the
+    // depth-agreement gate, so without a recovery keyframes are skipped (the fixture
+    // where the recovery shows); FPFH registers this room well.
+    let registry = Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets.toml");
+    let dataset = "iclnuim_livingroom1_clean_211";
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, recovery: &str| {
+        let out = dir.path().join(name);
+        let o = train_on(
+            &registry,
+            dataset,
+            "f2m",
+            &out,
+            &[
+                "--recovery",
+                recovery,
+                "--subsequence-frames",
+                "61",
+                "--keyframe-every",
+                "20",
+                "--subsequences",
+                "1",
+            ],
+        );
+        assert!(o.status.success(), "{}", text(&o));
+        assert_eq!(
+            json(out.join("config.json"))["unsupervised"]["recovery"],
+            recovery
+        );
+        let r = json(out.join("subsequences/0000.json"));
+        let keyframes = r["field"].as_array().unwrap().clone();
+        assert_eq!(keyframes.len(), 3, "every keyframe after the anchor");
+        (out, keyframes)
+    };
+    // Per keyframe: where tracking started, the gate's figure, why it was skipped.
+    let brief = |ks: &[serde_json::Value]| -> Vec<String> {
+        ks.iter()
+            .map(|k| {
+                format!(
+                    "{} from {} agreement {} skipped {}",
+                    k["index"], k["tracking_start"], k["tracking_depth_agreement"], k["skipped"]
+                )
+            })
+            .collect()
+    };
+    let (none_out, without) = run("none", "none");
+    let failed: Vec<usize> = (0..without.len())
+        .filter(|&k| without[k]["skipped"].is_string())
+        .collect();
+    assert!(
+        !failed.is_empty(),
+        "no keyframe failed the gate: {:?}",
+        brief(&without)
+    );
+    let report = std::fs::read_to_string(none_out.join("report.md")).unwrap();
+    let row = format!("| {} / 0 / {} |", 3 - failed.len(), failed.len());
+    assert!(report.contains(&row), "{row} not in\n{report}");
+    if failed.len() == 3 {
+        assert!(report.contains("no step: no keyframe pair"), "{report}");
+    }
+    let (out, with) = run("fpfh", "fpfh");
+    let recovered: Vec<usize> = (0..with.len())
+        .filter(|&k| with[k]["tracking_start"] == "fpfh recovery" && with[k]["skipped"].is_null())
+        .collect();
+    assert!(
+        !recovered.is_empty(),
+        "no keyframe was kept from the fpfh recovery: {:?} (without: {:?})",
+        brief(&with),
+        brief(&without)
+    );
+    // The recovery is asked only for keyframes that fail: up to the first failure the
+    // runs are the same.
+    assert!(recovered[0] >= failed[0]);
+    for k in 0..failed[0] {
+        assert_eq!(with[k]["tracked"], without[k]["tracked"], "keyframe {k}");
+        assert_eq!(with[k]["tracking_start"], without[k]["tracking_start"]);
+    }
+    // The report counts them.
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let skipped = with.iter().filter(|k| k["skipped"].is_string()).count();
+    let row = format!(
+        "| {} / {} / {skipped} |",
+        3 - skipped - recovered.len(),
+        recovered.len()
+    );
+    assert!(report.contains(&row), "{row} not in\n{report}");
 }

@@ -161,6 +161,12 @@ struct UnsupervisedArgs {
     /// Tracking iterations per keyframe (100; the paper's ablation: 20).
     #[arg(long, default_value_t = 100)]
     tracking_iters: usize,
+    /// A keyframe whose tracking does not converge (the depth-agreement gate) is
+    /// tracked again from this registration of it onto the previous keyframe: `fpfh`
+    /// (FPFH + RANSAC + ICP, independent of F), or `none` (keep F's pose, do not map
+    /// it, train on no pair of it). Frame-to-model with tracking only.
+    #[arg(long, value_enum, default_value = "fpfh")]
+    recovery: RecoveryArg,
     /// Mapping iterations per keyframe (default 30).
     #[arg(long)]
     mapping_iters: Option<usize>,
@@ -466,12 +472,11 @@ fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Result<()> {
         config.tracking_iters,
         config.mapping_iters
     );
-    let bar = ProgressBar::new(keyframes.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} keyframes {msg} (eta {eta})",
-        )
-        .expect("valid template"),
+    let bar = rgbd::progress::bar(
+        keyframes.len() as u64,
+        "{elapsed_precise} [{bar:30}] {pos}/{len} keyframes {msg} (eta {eta})",
+        "f2m optimize-poses",
+        "keyframes",
     );
     bar.set_message("mapping the anchor");
     let start = Instant::now();
@@ -796,7 +801,7 @@ fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
                     )
                     .expect("valid template"),
                 );
-                bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+                rgbd::progress::show(&bar, "f2m train", "steps");
             }
             Event::Step {
                 epoch, step, loss, ..
@@ -840,7 +845,7 @@ fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
 /// quality of the poses they trained on against whatever ground truth the dataset has.
 fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
     use registration::train::unsupervised::{
-        LossChoice, Progress as TrainProgress, train_unsupervised,
+        LossChoice, Progress as TrainProgress, Recovery, train_unsupervised,
     };
     use registration::train::{Stage, TrainConfig, checkpoint, pose_quality};
     let u = &args.unsupervised;
@@ -888,6 +893,10 @@ fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
     settings.keyframe_every = u.keyframe_every;
     settings.subsequences = u.subsequences;
     settings.pose_optimisation = !u.no_pose_optimisation;
+    settings.recovery = match u.recovery {
+        RecoveryArg::Fpfh => Recovery::Fpfh,
+        RecoveryArg::None => Recovery::None,
+    };
     settings.loss = match u.loss {
         LossArg::Circle => LossChoice::Circle,
         LossArg::Corr => LossChoice::Corr,
@@ -988,7 +997,7 @@ fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
                     )
                     .expect("valid template"),
                 );
-                bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+                rgbd::progress::show(&bar, "f2m train", "keyframes");
             }
             TrainProgress::Keyframe {
                 subsequence,
@@ -1094,12 +1103,22 @@ fn unsupervised_report(
         rgbd::provenance::machine(),
         rgbd::provenance::utc_now()
     )?;
-    let trained = records.iter().filter(|r| r.skipped.is_none()).count();
+    let kept = records.iter().filter(|r| r.skipped.is_none()).count();
+    let idle = records
+        .iter()
+        .filter(|r| r.skipped.is_none() && r.steps.is_empty())
+        .count();
     writeln!(
         r,
-        "{} subsequences, {trained} trained, {} skipped.\n",
+        "{} subsequences, {} trained, {} skipped{}.\n",
         records.len(),
-        records.len() - trained
+        kept - idle,
+        records.len() - kept,
+        if idle > 0 {
+            format!(", {idle} without a step (every keyframe skipped: no pair to train on)")
+        } else {
+            String::new()
+        }
     )?;
     if rows.is_empty() {
         writeln!(
@@ -1115,22 +1134,56 @@ fn unsupervised_report(
     }
     writeln!(
         r,
-        "| subsequence | sequence | frames | steps | outcome | wall (s) | resident / peak (MiB) |\n|---|---|---|---|---|---|---|"
+        "Keyframes: those the field tracked from F's pose (or the constant-velocity one), \
+         those tracked from the recovery registration after that failed the depth-agreement \
+         gate, and those skipped (not mapped, in no training pair).\n"
+    )?;
+    writeln!(
+        r,
+        "| subsequence | sequence | frames | steps | outcome | keyframes tracked / recovered / skipped | wall (s) | resident / peak (MiB) |\n|---|---|---|---|---|---|---|---|"
     )?;
     for s in records {
         let frames = match (s.keyframes.first(), s.keyframes.last()) {
             (Some(a), Some(b)) => format!("{a}..={b}"),
             _ => String::new(),
         };
+        // The field records every keyframe after the anchor (f2f has none); they are
+        // read from the record's JSON, since the record type does not read them back.
+        let path = out.join(format!("subsequences/{:04}.json", s.index));
+        let field = std::fs::read(&path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .and_then(|v| v["field"].as_array().cloned())
+            .unwrap_or_default();
+        let keyframes = if !field.is_empty() {
+            let skipped = field.iter().filter(|k| k["skipped"].is_string()).count();
+            let recovered = field
+                .iter()
+                .filter(|k| {
+                    k["skipped"].is_null()
+                        && k["tracking_start"]
+                            .as_str()
+                            .is_some_and(|t| t.ends_with("recovery"))
+                })
+                .count();
+            format!(
+                "{} / {recovered} / {skipped}",
+                field.len() - skipped - recovered
+            )
+        } else {
+            "-".into()
+        };
         writeln!(
             r,
-            "| {} | {} | {frames} | {} | {} | {:.0} | {} |",
+            "| {} | {} | {frames} | {} | {} | {keyframes} | {:.0} | {} |",
             s.index,
             s.sequence,
             s.steps.len(),
-            s.skipped
-                .as_deref()
-                .map_or("trained".to_string(), |w| format!("skipped: {w}")),
+            match (s.skipped.as_deref(), s.steps.is_empty()) {
+                (Some(w), _) => format!("skipped: {w}"),
+                (None, true) => "no step: no keyframe pair to train on".into(),
+                (None, false) => "trained".into(),
+            },
             s.seconds,
             s.resident_mib
                 .map_or("-".into(), |(now, peak)| format!("{now:.0} / {peak:.0}"))

@@ -45,6 +45,7 @@ use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use field::optimize::KeyframeDiagnostics;
 use field::{Bounds, FrameToModel, OptimizeConfig};
+use rgbd::RegistrationMethod as _;
 use rgbd::preprocess::preprocess_urr;
 use rgbd::{DatasetEntry, FramePair, Pose, RgbdFrame, Sequence};
 
@@ -52,6 +53,7 @@ use super::checkpoint::{self, TrainState};
 use super::data::TrainPair;
 use super::objective::{LossValues, objective};
 use super::{Stage, TrainConfig, adam, append_csv, batch_targets};
+use crate::classic::FpfhMethod;
 use crate::learned::features_and_pose;
 use crate::model::RegistrationModel;
 use crate::model::input::ModelInput;
@@ -69,6 +71,20 @@ pub enum LossChoice {
     Both,
 }
 
+/// The second tracking start of a frame-to-model keyframe that fails the depth-agreement
+/// gate (`field::FrameToModel::add_keyframe_with_recovery`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Recovery {
+    /// FPFH + RANSAC + ICP between the keyframe and the previous one
+    /// (`classic::FpfhMethod`'s defaults, the frames at full resolution).
+    Fpfh,
+    /// None: the keyframe is skipped (the default of configurations written before
+    /// this setting existed, which had none).
+    #[default]
+    None,
+}
+
 /// The unsupervised stages' settings (in `config.json` under `unsupervised`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -84,6 +100,10 @@ pub struct UnsupervisedConfig {
     /// Track each keyframe against the field before mapping (the paper); off is the
     /// ablation "without pose optimisation".
     pub pose_optimisation: bool,
+    /// Where tracking starts again when it fails the gate (frame-to-model with
+    /// `pose_optimisation` only).
+    #[serde(default)]
+    pub recovery: Recovery,
     /// Which losses train F.
     pub loss: LossChoice,
     /// Adam steps on each completed batch.
@@ -106,6 +126,7 @@ impl UnsupervisedConfig {
             keyframe_every: 20,
             subsequences: None,
             pose_optimisation: true,
+            recovery: Recovery::Fpfh,
             loss: LossChoice::Both,
             steps_per_batch: 1,
             init_checkpoint: None,
@@ -498,18 +519,22 @@ impl Poses {
     /// Adds the next keyframe at `untracked`: the pose it goes on with after tracking
     /// (its untracked one when the field did not accept the tracking), why the field
     /// left it out if it did, and, when a batch is complete, the batch.
+    /// `recovery`, when given, is the second tracking start (see [`Recovery`]).
     fn add(
         &mut self,
         frame: &RgbdFrame,
         untracked: Pose,
         track: bool,
+        recovery: Option<&mut dyn FnMut() -> Option<(String, Pose)>>,
     ) -> anyhow::Result<(Pose, Option<String>, Option<Vec<usize>>)> {
         match self {
             Poses::Field(f) => {
-                let added = if track {
-                    f.add_keyframe(frame, untracked)?
-                } else {
-                    f.add_keyframe_untracked(frame, untracked)?
+                let added = match (track, recovery) {
+                    (true, Some(recovery)) => {
+                        f.add_keyframe_with_recovery(frame, untracked, recovery)?
+                    }
+                    (true, None) => f.add_keyframe(frame, untracked)?,
+                    (false, _) => f.add_keyframe_untracked(frame, untracked)?,
                 };
                 let d = added.diagnostics;
                 if d.non_finite {
@@ -666,7 +691,28 @@ fn run_subsequence(
         };
         let pose = Pose(poses.poses()[i - 1].0 * delta.0);
         untracked.push(pose);
-        let (t, skipped, batch) = poses.add(&frames[i], pose, settings.pose_optimisation)?;
+        // The recovery registers the full-resolution keyframes, as `f2m optimize-poses`
+        // does; it is asked only for keyframes that fail the gate.
+        let mut recover = || -> Option<(String, Pose)> {
+            let pair = FramePair::new(frames[i - 1].clone(), frames[i].clone());
+            match FpfhMethod::default().register(&pair) {
+                Ok(e) => Some(("fpfh recovery".into(), e.est_ref_from_src)),
+                Err(e) => {
+                    log::warn!(
+                        "keyframe {} ({}): the fpfh recovery registration failed: {e}",
+                        i,
+                        frames[i].id
+                    );
+                    None
+                }
+            }
+        };
+        let recovery: Option<&mut dyn FnMut() -> Option<(String, Pose)>> = match settings.recovery {
+            Recovery::Fpfh => Some(&mut recover),
+            Recovery::None => None,
+        };
+        let (t, skipped, batch) =
+            poses.add(&frames[i], pose, settings.pose_optimisation, recovery)?;
         tracked.push(t);
         progress(Progress::Keyframe {
             subsequence: sub,
