@@ -734,7 +734,8 @@ pub fn generate_scene(
 pub const SCENE_LOCK: &str = ".simgen.lock";
 
 /// The lock file that serialises the dataset's shared files (`simgen.json`,
-/// `manifest.json`, `splits/`) between shards; it stays, empty.
+/// `manifest.json`, `splits/`) between shards; empty, and removed once the dataset is
+/// complete.
 pub const DATASET_LOCK: &str = ".simgen-dataset.lock";
 
 /// Whether a temporary file of `rgbd::io::atomic_write` (`NAME.<pid>.tmp`) is another
@@ -809,7 +810,7 @@ pub fn claim_output(out: &Path, config: &GenerateConfig) -> Result<(), GenerateE
 /// `out`; returns whether every scene is there.
 pub fn write_manifest(out: &Path, config: &GenerateConfig) -> Result<bool, GenerateError> {
     // The last shard to write reads every other shard's finished scenes.
-    let _lock = rgbd::io::FileLock::acquire(&out.join(DATASET_LOCK))?;
+    let lock = rgbd::io::FileLock::acquire(&out.join(DATASET_LOCK))?;
     let mut scenes = Vec::new();
     let mut missing = Vec::new();
     for i in 0..config.scenes {
@@ -854,6 +855,12 @@ pub fn write_manifest(out: &Path, config: &GenerateConfig) -> Result<bool, Gener
         rgbd::io::atomic_write_bytes(&out.join(format!("splits/{split}.txt")), names.as_bytes())?;
     }
     rgbd::io::atomic_write_bytes(&out.join("manifest.json"), text.as_bytes())?;
+    if complete {
+        // A complete dataset is never written again (every later run, and a writer that
+        // waited on this lock, finds the same scenes): it holds no lock file, as a run
+        // on one machine never did.
+        lock.remove()?;
+    }
     Ok(complete)
 }
 

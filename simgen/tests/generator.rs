@@ -96,6 +96,13 @@ fn same_seed_same_bytes_and_shards_merge_into_the_same_dataset() {
     s1.args(["--shard", "1/2"]);
     run_ok(s1);
     assert_same(&a, &s);
+    // A complete dataset holds no lock file: the shards' locks are gone, as a single
+    // run's (so the cluster path adds nothing to the bytes of a single machine's).
+    let locks: Vec<_> = files(&s)
+        .into_keys()
+        .filter(|p| p.to_string_lossy().contains(".lock"))
+        .collect();
+    assert!(locks.is_empty(), "{locks:?}");
     // The layout is what the toolkit's readers expect: each scene is a simple sequence
     // whose defined pairs reproduce the manifest's ground truth.
     let seq = rgbd::formats::simple::open("s0", &a.join("scenes/scene_0000"), &Default::default())

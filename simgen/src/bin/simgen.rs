@@ -512,8 +512,12 @@ fn run_slurm(a: SlurmArgs) -> Result<()> {
         a.cpus_per_task,
         if a.time.is_none() {
             format!(
-                " (3x the {:.1} h estimated per task from {:.2} Msamples/s on {} threads here, plus 10 min)",
-                task_s / 3600.0,
+                " (3x the {} estimated per task from {:.2} Msamples/s on {} threads here, plus 10 min)",
+                if task_s < 7200.0 {
+                    format!("{:.0} min", task_s / 60.0)
+                } else {
+                    format!("{:.1} h", task_s / 3600.0)
+                },
                 m.samples_per_s / 1e6,
                 m.cores
             )
