@@ -182,5 +182,5 @@ fn shard_arguments_that_cannot_be_right_are_refused_by_name() {
     eval.extend(["--dataset", "iclnuim_livingroom1_clean_211"]);
     eval.extend(["--out", out.to_str().unwrap(), "--shard", "1/2"]);
     refused(&bench(&eval), "--shard is for `bench run` only");
-    assert!(!out.join("strided-20/runs").exists(), "nothing was run");
+    assert!(!out.exists(), "nothing was written");
 }

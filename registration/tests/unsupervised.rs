@@ -237,10 +237,12 @@ fn frame_to_model_never_reads_ground_truth_and_resumes_to_the_same_weights() {
     assert_eq!(recorded(&out, 0, "mapped"), recorded(&absent, 0, "mapped"));
     let report = std::fs::read_to_string(absent.join("report.md")).unwrap();
     assert!(report.contains("No ground truth"), "{report}");
-    // Another configuration in the folder is refused.
+    // Another configuration in the folder is refused, naming what differs.
     let o = train(&reg, "f2m", &out, &["--steps-per-batch", "2"]);
     assert!(
-        !o.status.success() && text(&o).contains("another configuration"),
+        !o.status.success()
+            && text(&o).contains("another configuration")
+            && text(&o).contains("unsupervised.steps_per_batch: saved 1, now 2"),
         "{}",
         text(&o)
     );

@@ -55,37 +55,60 @@ impl FileLock {
     /// with the holder's note (`pid P on HOST`), without waiting. The holder's note is
     /// written into the file.
     pub fn try_acquire(path: &Path) -> Result<std::result::Result<FileLock, String>> {
-        let file = Self::open(path)?;
-        match file.try_lock() {
-            Ok(()) => {
-                let lock = FileLock {
-                    file,
-                    path: path.to_path_buf(),
-                };
-                lock.write_note()?;
-                Ok(Ok(lock))
+        loop {
+            let file = Self::open(path)?;
+            match file.try_lock() {
+                Ok(()) => {
+                    if !Self::still_at(&file, path)? {
+                        continue;
+                    }
+                    let lock = FileLock {
+                        file,
+                        path: path.to_path_buf(),
+                    };
+                    lock.write_note()?;
+                    return Ok(Ok(lock));
+                }
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    let note = std::fs::read_to_string(path).unwrap_or_default();
+                    let note = note.trim();
+                    return Ok(Err(if note.is_empty() {
+                        "another process".into()
+                    } else {
+                        note.to_string()
+                    }));
+                }
+                Err(std::fs::TryLockError::Error(e)) => return Err(Error::io(path, e)),
             }
-            Err(std::fs::TryLockError::WouldBlock) => {
-                let note = std::fs::read_to_string(path).unwrap_or_default();
-                let note = note.trim();
-                Ok(Err(if note.is_empty() {
-                    "another process".into()
-                } else {
-                    note.to_string()
-                }))
-            }
-            Err(std::fs::TryLockError::Error(e)) => Err(Error::io(path, e)),
         }
     }
 
     /// Takes the lock on `path` (created if absent), waiting for its holder. Writes no
     /// note: the file stays empty, for locks whose file is part of an output.
     pub fn acquire(path: &Path) -> Result<FileLock> {
-        let file = Self::open(path)?;
-        file.lock().map_err(|e| Error::io(path, e))?;
-        Ok(FileLock {
-            file,
-            path: path.to_path_buf(),
+        loop {
+            let file = Self::open(path)?;
+            file.lock().map_err(|e| Error::io(path, e))?;
+            if Self::still_at(&file, path)? {
+                return Ok(FileLock {
+                    file,
+                    path: path.to_path_buf(),
+                });
+            }
+        }
+    }
+
+    /// Whether the locked `file` is still the one at `path`: a holder that
+    /// [`FileLock::remove`]d it while this process waited leaves this process a lock on
+    /// a deleted file, which excludes nobody (the next opener creates a new one), so the
+    /// caller opens the path again.
+    fn still_at(file: &File, path: &Path) -> Result<bool> {
+        use std::os::unix::fs::MetadataExt as _;
+        let held = file.metadata().map_err(|e| Error::io(path, e))?;
+        Ok(match std::fs::metadata(path) {
+            Ok(now) => now.dev() == held.dev() && now.ino() == held.ino(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+            Err(e) => return Err(Error::io(path, e)),
         })
     }
 
@@ -116,8 +139,8 @@ impl FileLock {
     }
 
     /// Removes the lock file, then releases the lock: for a lock on work that is now
-    /// done (a process that waited on the old file finds the work done when it gets
-    /// it, so callers check for the work's completion after acquiring).
+    /// done. A process that waited on the removed file opens the path again when it gets
+    /// it, so at most one process holds the lock of a path at any time.
     pub fn remove(self) -> Result<()> {
         match std::fs::remove_file(&self.path) {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(&self.path, e)),
@@ -155,6 +178,32 @@ mod tests {
         let waited = FileLock::acquire(&path).unwrap();
         assert!(FileLock::try_acquire(&path).unwrap().is_err());
         drop(waited);
+    }
+
+    #[test]
+    fn a_waiter_on_a_removed_lock_file_still_excludes_newcomers() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.lock");
+        let first = FileLock::acquire(&path).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (p, done) = (path.clone(), std::sync::mpsc::channel::<()>());
+        let waiter = std::thread::spawn(move || {
+            let lock = FileLock::acquire(&p).unwrap();
+            tx.send(()).unwrap();
+            done.1.recv().unwrap();
+            drop(lock);
+        });
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        // The waiter blocks on this file; removing it hands the waiter a deleted file.
+        first.remove().unwrap();
+        rx.recv().unwrap();
+        assert!(
+            FileLock::try_acquire(&path).unwrap().is_err(),
+            "two holders of one lock path"
+        );
+        done.0.send(()).unwrap();
+        waiter.join().unwrap();
+        assert!(FileLock::try_acquire(&path).unwrap().is_ok());
     }
 
     #[test]

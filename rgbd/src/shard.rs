@@ -220,6 +220,12 @@ pub fn resolve(
                     }
                     (Some(n), _) => n,
                     (None, Some(full)) => full,
+                    (None, None) if task.count.is_none() => {
+                        return Err(ShardError::Environment(format!(
+                            "SLURM_ARRAY_TASK_COUNT is not set ({}), so the array's size is not known; give the shard count: --shard auto/N",
+                            task.detail
+                        )));
+                    }
                     (None, None) => {
                         return Err(ShardError::Environment(format!(
                             "the Slurm array is not a full range 0-(N-1) ({}), so its size is not the shard count; give it: --shard auto/N (resubmitted tasks keep their index)",
@@ -381,6 +387,21 @@ mod tests {
         // An array that starts at 1 is not a full 0-based one either.
         let e = resolve(Some(ShardArg::Auto { count: None }), &slurm_task(1, 1, 4)).unwrap_err();
         assert!(e.to_string().contains("not a full range"), "{e}");
+        // Without SLURM_ARRAY_TASK_COUNT the message says so, not "not a full range".
+        let no_count = env(&[
+            ("SLURM_ARRAY_TASK_ID", "1"),
+            ("SLURM_ARRAY_TASK_MIN", "0"),
+            ("SLURM_ARRAY_TASK_MAX", "3"),
+        ]);
+        let e = resolve(Some(ShardArg::Auto { count: None }), &no_count).unwrap_err();
+        assert!(
+            e.to_string().contains("SLURM_ARRAY_TASK_COUNT is not set"),
+            "{e}"
+        );
+        assert_eq!(
+            resolve(Some(ShardArg::Auto { count: Some(4) }), &no_count),
+            Ok(Shard { index: 2, count: 4 })
+        );
     }
 
     #[test]

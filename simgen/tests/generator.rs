@@ -325,12 +325,22 @@ fn a_scene_another_process_is_writing_is_skipped_never_interleaved() {
     let lock = rgbd::io::FileLock::try_acquire(&lock_path)
         .unwrap()
         .expect("the lock is free");
-    let text = run_ok(tiny(&shared));
+    let o = tiny(&shared).output().unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
     let holder = format!("pid {}", std::process::id());
     assert!(
         text.contains("scene 0 is being written by")
             && text.contains(&holder)
             && text.contains("1 being written by another process"),
+        "{text}"
+    );
+    // It did not do all its work, so it does not exit as if it had.
+    assert!(
+        !o.status.success() && text.contains("1 scenes of this run were being written"),
         "{text}"
     );
     assert!(!shared.join("scenes/scene_0000/scene.json").exists());

@@ -24,14 +24,26 @@ export SLURM_CONF="$work/slurm.conf"
 started=$SECONDS
 say() { printf '[slurm test %3ds] %s\n' "$((SECONDS - started))" "$*"; }
 
+# Our jobs' processes: whatever carries this test's SLURM_CONF in its environment.
+our_processes() {
+  grep -lsz "^SLURM_CONF=$SLURM_CONF\$" /proc/[0-9]*/environ 2>/dev/null |
+    sed -n 's|^/proc/\([0-9]*\)/environ$|\1|p' | grep -vx "$$" || true
+}
 stop_daemons() {
-  scancel --quiet --user=root 2>/dev/null || true
+  if [ -s "$work/slurmctld.pid" ]; then
+    scancel --quiet --user=root 2>/dev/null || true
+    # Let slurmd end the jobs' steps before it goes (bounded).
+    for _ in $(seq 50); do
+      [ -z "$(squeue -h 2>/dev/null)" ] && break
+      sleep 0.2
+    done
+  fi
   for p in slurmd slurmctld munged; do
     if [ -s "$work/$p.pid" ]; then
       kill "$(cat "$work/$p.pid")" 2>/dev/null || true
     fi
   done
-  # Wait for them to go, so that nothing outlives the test.
+  # Wait for them to go, then kill whatever is left, so that nothing outlives the test.
   for _ in $(seq 50); do
     alive=0
     for p in slurmd slurmctld munged; do
@@ -39,6 +51,12 @@ stop_daemons() {
     done
     [ $alive -eq 0 ] && break
     sleep 0.2
+  done
+  for p in slurmd slurmctld munged; do
+    [ -s "$work/$p.pid" ] && kill -KILL "$(cat "$work/$p.pid")" 2>/dev/null || true
+  done
+  for pid in $(our_processes); do
+    kill -KILL "$pid" 2>/dev/null || true
   done
 }
 on_exit() {
@@ -100,13 +118,17 @@ done
 sinfo -h -o '%N %T %c CPUs' | grep -qE 'idle|mixed' || { echo "error: the node did not come up" >&2; sinfo >&2; exit 1; }
 say "node up: $(sinfo -h -o '%N %T %c CPUs')"
 
-# Waits until job $1 (all of an array's tasks) has left the queue, at most $2 seconds.
+# Waits until job $1 (all of an array's tasks) has left the queue, at most $2 seconds
+# (a failed squeue, the controller busy for a moment, is asked again).
 wait_job() {
-  local deadline=$((SECONDS + $2))
-  while squeue -h -j "$1" 2>/dev/null | grep -q .; do
+  local deadline=$((SECONDS + $2)) queued
+  while :; do
+    if queued="$(squeue -h -j "$1" 2>/dev/null)"; then
+      [ -z "$queued" ] && return 0
+    fi
     if [ $SECONDS -ge $deadline ]; then
       echo "error: job $1 still queued after $2 s" >&2
-      squeue >&2
+      squeue >&2 || true
       exit 1
     fi
     sleep 0.3
@@ -116,7 +138,7 @@ wait_job() {
 job_state() { scontrol -o show job "$1" | grep -o 'JobState=[A-Z_]*' | cut -d= -f2; }
 
 # Tiny scenes, but slow enough (spp) that a task can be killed in the middle of one.
-gen=(--scenes 4 --pairs-per-scene 2 --objects 12 --width 64 --height 48 --spp 48 --seed 7)
+gen=(--scenes 4 --pairs-per-scene 2 --objects 12 --width 64 --height 48 --spp 96 --seed 7)
 registry="$work/datasets.toml"
 
 say "single-process reference run"
@@ -131,23 +153,23 @@ grep -q -- '--array=0-3%2' "$work/jobs/generate.sbatch"
 grep -q -- '--shard auto/4' "$work/jobs/generate.sbatch"
 
 say "submitting the array and its finishing job"
-# Tasks inherit this environment: a progress line every half second in their logs.
-export F2M_PROGRESS_EVERY_S=0.5
+# Tasks inherit this environment: a progress line every 0.1 s in their logs.
+export F2M_PROGRESS_EVERY_S=0.1
 submitted="$(bash "$work/jobs/submit.sh")"
 echo "$submitted"
 array="$(echo "$submitted" | sed -n 's/^generation array \([0-9]*\) .*/\1/p')"
 finish="$(echo "$submitted" | sed -n 's/.*finishing job \([0-9]*\).*/\1/p')"
 [ -n "$array" ] && [ -n "$finish" ] || { echo "error: submit.sh did not name its jobs" >&2; exit 1; }
 
-# Task 2 generates scene 2: kill it while it holds the scene's lock, mid-scene.
-lock="$work/array/sim/scenes/scene_0002/.simgen.lock"
+# Task 2 generates scene 2: kill it mid-scene, once it has written its first frame.
+scene2="$work/array/sim/scenes/scene_0002"
 deadline=$((SECONDS + 120))
-until [ -e "$lock" ]; do
-  [ $SECONDS -lt $deadline ] || { echo "error: task 2 never started scene 2" >&2; exit 1; }
-  sleep 0.05
+until [ -e "$scene2/color/000000.png" ]; do
+  [ $SECONDS -lt $deadline ] || { echo "error: task 2 never wrote a frame of scene 2" >&2; exit 1; }
+  sleep 0.02
 done
 scancel "${array}_2"
-say "killed task ${array}_2 in scene 2"
+say "killed task ${array}_2 in scene 2 ($(find "$scene2" -type f | wc -l) files written)"
 wait_job "$array" 240
 wait_job "$finish" 120
 [ ! -e "$work/array/sim/scenes/scene_0002/scene.json" ] ||
@@ -173,8 +195,8 @@ wait_job "$finish2" 120
 [ "$(job_state "$finish2")" = COMPLETED ] || { echo "error: the second finishing job is $(job_state "$finish2")" >&2; cat "$work/jobs/logs/finish-$finish2.out" >&2; exit 1; }
 grep -q 'sim_array' "$work/jobs/logs/finish-$finish2.out"
 # A task log is a cluster user's log: progress lines, not a terminal's bar.
-grep -qE 'Z simgen: [0-9]+/[0-9]+ frames' "$work"/jobs/logs/generate-"${array}"_0.out ||
-  { echo "error: no progress line in a task's log:" >&2; cat "$work"/jobs/logs/generate-"${array}"_0.out >&2; exit 1; }
+grep -qE 'Z simgen: [0-9]+/[0-9]+ frames' "$work"/jobs/logs/generate-*.out ||
+  { echo "error: no progress line in the tasks' logs:" >&2; cat "$work"/jobs/logs/generate-*.out >&2; exit 1; }
 
 say "the array's dataset against the single run's"
 diff -r "$work/single/sim" "$work/array/sim"

@@ -68,11 +68,17 @@ pub fn open_run(
     let config_path = dir.join("config.json");
     let state = if config_path.exists() {
         let saved = read_config(dir)?;
-        anyhow::ensure!(
-            saved.same_run(config),
-            "{} holds a run with another configuration (see its config.json); choose a new --out",
-            dir.display()
-        );
+        if !saved.same_run(config) {
+            let differences = json_differences(
+                &serde_json::to_value(&saved).expect("serialisable"),
+                &serde_json::to_value(config).expect("serialisable"),
+            );
+            anyhow::bail!(
+                "{} holds a run with another configuration ({}); give the same settings to resume it, or choose a new --out",
+                dir.display(),
+                differences.join("; ")
+            );
+        }
         read_state(dir)?
     } else {
         None
@@ -84,6 +90,44 @@ pub fn open_run(
         rgbd::io::atomic_write_bytes(&dir.join("provenance.json"), p.as_bytes())?;
     }
     Ok(state)
+}
+
+/// Where `saved` and `now` differ, as `path: saved X, now Y` (at most five; `epochs`,
+/// which a resumed run may raise, left out).
+fn json_differences(saved: &serde_json::Value, now: &serde_json::Value) -> Vec<String> {
+    fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+        match (a, b) {
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                for k in keys {
+                    let sub = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    let null = serde_json::Value::Null;
+                    walk(
+                        &sub,
+                        x.get(k).unwrap_or(&null),
+                        y.get(k).unwrap_or(&null),
+                        out,
+                    );
+                }
+            }
+            _ if a != b && path != "epochs" => out.push(format!("{path}: saved {a}, now {b}")),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    walk("", saved, now, &mut out);
+    if out.len() > 5 {
+        let more = out.len() - 5;
+        out.truncate(5);
+        out.push(format!("{more} more"));
+    }
+    out
 }
 
 /// Reads the saved state, if any.

@@ -59,7 +59,7 @@ struct SlurmArgs {
     #[arg(long)]
     tasks: Option<u32>,
     /// At most this many tasks at once (the array's %LIMIT).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     max_running: Option<u32>,
     /// CPUs per task (the renderer's threads).
     #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..))]
@@ -178,7 +178,7 @@ struct GenerateArgs {
     #[arg(long)]
     no_instances: bool,
     /// Only the scenes of shard I of N (scene k is shard k mod N + 1), e.g. 1/2; `auto`
-    /// reads it from a Slurm job array (SLURM_ARRAY_TASK_ID, _MIN, _MAX), `auto/N` also
+    /// reads it from a Slurm job array (SLURM_ARRAY_TASK_ID, _MIN, _MAX, _COUNT), `auto/N` also
     /// from a Kubernetes Indexed Job (JOB_COMPLETION_INDEX). Shards write into one
     /// folder; the last to finish marks it complete.
     #[arg(long, value_name = "I/N|auto|auto/N")]
@@ -468,10 +468,15 @@ fn run_slurm(a: SlurmArgs) -> Result<()> {
         Some(p) => absolute(p),
         None => std::env::current_exe()?,
     };
+    // Job names are single words in squeue's columns and in #SBATCH lines.
     let name = format!(
         "simgen-{}",
         out.file_name()
             .map_or("sim".into(), |n| n.to_string_lossy().into_owned())
+            .replace(
+                |c: char| !(c.is_ascii_alphanumeric() || "._-".contains(c)),
+                "_"
+            )
     );
     let job = simgen::slurm::SlurmJob {
         name,
@@ -663,18 +668,25 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
         },
         stats.rejected_pairs
     );
-    let busy = (stats.build_s + stats.filter_s + stats.render_s + stats.write_s).max(1e-9);
+    let worked_s = (stats.build_s + stats.filter_s + stats.render_s + stats.write_s).max(1e-9);
     println!(
         "time: scene builds {:.0} %, depth/overlap filter {:.0} %, rendering {:.0} %, writing {:.0} %",
-        100.0 * stats.build_s / busy,
-        100.0 * stats.filter_s / busy,
-        100.0 * stats.render_s / busy,
-        100.0 * stats.write_s / busy
+        100.0 * stats.build_s / worked_s,
+        100.0 * stats.filter_s / worked_s,
+        100.0 * stats.render_s / worked_s,
+        100.0 * stats.write_s / worked_s
     );
     println!(
         "dataset: {} (manifest.json, scenes/, splits/)",
         out.display()
     );
+    if !complete && busy > 0 {
+        // A task that left part of its shard to another writer has not done its work
+        // (a Slurm task must not look COMPLETED).
+        bail!(
+            "{busy} scenes of this run were being written by another process and were skipped; rerun when it has ended (finished scenes are kept); manifest.json says complete: false"
+        );
+    }
     if !complete {
         println!(
             "the dataset is not complete yet (other shards, or rerun to resume); manifest.json says complete: false"
@@ -699,6 +711,11 @@ fn register_or_print(a: &GenerateArgs, out: &Path, config: &GenerateConfig) -> R
             Some(path) if !path.exists() => path.to_path_buf(),
             explicit => rgbd::Registry::locate(explicit)?,
         };
+        // Read, append, write: one process at a time (the last tasks of an array may
+        // finish together).
+        let mut lock_name = registry.file_name().unwrap_or_default().to_os_string();
+        lock_name.push(".lock");
+        let lock = rgbd::io::FileLock::acquire(&registry.with_file_name(lock_name))?;
         let existing = if registry.exists() {
             std::fs::read_to_string(&registry)
                 .with_context(|| format!("reading {}", registry.display()))?
@@ -706,10 +723,12 @@ fn register_or_print(a: &GenerateArgs, out: &Path, config: &GenerateConfig) -> R
             String::new()
         };
         if existing.contains(entry.trim()) {
+            lock.remove()?;
             println!("already registered as {name} in {}", registry.display());
             return Ok(());
         }
         if existing.contains(&format!("[datasets.{name}]")) {
+            lock.remove()?;
             bail!(
                 "{} already has a dataset {name:?}; pass --name",
                 registry.display()
@@ -717,6 +736,7 @@ fn register_or_print(a: &GenerateArgs, out: &Path, config: &GenerateConfig) -> R
         }
         let text = format!("{existing}\n{entry}");
         rgbd::io::atomic_write_bytes(&registry, text.as_bytes())?;
+        lock.remove()?;
         rgbd::Registry::load(&registry)
             .with_context(|| format!("{} after appending {name}", registry.display()))?;
         println!("registered as {name} in {}", registry.display());
