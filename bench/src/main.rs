@@ -96,13 +96,13 @@ struct JobArgs {
     #[arg(long)]
     dataset_split: Option<String>,
     /// Frame spacing S of the pairs: 20 and/or 50 (UR&R's two settings).
-    #[arg(long, value_delimiter = ',', default_value = "20")]
+    #[arg(long, value_delimiter = ',', default_value = "20", value_parser = positive)]
     setting: Vec<usize>,
     /// Pair protocol.
     #[arg(long, value_enum, default_value_t = ProtocolKind::Strided)]
     protocol: ProtocolKind,
     /// With --protocol all: take every k-th start frame.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = positive)]
     every: usize,
     /// Analysis splits to tabulate.
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = SplitKind::ALL.to_vec())]
@@ -138,6 +138,15 @@ struct JobArgs {
     /// Report folder (e.g. reports/NAME).
     #[arg(long)]
     out: PathBuf,
+}
+
+/// A whole number of at least 1 (frame spacings and strides).
+fn positive(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]

@@ -184,3 +184,33 @@ fn shard_arguments_that_cannot_be_right_are_refused_by_name() {
     refused(&bench(&eval), "--shard is for `bench run` only");
     assert!(!out.exists(), "nothing was written");
 }
+
+#[test]
+fn zero_spacings_and_strides_are_usage_errors_not_panics() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let registry = checkout_registry();
+    let cases: [&[&str]; 4] = [
+        &["--setting", "0"],
+        &["--setting", "20,0"],
+        &["--every", "0"],
+        &["--setting=-3"],
+    ];
+    for bad in cases {
+        let mut args = vec!["--datasets", &registry, "run"];
+        args.extend([
+            "--dataset",
+            "iclnuim_livingroom1_clean_211",
+            "--protocol",
+            "all",
+        ]);
+        args.extend(["--out", out.to_str().unwrap()]);
+        args.extend(bad);
+        let o = bench(&args);
+        // clap's usage error (2), naming the flag; a panic would exit with 101.
+        assert_eq!(o.status.code(), Some(2), "{bad:?}: {}", text(&o));
+        let flag = bad[0].split('=').next().unwrap();
+        assert!(text(&o).contains(flag), "{bad:?}: {}", text(&o));
+    }
+    assert!(!out.exists(), "nothing was written");
+}
