@@ -140,3 +140,45 @@ fn settings_and_ablation_flags_reach_the_record() {
     assert!(report.contains("Command: `"), "{report}");
     assert!(report.contains("--settings co-slam"), "{report}");
 }
+
+#[test]
+fn train_values_that_cannot_be_right_are_usage_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ckpt");
+    let registry = registry();
+    for (flag, value) in [
+        ("--rays", "0"),
+        ("--subsequences", "0"),
+        ("--subsequence-frames", "1"),
+        ("--keyframe-every", "0"),
+        ("--batch-keyframes", "1"),
+        ("--steps-per-batch", "0"),
+        ("--stop-after", "0"),
+        ("--log2-table", "0"),
+        ("--log2-table", "40"),
+        ("--epochs", "0"),
+        ("--lr", "0"),
+        ("--lr", "nan"),
+        ("--lr", "-1e-4"),
+        ("--lr-decay", "inf"),
+    ] {
+        let arg = format!("{flag}={value}");
+        let o = f2m(&[
+            "--datasets",
+            &registry,
+            "train",
+            "--stage",
+            "f2m",
+            "--dataset",
+            "iclnuim_livingroom1_clean_211",
+            "--out",
+            out.to_str().unwrap(),
+            &arg,
+        ]);
+        // clap's usage error (2) naming the flag: never a run that does nothing, and never
+        // a panic (101).
+        assert_eq!(o.status.code(), Some(2), "{arg}: {}", text(&o));
+        assert!(text(&o).contains(flag), "{arg}: {}", text(&o));
+    }
+    assert!(!out.exists(), "nothing was written");
+}

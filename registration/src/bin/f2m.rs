@@ -103,16 +103,16 @@ struct TrainArgs {
     #[arg(long, value_enum)]
     model: Option<ModelArg>,
     /// Epochs (default: 20 for the warm-up, as on Sim-RGBD; 1 for f2m / f2f, as on ScanNet).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     epochs: Option<usize>,
     /// Pairs per step (warm-up).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = at_least::<1>)]
     batch_size: usize,
     /// Initial learning rate.
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = 1e-4, value_parser = positive_finite)]
     lr: f64,
     /// Learning-rate factor per epoch.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = positive_finite)]
     lr_decay: f64,
     /// Training split (warm-up).
     #[arg(long, default_value = "train")]
@@ -144,16 +144,16 @@ struct UnsupervisedArgs {
     #[arg(long)]
     split: Option<String>,
     /// Frames per subsequence (METHOD.md §4: 200).
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = at_least::<2>)]
     subsequence_frames: usize,
     /// A keyframe every this many frames (20).
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = 20, value_parser = at_least::<1>)]
     keyframe_every: usize,
     /// Use only the first N subsequences.
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     subsequences: Option<usize>,
     /// Keyframes per batch B (a full batch trains F on its consecutive pairs).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = at_least::<2>)]
     batch_keyframes: usize,
     /// Ablation: no tracking before mapping ("without pose optimisation").
     #[arg(long)]
@@ -174,21 +174,39 @@ struct UnsupervisedArgs {
     #[arg(long)]
     first_mapping_iters: Option<usize>,
     /// Rays per keyframe per field iteration (default 1024).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     rays: Option<usize>,
     /// log2 of the field's hash-table size per level (default 16).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=30))]
     log2_table: Option<u32>,
     /// Which losses train F.
     #[arg(long, value_enum, default_value = "both")]
     loss: LossArg,
     /// Adam steps of F per completed batch.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = at_least::<1>)]
     steps_per_batch: usize,
     /// Stop after this many subsequences in this run (the checkpoint is complete; rerun
     /// to continue): for time-limited jobs. Not part of the configuration.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = at_least::<1>)]
     stop_after: Option<usize>,
+}
+
+/// A whole number of at least `N` (counts and sizes of the command line).
+fn at_least<const N: usize>(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= N => Ok(n),
+        Ok(n) => Err(format!("{n} is too small: at least {N}")),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
+}
+
+/// A positive, finite number (rates and factors).
+fn positive_finite(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        Ok(x) => Err(format!("{x} is not a positive, finite number")),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
 }
 
 #[derive(Args, Debug)]
