@@ -215,10 +215,47 @@ impl OptimizeConfig {
         for (name, v) in [
             ("tracking_lr_start_factor", self.tracking_lr_start_factor),
             ("tracking_lr_end_factor", self.tracking_lr_end_factor),
+            ("sampling.far_m", self.sampling.far_m),
+            ("field.voxel_m", self.field.voxel_m),
+            ("lr_field", self.lr_field),
         ] {
             if !(v > 0.0 && v.is_finite()) {
                 return bad(format!("{name} {v} (must be positive)"));
             }
+        }
+        if !(self.sampling.near_m >= 0.0 && self.sampling.near_m < self.sampling.far_m) {
+            return bad(format!(
+                "sampling.near_m {} (must be at least 0 and below far_m {})",
+                self.sampling.near_m, self.sampling.far_m
+            ));
+        }
+        let l = &self.losses;
+        for (name, v) in [
+            ("losses.rgb", l.rgb),
+            ("losses.depth", l.depth),
+            ("losses.sdf", l.sdf),
+            ("losses.free_space", l.free_space),
+            ("losses.smoothness", l.smoothness),
+            ("lr_rotation", self.lr_rotation),
+            ("lr_translation", self.lr_translation),
+            ("lr_exposure", self.lr_exposure),
+            ("bounds_margin_m", self.bounds_margin_m),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(format!("{name} {v} (must be 0 or more)"));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.tracking_min_depth_agreement) {
+            return bad(format!(
+                "tracking_min_depth_agreement {} (a fraction of the rays, 0 to 1)",
+                self.tracking_min_depth_agreement
+            ));
+        }
+        if !(1..=30).contains(&self.field.log2_table) {
+            return bad(format!(
+                "field.log2_table {} (1 to 30)",
+                self.field.log2_table
+            ));
         }
         Ok(())
     }

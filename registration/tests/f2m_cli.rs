@@ -182,3 +182,58 @@ fn train_values_that_cannot_be_right_are_usage_errors() {
     }
     assert!(!out.exists(), "nothing was written");
 }
+
+#[test]
+fn field_settings_that_cannot_be_right_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("traj.txt");
+    let registry = registry();
+    for (flag, value, named) in [
+        ("--far-m", "-1", "sampling.far_m -1"),
+        ("--far-m", "nan", "sampling.far_m NaN"),
+        ("--rgb-weight", "-1", "losses.rgb -1"),
+        (
+            "--tracking-min-depth-agreement",
+            "1.5",
+            "tracking_min_depth_agreement 1.5",
+        ),
+        ("--log2-table", "0", "field.log2_table 0"),
+    ] {
+        let arg = format!("{flag}={value}");
+        let mut args = vec![
+            "--datasets",
+            registry.as_str(),
+            "optimize-poses",
+            "--dataset",
+            "iclnuim_livingroom1_clean_211",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(
+            SMALL
+                .iter()
+                .copied()
+                .filter(|a| *a != "--log2-table" && *a != "14"),
+        );
+        args.push(&arg);
+        let o = f2m(&args);
+        assert_eq!(o.status.code(), Some(1), "{arg}: {}", text(&o));
+        assert!(text(&o).contains(named), "{arg}: {}", text(&o));
+    }
+    for (flag, value) in [("--noise-deg", "nan"), ("--noise-cm", "-5")] {
+        let arg = format!("{flag}={value}");
+        let o = f2m(&[
+            "--datasets",
+            registry.as_str(),
+            "optimize-poses",
+            "--dataset",
+            "iclnuim_livingroom1_clean_211",
+            "--out",
+            out.to_str().unwrap(),
+            &arg,
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{arg}: {}", text(&o));
+        assert!(text(&o).contains(flag), "{arg}: {}", text(&o));
+    }
+    assert!(!out.exists(), "nothing was written");
+}

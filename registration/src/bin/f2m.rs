@@ -200,6 +200,15 @@ fn at_least<const N: usize>(s: &str) -> Result<usize, String> {
     }
 }
 
+/// A finite number of 0 or more (noise magnitudes).
+fn non_negative_finite(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        Ok(x) => Err(format!("{x} is not a finite number of 0 or more")),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
+}
+
 /// A positive, finite number (rates and factors).
 fn positive_finite(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
@@ -246,10 +255,10 @@ struct OptimizeArgs {
     #[arg(long, default_value = "gt-noise")]
     init: String,
     /// Rotation noise per relative keyframe pose for `--init gt-noise`, degrees.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, value_parser = non_negative_finite)]
     noise_deg: f64,
     /// Translation noise per relative keyframe pose for `--init gt-noise`, centimetres.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = non_negative_finite)]
     noise_cm: f64,
     /// First frame of the subsequence.
     #[arg(long, default_value_t = 0)]
