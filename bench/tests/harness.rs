@@ -200,19 +200,23 @@ fn shards_merge_into_the_bytes_of_one_run() {
     run_all(&list, &source, &specs, whole.path());
     let sharded = tempfile::tempdir().unwrap();
     let timeout = std::time::Duration::from_secs(120);
-    let shard = |index| Shard { index, count: 3 };
-    let mut ran = 0;
-    for index in [3, 1] {
-        let s = run_shard(
+    // Shard `index` of 3 of the run, into `sharded`.
+    let run_part = |index| {
+        let shard = Shard { index, count: 3 };
+        run_shard(
             &list,
             &source,
             &specs,
             sharded.path(),
             timeout,
-            shard(index),
+            shard,
             &|_| {},
         )
-        .unwrap();
+        .unwrap()
+    };
+    let mut ran = 0;
+    for index in [3, 1] {
+        let s = run_part(index);
         ran += s.computed["icp"];
     }
     // Shard 2 has not run: the merge names it and the command that runs it.
@@ -223,16 +227,7 @@ fn shards_merge_into_the_bytes_of_one_run() {
         err.contains("icp.shard-02-of-03.jsonl") && err.contains("--shard 2/3"),
         "{err}"
     );
-    let s = run_shard(
-        &list,
-        &source,
-        &specs,
-        sharded.path(),
-        timeout,
-        shard(2),
-        &|_| {},
-    )
-    .unwrap();
+    let s = run_part(2);
     ran += s.computed["icp"];
     assert_eq!(ran, list.pairs.len(), "the shards cover every pair once");
     // A shard killed mid-run (its last line lost) is refused until it is rerun.
@@ -245,16 +240,7 @@ fn shards_merge_into_the_bytes_of_one_run() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("did not finish"), "{err}");
-    let s = run_shard(
-        &list,
-        &source,
-        &specs,
-        sharded.path(),
-        timeout,
-        shard(2),
-        &|_| {},
-    )
-    .unwrap();
+    let s = run_part(2);
     assert_eq!(s.computed["icp"], 1, "the rerun resumes");
     let merged = merge_shards(&list, &names, sharded.path()).unwrap();
     assert_eq!(merged.len(), 2);
