@@ -33,11 +33,15 @@
 //!   thread order: the same seed gives the same bytes.
 //! - **Errors** name the file, and the line or key where one applies; writes are atomic
 //!   ([`io::atomic_write`]).
+//! - **Named files stay inside their root.** A file that a dataset or model names
+//!   resolves inside the dataset's or model's folder, symlinks followed
+//!   ([`containment`]).
 
 #![deny(missing_docs)]
 
 pub mod cloud;
 pub mod color_camera;
+pub mod containment;
 pub mod error;
 pub mod formats;
 pub mod frame;

@@ -60,7 +60,8 @@ pub struct Sequence {
 }
 
 impl Sequence {
-    /// Builds a sequence, refusing an empty one.
+    /// Builds a sequence, refusing an empty one and any frame file outside `root`
+    /// ([`crate::containment`]).
     pub fn new(
         name: impl Into<String>,
         root: impl Into<PathBuf>,
@@ -76,6 +77,11 @@ impl Sequence {
         intrinsics
             .validate()
             .map_err(|m| Error::invalid(&root, m))?;
+        let allowed = crate::containment::AllowedRoot::new(&root);
+        for r in &records {
+            allowed.check(&r.color_path)?;
+            allowed.check(&r.depth_path)?;
+        }
         Ok(Sequence {
             name: name.into(),
             root,

@@ -342,6 +342,44 @@ mod fixture_tests {
     }
 
     #[test]
+    fn a_listed_file_outside_the_sequence_folder_is_refused_naming_the_root() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("seq");
+        let f = room_frame(0, &Intrinsics::PRIMESENSE_640X480.resized(8, 6), 2.0);
+        write_color(&dir.path().join("stolen.png"), &f.color).unwrap();
+        write_depth_png(&dir.path().join("stolen_depth.png"), &f.depth, DEPTH_SCALE).unwrap();
+        write_color(&root.join("rgb/1.png"), &f.color).unwrap();
+        write_depth_png(&root.join("depth/1.png"), &f.depth, DEPTH_SCALE).unwrap();
+        let options = ReadOptions {
+            intrinsics: Some(Intrinsics::PRIMESENSE_640X480.resized(8, 6)),
+            ..Default::default()
+        };
+        std::fs::write(root.join("depth.txt"), "1.0 depth/1.png\n").unwrap();
+        std::fs::write(root.join("rgb.txt"), "1.0 rgb/1.png\n").unwrap();
+        assert!(open("x", &root, &options).is_ok());
+        for listed in ["../stolen.png", "rgb/../../stolen.png"] {
+            std::fs::write(root.join("rgb.txt"), format!("1.0 {listed}\n")).unwrap();
+            let msg = open("x", &root, &options).unwrap_err().to_string();
+            assert!(
+                msg.contains("stolen.png") && msg.contains("outside its allowed root"),
+                "{msg}"
+            );
+        }
+        std::fs::write(root.join("rgb.txt"), "1.0 rgb/1.png\n").unwrap();
+        std::os::unix::fs::symlink(
+            dir.path().join("stolen_depth.png"),
+            root.join("depth/2.png"),
+        )
+        .unwrap();
+        std::fs::write(root.join("depth.txt"), "1.0 depth/2.png\n").unwrap();
+        let msg = open("x", &root, &options).unwrap_err().to_string();
+        assert!(
+            msg.contains("resolves to") && msg.contains("stolen_depth.png"),
+            "{msg}"
+        );
+    }
+
+    #[test]
     fn a_listed_file_that_is_missing_is_named() {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path();

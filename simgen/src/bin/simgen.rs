@@ -242,15 +242,25 @@ fn library(spec: &str) -> Result<Box<dyn ObjectLibrary>> {
         "obj" => {
             let files = obj::find_obj_files(Path::new(rest))?;
             Box::new(
-                FileLibrary::new(&format!("obj {rest}"), files, obj::load_plain)
-                    .map_err(anyhow::Error::msg)?,
+                FileLibrary::new(
+                    &format!("obj {rest}"),
+                    Path::new(rest),
+                    files,
+                    obj::load_plain,
+                )
+                .map_err(anyhow::Error::msg)?,
             )
         }
         "gltf" => {
             let files = gltf_files::find_files(Path::new(rest))?;
             Box::new(
-                FileLibrary::new(&format!("gltf {rest}"), files, gltf_files::load)
-                    .map_err(anyhow::Error::msg)?,
+                FileLibrary::new(
+                    &format!("gltf {rest}"),
+                    Path::new(rest),
+                    files,
+                    gltf_files::load,
+                )
+                .map_err(anyhow::Error::msg)?,
             )
         }
         other => bail!(

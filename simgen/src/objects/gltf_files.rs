@@ -5,10 +5,16 @@
 //! base colour (factor times texture, sRGB-decoded); `MASK` alpha mode becomes a
 //! cut-out at the file's cutoff. glTF is y-up (rotated to z-up); its UV origin is the
 //! image's top-left, as ours.
+//!
+//! Broken input: an unreadable document, a buffer or image URI outside the library's
+//! root (checked before anything is opened; a URI that does not percent-decode is an
+//! error, where `gltf` itself would panic), an index past the vertex count and an
+//! attribute count that differs from the vertex count are errors naming the file.
 
 use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix4;
+use rgbd::containment::AllowedRoot;
 
 use super::{LoadError, Object, Part};
 use crate::scene::{Bsdf, Material, ShadedMesh};
@@ -53,10 +59,64 @@ fn texture_of(
     Texture::from_srgb8(w, h, &rgba, name)
 }
 
-/// Loads a glTF or GLB file.
-pub fn load(path: &Path, category: &str) -> Result<Object, LoadError> {
-    let (doc, buffers, images) = gltf::import(path)
-        .map_err(|e| LoadError::new(path, format!("not a readable glTF file: {e}")))?;
+/// The file a buffer or image URI names, read as `gltf` reads it: `data:` URIs are
+/// inline (`None`), `file:` and `file://` URIs name a path as written, anything else
+/// with a colon is a scheme `gltf` refuses (`None`, left to it), and the rest is a
+/// percent-encoded path relative to `base`.
+fn named_file(base: &Path, uri: &str) -> Result<Option<PathBuf>, String> {
+    if uri.contains(':') {
+        return Ok(uri
+            .strip_prefix("file://")
+            .or_else(|| uri.strip_prefix("file:"))
+            .map(PathBuf::from));
+    }
+    let decoded = urlencoding::decode(uri)
+        .map_err(|e| format!("URI {uri:?} is not percent-encoded UTF-8: {e}"))?;
+    Ok(Some(base.join(&*decoded)))
+}
+
+/// Reads the document and every buffer and image it names, each checked to lie
+/// inside `root` before it is opened.
+type Imported = (
+    gltf::Document,
+    Vec<gltf::buffer::Data>,
+    Vec<gltf::image::Data>,
+);
+
+fn import(path: &Path, root: &Path) -> Result<Imported, LoadError> {
+    let unreadable =
+        |e: gltf::Error| LoadError::new(path, format!("not a readable glTF file: {e}"));
+    let allowed = AllowedRoot::new(root);
+    allowed
+        .check(path)
+        .map_err(|e| LoadError::new(path, e.reason()))?;
+    let gltf::Gltf { document, blob } = gltf::Gltf::open(path).map_err(unreadable)?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    let uris = document
+        .buffers()
+        .filter_map(|b| match b.source() {
+            gltf::buffer::Source::Uri(u) => Some(u),
+            gltf::buffer::Source::Bin => None,
+        })
+        .chain(document.images().filter_map(|i| match i.source() {
+            gltf::image::Source::Uri { uri, .. } => Some(uri),
+            gltf::image::Source::View { .. } => None,
+        }));
+    for uri in uris {
+        if let Some(file) = named_file(base, uri).map_err(|m| LoadError::new(path, m))? {
+            allowed
+                .check(&file)
+                .map_err(|e| LoadError::new(path, e.to_string()))?;
+        }
+    }
+    let buffers = gltf::import_buffers(&document, Some(base), blob).map_err(unreadable)?;
+    let images = gltf::import_images(&document, Some(base), &buffers).map_err(unreadable)?;
+    Ok((document, buffers, images))
+}
+
+/// Loads a glTF or GLB file whose buffers and images lie inside `root`.
+pub fn load(path: &Path, category: &str, root: &Path) -> Result<Object, LoadError> {
+    let (doc, buffers, images) = import(path, root)?;
     let scene = doc
         .default_scene()
         .or_else(|| doc.scenes().next())
@@ -95,6 +155,29 @@ pub fn load(path: &Path, category: &str) -> Result<Object, LoadError> {
                 Some(i) => i.into_u32().collect(),
                 None => (0..sm.mesh.positions.len() as u32).collect(),
             };
+            let vertices = sm.mesh.positions.len();
+            if let Some(bad) = indices.iter().find(|&&i| i as usize >= vertices) {
+                return Err(LoadError::new(
+                    path,
+                    format!(
+                        "mesh {} primitive {}: index {bad} is out of range ({vertices} vertices)",
+                        mesh.index(),
+                        prim.index()
+                    ),
+                ));
+            }
+            for (what, count) in [("NORMAL", sm.normals.len()), ("TEXCOORD_0", sm.uvs.len())] {
+                if count != 0 && count != vertices {
+                    return Err(LoadError::new(
+                        path,
+                        format!(
+                            "mesh {} primitive {}: {count} {what} values for {vertices} vertices",
+                            mesh.index(),
+                            prim.index()
+                        ),
+                    ));
+                }
+            }
             sm.mesh.triangles = indices
                 .chunks_exact(3)
                 .map(|t| [t[0], t[1], t[2]])
@@ -224,7 +307,7 @@ mod tests {
     fn gltf_nodes_materials_textures_and_masks_load() {
         let dir = tempfile::tempdir().unwrap();
         let p = write_fixture(dir.path());
-        let o = load(&p, "quad").unwrap();
+        let o = load(&p, "quad", dir.path()).unwrap();
         assert_eq!(o.parts.len(), 1);
         let part = &o.parts[0];
         // Node translation y = 2 (y-up) becomes z = 2.
@@ -247,9 +330,93 @@ mod tests {
             b"glTF\x02\x00\x00\x00garbage",
         )
         .unwrap();
-        let e = load(&dir.path().join("broken.glb"), "x")
+        let e = load(&dir.path().join("broken.glb"), "x", dir.path())
             .unwrap_err()
             .to_string();
         assert!(e.contains("broken.glb"), "{e}");
+    }
+
+    #[test]
+    fn uris_outside_the_root_bad_uris_and_out_of_range_indices_are_errors_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let lib = dir.path().join("lib");
+        std::fs::create_dir_all(&lib).unwrap();
+        let p = write_fixture(&lib);
+        let json = std::fs::read_to_string(&p).unwrap();
+        std::fs::copy(lib.join("quad.bin"), dir.path().join("outside.bin")).unwrap();
+        std::fs::copy(lib.join("quad.png"), dir.path().join("outside.png")).unwrap();
+        let outside = dir.path().join("outside.png").display().to_string();
+        let cases = [
+            (
+                r#""uri": "quad.bin""#,
+                r#""uri": "../outside.bin""#.to_string(),
+                "outside.bin",
+            ),
+            (
+                r#""uri": "quad.bin""#,
+                r#""uri": "%2E%2E/outside.bin""#.to_string(),
+                "outside.bin",
+            ),
+            (
+                r#""uri": "quad.png""#,
+                format!(r#""uri": "file://{outside}""#),
+                "outside.png",
+            ),
+            (
+                r#""uri": "quad.png""#,
+                format!(r#""uri": "{outside}""#),
+                "outside.png",
+            ),
+        ];
+        for (from, to, named) in cases {
+            std::fs::write(&p, json.replace(from, &to)).unwrap();
+            let e = load(&p, "x", &lib).unwrap_err().to_string();
+            assert!(
+                e.contains("quad.gltf")
+                    && e.contains(named)
+                    && e.contains("outside its allowed root"),
+                "{to}: {e}"
+            );
+        }
+        // `gltf` itself panics on this one.
+        std::fs::write(
+            &p,
+            json.replace(r#""uri": "quad.png""#, r#""uri": "%FF.png""#),
+        )
+        .unwrap();
+        let e = load(&p, "x", &lib).unwrap_err().to_string();
+        assert!(
+            e.contains("quad.gltf") && e.contains("percent-encoded"),
+            "{e}"
+        );
+        // A symlinked buffer that leaves the root.
+        std::fs::remove_file(lib.join("quad.bin")).unwrap();
+        std::os::unix::fs::symlink(dir.path().join("outside.bin"), lib.join("quad.bin")).unwrap();
+        std::fs::write(&p, &json).unwrap();
+        let e = load(&p, "x", &lib).unwrap_err().to_string();
+        assert!(e.contains("resolves to"), "{e}");
+        std::fs::remove_file(lib.join("quad.bin")).unwrap();
+        std::fs::copy(dir.path().join("outside.bin"), lib.join("quad.bin")).unwrap();
+        assert!(load(&p, "x", &lib).is_ok());
+        // An index past the 4 vertices (the last u16 index, 3, becomes 9).
+        let mut bin = std::fs::read(lib.join("quad.bin")).unwrap();
+        let n = bin.len();
+        bin[n - 2..].copy_from_slice(&9u16.to_le_bytes());
+        std::fs::write(lib.join("quad.bin"), &bin).unwrap();
+        let e = load(&p, "x", &lib).unwrap_err().to_string();
+        assert!(
+            e.contains("quad.gltf") && e.contains("index 9 is out of range"),
+            "{e}"
+        );
+        // Three UVs for four vertices.
+        bin[n - 2..].copy_from_slice(&3u16.to_le_bytes());
+        std::fs::write(lib.join("quad.bin"), &bin).unwrap();
+        let three_uvs = json.replace(
+            r#"{"bufferView": 1, "componentType": 5126, "count": 4"#,
+            r#"{"bufferView": 1, "componentType": 5126, "count": 3"#,
+        );
+        std::fs::write(&p, three_uvs).unwrap();
+        let e = load(&p, "x", &lib).unwrap_err().to_string();
+        assert!(e.contains("3 TEXCOORD_0 values for 4 vertices"), "{e}");
     }
 }

@@ -110,14 +110,26 @@ impl LoadError {
 }
 
 /// Every file under `root` (recursively, sorted by path) whose extension is one of
-/// `extensions` (case-insensitive), with its parent folder's name as the category.
+/// `extensions` (case-insensitive), with its parent folder's name as the category. An
+/// entry that a symlink takes out of `root` is an error naming it and the root; a
+/// folder reached twice (a symlink loop) is walked once.
 pub fn find_files(root: &Path, extensions: &[&str]) -> Result<Vec<(String, PathBuf)>, LoadError> {
+    let allowed = rgbd::containment::AllowedRoot::new(root);
     let mut out = Vec::new();
+    let mut seen = std::collections::HashSet::new();
     let mut stack = vec![root.to_path_buf()];
     while let Some(dir) = stack.pop() {
+        if let Ok(real) = std::fs::canonicalize(&dir)
+            && !seen.insert(real)
+        {
+            continue;
+        }
         let entries = std::fs::read_dir(&dir).map_err(|e| LoadError::new(&dir, e.to_string()))?;
         for e in entries {
             let p = e.map_err(|e| LoadError::new(&dir, e.to_string()))?.path();
+            allowed
+                .check(&p)
+                .map_err(|e| LoadError::new(&p, e.reason()))?;
             if p.is_dir() {
                 stack.push(p);
             } else if p
@@ -145,25 +157,31 @@ pub trait ObjectLibrary: Send + Sync {
     fn object(&self, seed: u64, scene: u32, index: u32) -> Result<Object, LoadError>;
 }
 
+/// Loads one object file; every file it names must lie inside the library's root.
+pub type LoadFn = fn(path: &Path, category: &str, root: &Path) -> Result<Object, LoadError>;
+
 /// A library of files chosen from uniformly (OBJ, glTF, ShapeNet models).
 pub struct FileLibrary {
     name: String,
+    root: PathBuf,
     files: Vec<(String, PathBuf)>,
-    load: fn(&Path, &str) -> Result<Object, LoadError>,
+    load: LoadFn,
 }
 
 impl FileLibrary {
-    /// A library over `(category, file)` entries, each loaded by `load`.
+    /// A library over `(category, file)` entries under `root`, each loaded by `load`.
     pub fn new(
         name: &str,
+        root: &Path,
         files: Vec<(String, PathBuf)>,
-        load: fn(&Path, &str) -> Result<Object, LoadError>,
+        load: LoadFn,
     ) -> Result<Self, String> {
         if files.is_empty() {
             return Err(format!("{name}: no object files found"));
         }
         Ok(FileLibrary {
             name: name.into(),
+            root: root.to_path_buf(),
             files,
             load,
         })
@@ -184,7 +202,7 @@ impl ObjectLibrary for FileLibrary {
         let k = (crate::sampler::hash64(&[seed, 0x6f626a, u64::from(scene), u64::from(index)])
             % self.files.len() as u64) as usize;
         let (category, path) = &self.files[k];
-        let mut o = (self.load)(path, category)?;
+        let mut o = (self.load)(path, category, &self.root)?;
         o.normalize().map_err(|m| LoadError::new(path, m))?;
         Ok(o)
     }

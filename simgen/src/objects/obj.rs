@@ -5,12 +5,15 @@
 //! alpha cut-out (inverted for ShapeNet). OBJ is y-up, so vertices are rotated to z-up;
 //! its `vt` has v upwards, so v is flipped (texture.rs conventions).
 //!
-//! Broken input: an unreadable OBJ, a missing or unreadable MTL, and a texture file that
-//! exists but does not decode are errors naming the file; a texture the MTL names but
+//! Broken input: an unreadable OBJ, a missing or unreadable MTL, a texture file that
+//! exists but does not decode, and an MTL or texture named outside the model's root
+//! (`../../x`, an absolute path, a symlink out) are errors naming the file; a texture the MTL names but
 //! that is absent is a warning (ShapeNet ships many such models) and the part keeps its
 //! `Kd` colour.
 
 use std::path::{Path, PathBuf};
+
+use rgbd::containment::{AllowedRoot, Escape};
 
 use super::{LoadError, Object, Part};
 use crate::scene::{Material, ShadedMesh};
@@ -29,24 +32,39 @@ pub fn find_obj_files(root: &Path) -> Result<Vec<(String, PathBuf)>, LoadError> 
     super::find_files(root, &["obj"])
 }
 
-fn resolve(base: &Path, name: &str) -> PathBuf {
-    // MTL paths may use backslashes (files from Windows tools).
-    base.join(name.trim().replace('\\', "/"))
-}
-
-/// Loads an OBJ with its MTL.
-pub fn load(path: &Path, category: &str, options: ObjOptions) -> Result<Object, LoadError> {
-    let (models, materials) = tobj::load_obj(
-        path,
+/// Loads an OBJ with its MTL. Every file it names (the MTL, its textures) must lie
+/// inside `root` (the model's own folder tree; [`rgbd::containment`]).
+pub fn load(
+    path: &Path,
+    category: &str,
+    options: ObjOptions,
+    root: &Path,
+) -> Result<Object, LoadError> {
+    let allowed = AllowedRoot::new(root);
+    let escaped = |e: Escape| LoadError::new(path, e.to_string());
+    allowed.check(path).map_err(escaped)?;
+    let text = std::fs::read_to_string(path).map_err(|e| LoadError::new(path, e.to_string()))?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mtl_escape = std::cell::RefCell::new(None);
+    let (models, materials) = tobj::load_obj_buf(
+        &mut text.as_bytes(),
         &tobj::LoadOptions {
             triangulate: true,
             single_index: true,
             ..Default::default()
         },
+        |mtl| match allowed.join(dir, &mtl.to_string_lossy()) {
+            Ok(p) => tobj::load_mtl(p),
+            Err(e) => {
+                *mtl_escape.borrow_mut() = Some(e);
+                Err(tobj::LoadError::OpenFileFailed)
+            }
+        },
     )
     .map_err(|e| LoadError::new(path, format!("not a readable OBJ file: {e}")))?;
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let text = std::fs::read_to_string(path).map_err(|e| LoadError::new(path, e.to_string()))?;
+    if let Some(e) = mtl_escape.into_inner() {
+        return Err(escaped(e));
+    }
     let names_mtl = text.lines().any(|l| l.trim_start().starts_with("mtllib"));
     let materials = match materials {
         Ok(m) => m,
@@ -71,7 +89,7 @@ pub fn load(path: &Path, category: &str, options: ObjOptions) -> Result<Object, 
             Material::diffuse(kd)
         };
         if let Some(t) = &m.diffuse_texture {
-            let p = resolve(dir, t);
+            let p = allowed.join(dir, t).map_err(escaped)?;
             if p.exists() {
                 let tex = Texture::load(&p).map_err(|e| LoadError::new(&p, e.to_string()))?;
                 textures.push(tex);
@@ -86,7 +104,7 @@ pub fn load(path: &Path, category: &str, options: ObjOptions) -> Result<Object, 
             }
         }
         if let Some(t) = &m.dissolve_texture {
-            let p = resolve(dir, t);
+            let p = allowed.join(dir, t).map_err(escaped)?;
             if p.exists() {
                 let tex = Texture::load_scalar(&p, options.inverted_alpha)
                     .map_err(|e| LoadError::new(&p, e.to_string()))?;
@@ -155,9 +173,10 @@ pub fn load(path: &Path, category: &str, options: ObjOptions) -> Result<Object, 
     })
 }
 
-/// [`load`] with plain OBJ conventions (for [`super::FileLibrary`]).
-pub fn load_plain(path: &Path, category: &str) -> Result<Object, LoadError> {
-    load(path, category, ObjOptions::default())
+/// [`load`] with plain OBJ conventions, its files kept inside the library's `root`
+/// (for [`super::FileLibrary`]).
+pub fn load_plain(path: &Path, category: &str, root: &Path) -> Result<Object, LoadError> {
+    load(path, category, ObjOptions::default(), root)
 }
 
 #[cfg(test)]
@@ -205,6 +224,7 @@ mod tests {
             ObjOptions {
                 inverted_alpha: true,
             },
+            d,
         )
         .unwrap();
         assert_eq!(o.parts.len(), 2);
@@ -247,13 +267,13 @@ mod tests {
             "mtllib gone.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
         )
         .unwrap();
-        let e = load_plain(&d.join("nomtl.obj"), "x")
+        let e = load_plain(&d.join("nomtl.obj"), "x", d)
             .unwrap_err()
             .to_string();
         assert!(e.contains("nomtl.obj") && e.contains("MTL"), "{e}");
         std::fs::write(d.join("bad.obj"), "v 0 0\nf 1 2 3 4 5\n").unwrap();
         assert!(
-            load_plain(&d.join("bad.obj"), "x")
+            load_plain(&d.join("bad.obj"), "x", d)
                 .unwrap_err()
                 .to_string()
                 .contains("bad.obj")
@@ -268,11 +288,87 @@ mod tests {
             "newmtl a\nKd 0.2 0.3 0.4\nmap_Kd missing.jpg\n",
         )
         .unwrap();
-        let o = load_plain(&d.join("t.obj"), "x").unwrap();
+        let o = load_plain(&d.join("t.obj"), "x", d).unwrap();
         assert_eq!(o.parts[0].material.color, [0.2, 0.3, 0.4]);
         std::fs::write(d.join("corrupt.png"), b"garbage").unwrap();
         std::fs::write(d.join("t.mtl"), "newmtl a\nmap_Kd corrupt.png\n").unwrap();
-        let e = load_plain(&d.join("t.obj"), "x").unwrap_err().to_string();
+        let e = load_plain(&d.join("t.obj"), "x", d)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("corrupt.png"), "{e}");
+    }
+
+    #[test]
+    fn an_mtl_or_texture_named_outside_the_model_root_is_an_error_naming_both() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("model");
+        let models = root.join("models");
+        std::fs::create_dir_all(&models).unwrap();
+        std::fs::create_dir_all(root.join("images")).unwrap();
+        write_png(&dir.path().join("secret.png"), 1, 1, |_, _| [1, 2, 3, 255]);
+        write_png(&root.join("images/t.png"), 1, 1, |_, _| [1, 2, 3, 255]);
+        std::fs::write(dir.path().join("outside.mtl"), "newmtl a\nKd 1 0 0\n").unwrap();
+        let obj = models.join("m.obj");
+        let body = "v 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n";
+        let load_with = |mtl_line: &str, mtl: &str| {
+            std::fs::write(models.join("m.mtl"), mtl).unwrap();
+            std::fs::write(&obj, format!("{mtl_line}\n{body}")).unwrap();
+            load_plain(&obj, "x", &root)
+        };
+        // ShapeNet's `../images/` stays inside the model root and loads.
+        let ok = load_with("mtllib m.mtl", "newmtl a\nmap_Kd ../images/t.png\n").unwrap();
+        assert_eq!(ok.textures.len(), 1);
+        for (mtl_line, mtl, named) in [
+            ("mtllib ../../outside.mtl", "", "outside.mtl"),
+            (
+                "mtllib m.mtl",
+                "newmtl a\nmap_Kd ../../secret.png\n",
+                "secret.png",
+            ),
+            (
+                "mtllib m.mtl",
+                "newmtl a\nmap_d ../../gone.png\n",
+                "gone.png",
+            ),
+            (
+                "mtllib m.mtl",
+                "newmtl a\nmap_Kd /etc/hostname\n",
+                "hostname",
+            ),
+        ] {
+            let e = load_with(mtl_line, mtl).unwrap_err().to_string();
+            assert!(
+                e.contains("m.obj") && e.contains(named) && e.contains("outside its allowed root"),
+                "{e}"
+            );
+        }
+        std::os::unix::fs::symlink(dir.path().join("secret.png"), root.join("images/l.png"))
+            .unwrap();
+        let e = load_with("mtllib m.mtl", "newmtl a\nmap_Kd ../images/l.png\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("resolves to") && e.contains("secret.png"), "{e}");
+    }
+
+    #[test]
+    fn the_library_walk_refuses_a_symlink_out_and_survives_a_loop() {
+        let dir = tempfile::tempdir().unwrap();
+        let lib = dir.path().join("lib");
+        std::fs::create_dir_all(lib.join("chair")).unwrap();
+        std::fs::write(
+            lib.join("chair/a.obj"),
+            "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+        )
+        .unwrap();
+        std::os::unix::fs::symlink(&lib, lib.join("chair/loop")).unwrap();
+        let found = find_obj_files(&lib).unwrap();
+        assert_eq!(found.len(), 1, "{found:?}");
+        std::fs::create_dir_all(dir.path().join("elsewhere")).unwrap();
+        std::os::unix::fs::symlink(dir.path().join("elsewhere"), lib.join("out")).unwrap();
+        let e = find_obj_files(&lib).unwrap_err().to_string();
+        assert!(
+            e.contains("out") && e.contains("outside its allowed root"),
+            "{e}"
+        );
     }
 }

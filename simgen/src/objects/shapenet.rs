@@ -63,22 +63,34 @@ pub fn find_models(root: &Path, synsets: &[String]) -> Result<Vec<(String, PathB
     Ok(out)
 }
 
-/// Loads one ShapeNet model.
-pub fn load_model(path: &Path, category: &str) -> Result<Object, LoadError> {
+/// Loads one ShapeNet model (`<synset>/<model>/models/model_normalized.obj`). The
+/// files it names must stay inside its own `<synset>/<model>/` folder, which its
+/// `../images/` textures do; `_library_root` is the ShapeNet root around it.
+pub fn load_model(path: &Path, category: &str, _library_root: &Path) -> Result<Object, LoadError> {
+    let model_root = path
+        .parent()
+        .and_then(Path::parent)
+        .unwrap_or(Path::new("."));
     load(
         path,
         category,
         ObjOptions {
             inverted_alpha: true,
         },
+        model_root,
     )
 }
 
 /// The ShapeNet library.
 pub fn library(root: &Path, synsets: &[String]) -> Result<FileLibrary, LoadError> {
     let files = find_models(root, synsets)?;
-    FileLibrary::new(&format!("shapenet {}", root.display()), files, load_model)
-        .map_err(|m| LoadError::new(root, m))
+    FileLibrary::new(
+        &format!("shapenet {}", root.display()),
+        root,
+        files,
+        load_model,
+    )
+    .map_err(|m| LoadError::new(root, m))
 }
 
 #[cfg(test)]
@@ -147,7 +159,7 @@ mod tests {
                 .to_string()
                 .contains("sofa")
         );
-        let o = load_model(&chairs[0].1, "chair").unwrap();
+        let o = load_model(&chairs[0].1, "chair", dir.path()).unwrap();
         let m = o.parts[0].material;
         assert!(m.color_map.is_some());
         let alpha = &o.textures[m.alpha_map.unwrap() as usize];
@@ -156,7 +168,7 @@ mod tests {
             "inverted alpha: black is opaque"
         );
         // The model with a missing texture loads with its Kd.
-        let o2 = load_model(&chairs[1].1, "chair").unwrap();
+        let o2 = load_model(&chairs[1].1, "chair", dir.path()).unwrap();
         assert_eq!(o2.parts[0].material.color, [0.3; 3]);
         // Through the library: normalised, y-up turned z-up (the 0.8 m y extent is now z).
         let lib = library(dir.path(), &["table".into()]).unwrap();
