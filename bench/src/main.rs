@@ -18,6 +18,7 @@ use bench::splits::SplitKind;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::ProgressBar;
 use rgbd::Registry;
+use rgbd::cli::{at_least, positive_finite};
 use rgbd::geometry::overlap::OverlapParams;
 
 /// Benchmark RGB-D registration methods on dataset pairs, and inspect datasets.
@@ -72,7 +73,7 @@ enum DatasetsCommand {
         /// Dataset name, as in the registry.
         name: String,
         /// Frames to use, evenly spaced over the sequence.
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_parser = at_least::<1>)]
         frames: usize,
     },
 }
@@ -96,13 +97,13 @@ struct JobArgs {
     #[arg(long)]
     dataset_split: Option<String>,
     /// Frame spacing S of the pairs: 20 and/or 50 (UR&R's two settings).
-    #[arg(long, value_delimiter = ',', default_value = "20", value_parser = positive)]
+    #[arg(long, value_delimiter = ',', default_value = "20", value_parser = at_least::<1>)]
     setting: Vec<usize>,
     /// Pair protocol.
     #[arg(long, value_enum, default_value_t = ProtocolKind::Strided)]
     protocol: ProtocolKind,
     /// With --protocol all: take every k-th start frame.
-    #[arg(long, default_value_t = 1, value_parser = positive)]
+    #[arg(long, default_value_t = 1, value_parser = at_least::<1>)]
     every: usize,
     /// Analysis splits to tabulate.
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = SplitKind::ALL.to_vec())]
@@ -121,13 +122,13 @@ struct JobArgs {
     external: Vec<String>,
     /// Per-pair timeout of every method, seconds: a pair past it is recorded as failed
     /// and the run goes on (see `bench::watchdog`).
-    #[arg(long, default_value_t = 120.0)]
+    #[arg(long, default_value_t = 120.0, value_parser = positive_finite)]
     timeout_s: f64,
     /// 3D-PSNR convention (METHOD-SOURCES.md §8; D is recommended).
     #[arg(long, value_enum, default_value_t = PsnrConvention::D)]
     psnr_convention: PsnrConvention,
     /// Only the first N pairs of each setting (smoke runs).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     limit: Option<usize>,
     /// `bench run` only: the pairs of shard I of N (pair k is shard k mod N + 1) into
     /// the shard's own files under runs/; `bench eval` merges the shards. `auto` reads
@@ -138,15 +139,6 @@ struct JobArgs {
     /// Report folder (e.g. reports/NAME).
     #[arg(long)]
     out: PathBuf,
-}
-
-/// A whole number of at least 1 (frame spacings and strides).
-fn positive(s: &str) -> Result<usize, String> {
-    match s.trim().parse::<usize>() {
-        Ok(0) => Err("must be at least 1".into()),
-        Ok(n) => Ok(n),
-        Err(e) => Err(format!("{s:?}: {e}")),
-    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -569,5 +561,19 @@ fn check(registry: &Registry, name: &str, split: Option<&str>) -> Result<ExitCod
         let bad: usize = reports.iter().map(|r| r.problems.len()).sum();
         println!("{name}: {bad} of {total} frames failed");
         Ok(ExitCode::FAILURE)
+    }
+}
+
+#[cfg(test)]
+mod flag_audit {
+    use clap::CommandFactory;
+    use rgbd::cli::audit_numeric_flags;
+
+    #[test]
+    fn every_number_flag_refuses_values_out_of_its_range_when_parsed() {
+        let audit = audit_numeric_flags(&super::Cli::command(), &[]);
+        assert!(audit.problems.is_empty(), "{}", audit.problems.join("\n"));
+        // --setting, --every, --timeout-s, --limit in each of the five job commands.
+        assert!(audit.numeric.len() >= 21, "{:?}", audit.numeric);
     }
 }

@@ -214,3 +214,15 @@ fn zero_spacings_and_strides_are_usage_errors_not_panics() {
     }
     assert!(!out.exists(), "nothing was written");
 }
+
+#[test]
+fn no_flag_value_reaches_a_panic_in_the_real_binary() {
+    let probe = rgbd::cli::probe_binary(Path::new(env!("CARGO_BIN_EXE_bench"))).unwrap();
+    assert!(probe.problems.is_empty(), "{}", probe.problems.join("\n"));
+    assert!(probe.commands.len() >= 5, "{:?}", probe.commands);
+    eprintln!(
+        "bench: {} commands, {} runs",
+        probe.commands.len(),
+        probe.runs
+    );
+}

@@ -1491,6 +1491,28 @@ mod tests {
     use burn::module::Param;
     use rgbd::synthetic::room_frame;
 
+    #[test]
+    fn a_configuration_that_cannot_be_right_is_refused_naming_its_field() {
+        assert!(OptimizeConfig::default().validate().is_ok());
+        type Break = fn(&mut OptimizeConfig);
+        let cases: [(&str, Break); 6] = [
+            ("sampling.far_m -1", |c| c.sampling.far_m = -1.0),
+            ("sampling.far_m NaN", |c| c.sampling.far_m = f64::NAN),
+            ("losses.rgb -1", |c| c.losses.rgb = -1.0),
+            ("tracking_min_depth_agreement 1.5", |c| {
+                c.tracking_min_depth_agreement = 1.5
+            }),
+            ("field.log2_table 0", |c| c.field.log2_table = 0),
+            ("batch_size 1", |c| c.batch_size = 1),
+        ];
+        for (named, break_it) in cases {
+            let mut c = OptimizeConfig::default();
+            break_it(&mut c);
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(named), "{named}: {e}");
+        }
+    }
+
     /// d(loss)/d(pose parameters) of a whole rendering against central differences of the
     /// loss, on a coarse grid (fine levels make finite differences cross cells), within
     /// 10 % (f32 differences through trilinear cells and ReLU kinks).

@@ -188,39 +188,17 @@ fn field_settings_that_cannot_be_right_are_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("traj.txt");
     let registry = registry();
-    for (flag, value, named) in [
-        ("--far-m", "-1", "sampling.far_m -1"),
-        ("--far-m", "nan", "sampling.far_m NaN"),
-        ("--rgb-weight", "-1", "losses.rgb -1"),
-        (
-            "--tracking-min-depth-agreement",
-            "1.5",
-            "tracking_min_depth_agreement 1.5",
-        ),
-        ("--log2-table", "0", "field.log2_table 0"),
+    // Refused when the command line is parsed (the field's own check of its
+    // configuration is tested in `field`).
+    for (flag, value) in [
+        ("--far-m", "-1"),
+        ("--far-m", "nan"),
+        ("--rgb-weight", "-1"),
+        ("--tracking-min-depth-agreement", "1.5"),
+        ("--log2-table", "0"),
+        ("--noise-deg", "nan"),
+        ("--noise-cm", "-5"),
     ] {
-        let arg = format!("{flag}={value}");
-        let mut args = vec![
-            "--datasets",
-            registry.as_str(),
-            "optimize-poses",
-            "--dataset",
-            "iclnuim_livingroom1_clean_211",
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        args.extend(
-            SMALL
-                .iter()
-                .copied()
-                .filter(|a| *a != "--log2-table" && *a != "14"),
-        );
-        args.push(&arg);
-        let o = f2m(&args);
-        assert_eq!(o.status.code(), Some(1), "{arg}: {}", text(&o));
-        assert!(text(&o).contains(named), "{arg}: {}", text(&o));
-    }
-    for (flag, value) in [("--noise-deg", "nan"), ("--noise-cm", "-5")] {
         let arg = format!("{flag}={value}");
         let o = f2m(&[
             "--datasets",
@@ -236,4 +214,16 @@ fn field_settings_that_cannot_be_right_are_refused_by_name() {
         assert!(text(&o).contains(flag), "{arg}: {}", text(&o));
     }
     assert!(!out.exists(), "nothing was written");
+}
+
+#[test]
+fn no_flag_value_reaches_a_panic_in_the_real_binary() {
+    let probe = rgbd::cli::probe_binary(Path::new(env!("CARGO_BIN_EXE_f2m"))).unwrap();
+    assert!(probe.problems.is_empty(), "{}", probe.problems.join("\n"));
+    assert!(probe.commands.len() >= 4, "{:?}", probe.commands);
+    eprintln!(
+        "f2m: {} commands, {} runs",
+        probe.commands.len(),
+        probe.runs
+    );
 }

@@ -39,6 +39,8 @@
 
 #![deny(missing_docs)]
 
+#[cfg(any(feature = "cli", test))]
+pub mod cli;
 pub mod cloud;
 pub mod color_camera;
 pub mod containment;

@@ -33,6 +33,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use registration::classic::{FpfhMethod, IcpMethod};
 use registration::pose_refinement::{RelativeErrors, chained_registration, perturbed_chain};
 use rgbd::RegistrationMethod as _;
+use rgbd::cli::{at_least, fraction, non_negative_finite, positive_finite};
 use rgbd::{Pose, Registry, RgbdFrame};
 use sha2::Digest as _;
 
@@ -121,10 +122,10 @@ struct TrainArgs {
     #[arg(long, default_value = "val")]
     val_split: String,
     /// Use only the first N training pairs (warm-up).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     train_pairs: Option<usize>,
     /// Validate on the first N validation pairs (warm-up).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     val_pairs: Option<usize>,
     /// Seed of the weights, the pair order and every sample.
     #[arg(long, default_value_t = 0)]
@@ -158,7 +159,8 @@ struct UnsupervisedArgs {
     /// Ablation: no tracking before mapping ("without pose optimisation").
     #[arg(long)]
     no_pose_optimisation: bool,
-    /// Tracking iterations per keyframe (100; the paper's ablation: 20).
+    /// Tracking iterations per keyframe (100; the paper's ablation: 20; 0 evaluates
+    /// the untracked pose and takes no step).
     #[arg(long, default_value_t = 100)]
     tracking_iters: usize,
     /// A keyframe whose tracking does not converge (the depth-agreement gate) is
@@ -168,10 +170,10 @@ struct UnsupervisedArgs {
     #[arg(long, value_enum, default_value = "fpfh")]
     recovery: RecoveryArg,
     /// Mapping iterations per keyframe (default 30).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     mapping_iters: Option<usize>,
     /// Mapping iterations on the anchor (default 200).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     first_mapping_iters: Option<usize>,
     /// Rays per keyframe per field iteration (default 1024).
     #[arg(long, value_parser = at_least::<1>)]
@@ -189,33 +191,6 @@ struct UnsupervisedArgs {
     /// to continue): for time-limited jobs. Not part of the configuration.
     #[arg(long, value_name = "N", value_parser = at_least::<1>)]
     stop_after: Option<usize>,
-}
-
-/// A whole number of at least `N` (counts and sizes of the command line).
-fn at_least<const N: usize>(s: &str) -> Result<usize, String> {
-    match s.trim().parse::<usize>() {
-        Ok(n) if n >= N => Ok(n),
-        Ok(n) => Err(format!("{n} is too small: at least {N}")),
-        Err(e) => Err(format!("{s:?}: {e}")),
-    }
-}
-
-/// A finite number of 0 or more (noise magnitudes).
-fn non_negative_finite(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
-        Ok(x) => Err(format!("{x} is not a finite number of 0 or more")),
-        Err(e) => Err(format!("{s:?}: {e}")),
-    }
-}
-
-/// A positive, finite number (rates and factors).
-fn positive_finite(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
-        Ok(x) => Err(format!("{x} is not a positive, finite number")),
-        Err(e) => Err(format!("{s:?}: {e}")),
-    }
 }
 
 #[derive(Args, Debug)]
@@ -264,10 +239,10 @@ struct OptimizeArgs {
     #[arg(long, default_value_t = 0)]
     start: usize,
     /// Frames in the subsequence (METHOD.md §4: 200).
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = at_least::<2>)]
     frames: usize,
     /// A keyframe every this many frames (METHOD.md §4: 20).
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = 20, value_parser = at_least::<1>)]
     keyframe_every: usize,
     /// Refined keyframe poses, TUM format; `FILE.json` and `FILE.md` are written beside it.
     #[arg(long)]
@@ -276,25 +251,26 @@ struct OptimizeArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Rays per keyframe per iteration.
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     rays: Option<usize>,
-    /// Tracking iterations per keyframe (default 100).
+    /// Tracking iterations per keyframe (default 100; 0 evaluates the start pose and
+    /// takes no step).
     #[arg(long)]
     tracking_iters: Option<usize>,
     /// Mapping iterations per keyframe (default 30).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     mapping_iters: Option<usize>,
     /// Mapping iterations on the anchor keyframe (default 200).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<1>)]
     first_mapping_iters: Option<usize>,
     /// Keyframes per mapping batch.
-    #[arg(long)]
+    #[arg(long, value_parser = at_least::<2>)]
     batch_size: Option<usize>,
     /// log2 of the hash-table size per level.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=30))]
     log2_table: Option<u32>,
     /// Farthest ray sample, metres.
-    #[arg(long)]
+    #[arg(long, value_parser = positive_finite)]
     far_m: Option<f64>,
     /// The settings the flags below start from: `default` (the library's), or
     /// `co-slam` (Co-SLAM's rules before the real-data changes: colour everywhere, no
@@ -319,20 +295,20 @@ struct OptimizeArgs {
     #[arg(long, value_name = "BOOL", action = clap::ArgAction::Set)]
     tracking_fixed_samples: Option<bool>,
     /// Tracking learning rates start at this factor of the pose learning rates...
-    #[arg(long, value_name = "FACTOR")]
+    #[arg(long, value_name = "FACTOR", value_parser = positive_finite)]
     tracking_lr_start: Option<f64>,
     /// ...and decay to this factor at the last iteration (both 1: constant).
-    #[arg(long, value_name = "FACTOR")]
+    #[arg(long, value_name = "FACTOR", value_parser = positive_finite)]
     tracking_lr_end: Option<f64>,
     /// Mapping steps poses once per this many iterations (accumulated gradients).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = at_least::<1>)]
     mapping_pose_every: Option<usize>,
     /// Keyframes whose tracked depth agrees on fewer rays than this fraction keep their
     /// untracked pose and are not mapped (0: keep every keyframe).
-    #[arg(long, value_name = "FRACTION")]
+    #[arg(long, value_name = "FRACTION", value_parser = fraction)]
     tracking_min_depth_agreement: Option<f64>,
     /// Weight of the colour loss (5; 0 tracks and maps on depth alone).
-    #[arg(long, value_name = "W")]
+    #[arg(long, value_name = "W", value_parser = non_negative_finite)]
     rgb_weight: Option<f64>,
     /// Tracking also starts from the constant-velocity pose and keeps the lower loss.
     #[arg(long, value_name = "BOOL", action = clap::ArgAction::Set)]
@@ -1311,4 +1287,36 @@ fn open_sequence_of_entry(
             .with_context(|| format!("dataset {dataset} has no sequence")),
     }?;
     Ok((sequence, auto_exposure))
+}
+
+#[cfg(test)]
+mod flag_audit {
+    use clap::CommandFactory;
+    use rgbd::cli::{Accepts, audit_numeric_flags};
+
+    #[test]
+    fn every_number_flag_refuses_values_out_of_its_range_when_parsed() {
+        let audit = audit_numeric_flags(
+            &super::Cli::command(),
+            &[
+                ("train --seed", Accepts::Zero),
+                ("optimize-poses --seed", Accepts::Zero),
+                // The field evaluates the start pose and takes no step.
+                ("train --tracking-iters", Accepts::Zero),
+                ("optimize-poses --tracking-iters", Accepts::Zero),
+                // Off switches and origins.
+                ("optimize-poses --start", Accepts::Zero),
+                ("optimize-poses --noise-deg", Accepts::Zero),
+                ("optimize-poses --noise-cm", Accepts::Zero),
+                ("optimize-poses --color-edge-px", Accepts::Zero),
+                (
+                    "optimize-poses --tracking-min-depth-agreement",
+                    Accepts::Zero,
+                ),
+                ("optimize-poses --rgb-weight", Accepts::Zero),
+            ],
+        );
+        assert!(audit.problems.is_empty(), "{}", audit.problems.join("\n"));
+        assert!(audit.numeric.len() >= 35, "{:?}", audit.numeric);
+    }
 }

@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
+use rgbd::cli::{fraction, fraction_below_one, positive_finite, positive_range, whole_pair};
 use simgen::export::layouts::{ExportOptions, Layout, export};
 use simgen::generate::{
     GenerateConfig, Mode, RunStats, claim_output, generate_scene, registry_entry, write_manifest,
@@ -56,7 +57,7 @@ struct SlurmArgs {
     #[arg(long)]
     script_dir: PathBuf,
     /// Array tasks, one shard each (default: one per scene).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     tasks: Option<u32>,
     /// At most this many tasks at once (the array's %LIMIT).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
@@ -66,7 +67,7 @@ struct SlurmArgs {
     cpus_per_task: u32,
     /// Memory per task, MiB (default: 1.5x the peak measured on scene 0 here, plus
     /// frame buffers and 512 MiB).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     mem_mib: Option<u64>,
     /// Time limit per task, as Slurm takes it (default: 3x the estimate for the
     /// largest task, scaled from this machine's speed per core, plus 10 minutes).
@@ -107,7 +108,7 @@ struct ExportArgs {
     fragment_every: u32,
     /// 3DMatch fragments of sequence-mode scenes: list the pairs whose overlap exceeds
     /// this (the benchmark's 0.3).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = 0.3, value_parser = fraction_below_one)]
     min_overlap: f64,
     /// Export the finished scenes of an incomplete dataset (export.json lists the
     /// missing ones).
@@ -121,28 +122,28 @@ struct GenerateArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Number of scenes.
-    #[arg(long, default_value_t = 90)]
+    #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u32).range(1..))]
     scenes: u32,
     /// Kept pairs per scene (pairs mode).
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 400, value_parser = clap::value_parser!(u32).range(1..))]
     pairs_per_scene: u32,
     /// Objects per scene.
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 400, value_parser = clap::value_parser!(u32).range(1..))]
     objects: u32,
     /// Train,validation proportions.
-    #[arg(long, default_value = "60,30", value_parser = parse_pair_u32)]
+    #[arg(long, default_value = "60,30", value_parser = whole_pair)]
     split: [u32; 2],
     /// Image width.
-    #[arg(long, default_value_t = 640)]
+    #[arg(long, default_value_t = 640, value_parser = clap::value_parser!(u32).range(1..))]
     width: u32,
     /// Image height.
-    #[arg(long, default_value_t = 480)]
+    #[arg(long, default_value_t = 480, value_parser = clap::value_parser!(u32).range(1..))]
     height: u32,
     /// Samples per pixel (the paper's renderer used adaptive sampling up to 1024 plus a denoiser).
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..))]
     spp: u32,
     /// Maximum path vertices (Mitsuba's max_depth).
-    #[arg(long, default_value_t = 6)]
+    #[arg(long, default_value_t = 6, value_parser = clap::value_parser!(u32).range(1..))]
     max_depth: u32,
     /// Seed of every random choice.
     #[arg(long, default_value_t = 0)]
@@ -154,19 +155,19 @@ struct GenerateArgs {
     #[arg(long, value_enum, default_value_t = Mode::Pairs)]
     mode: Mode,
     /// Frames per sequence (sequence mode).
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(2..))]
     sequence_frames: u32,
     /// Camera speed in sequence mode, m/s (at 30 frames per second).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = 0.3, value_parser = positive_finite)]
     sequence_speed: f64,
     /// Keep a pair when its overlap exceeds this.
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = 0.3, value_parser = fraction_below_one)]
     min_overlap: f64,
     /// Lighting change between a pair's frames, 0 (none) to 1 (strong).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = 0.3, value_parser = fraction)]
     lighting_change: f64,
     /// Range of an object's longest side, metres.
-    #[arg(long, default_value = "0.3,1.2", value_parser = parse_pair_f64)]
+    #[arg(long, default_value = "0.3,1.2", value_parser = positive_range)]
     object_size_m: [f64; 2],
     /// A broken object file stops the run (default: skip it with a warning).
     #[arg(long)]
@@ -203,22 +204,6 @@ struct GenerateArgs {
     /// Registry name of the dataset (default: the output folder's name).
     #[arg(long)]
     name: Option<String>,
-}
-
-fn parse_pair_u32(s: &str) -> Result<[u32; 2], String> {
-    let v: Vec<u32> = s
-        .split(',')
-        .map(|x| x.trim().parse().map_err(|e| format!("{x:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    <[u32; 2]>::try_from(v).map_err(|_| "expected two numbers, e.g. 60,30".into())
-}
-
-fn parse_pair_f64(s: &str) -> Result<[f64; 2], String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse().map_err(|e| format!("{x:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    <[f64; 2]>::try_from(v).map_err(|_| "expected two numbers, e.g. 0.3,1.2".into())
 }
 
 fn library(spec: &str) -> Result<Box<dyn ObjectLibrary>> {
@@ -791,5 +776,29 @@ fn main() -> Result<()> {
         }
         Some(Command::Slurm(a)) => run_slurm(a),
         None => run_generate(cli.generate),
+    }
+}
+
+#[cfg(test)]
+mod flag_audit {
+    use clap::CommandFactory;
+    use rgbd::cli::{Accepts, audit_numeric_flags};
+
+    #[test]
+    fn every_number_flag_refuses_values_out_of_its_range_when_parsed() {
+        let audit = audit_numeric_flags(
+            &super::Cli::command(),
+            &[
+                ("--seed", Accepts::Zero),
+                // A split may be empty (`--split 16,0`: no validation scenes).
+                ("--split", Accepts::Zero),
+                // 0 keeps every pair that overlaps at all; 0 is no lighting change.
+                ("--min-overlap", Accepts::Zero),
+                ("export --min-overlap", Accepts::Zero),
+                ("--lighting-change", Accepts::Zero),
+            ],
+        );
+        assert!(audit.problems.is_empty(), "{}", audit.problems.join("\n"));
+        assert!(audit.numeric.len() >= 18, "{:?}", audit.numeric);
     }
 }

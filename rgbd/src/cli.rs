@@ -1,0 +1,407 @@
+//! Command-line numbers (feature `cli`): the value parsers the toolkit's binaries share,
+//! which refuse an out-of-range number when the command line is parsed (so that no
+//! value reaches an `assert!` or a silent no-op), and [`audit_numeric_flags`], the
+//! check each binary's tests run over its whole `clap` command.
+
+use clap::error::ErrorKind;
+
+/// A whole number of at least `N` (counts and sizes).
+pub fn at_least<const N: usize>(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= N => Ok(n),
+        Ok(n) => Err(format!("{n} is too small: at least {N}")),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
+}
+
+/// A finite number of 0 or more (noise magnitudes, thresholds that may be off).
+pub fn non_negative_finite(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        Ok(x) => Err(format!("{x} is not a finite number of 0 or more")),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
+}
+
+/// A positive, finite number (rates, factors, lengths, time limits).
+pub fn positive_finite(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        Ok(x) => Err(format!("{x} is not a positive, finite number")),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
+}
+
+/// A fraction in [0, 1] (overlaps, probabilities).
+pub fn fraction(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if (0.0..=1.0).contains(&x) => Ok(x),
+        Ok(x) => Err(format!("{x} is not a fraction in [0, 1]")),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
+}
+
+/// A fraction in [0, 1) (thresholds a value must exceed, such as overlaps).
+pub fn fraction_below_one(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if (0.0..1.0).contains(&x) => Ok(x),
+        Ok(x) => Err(format!(
+            "{x} is not in [0, 1): a value must be able to exceed it"
+        )),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
+}
+
+/// Two comma-separated values, each read by `one` (`60,30`).
+pub fn pair<T>(s: &str, one: impl Fn(&str) -> Result<T, String>) -> Result<[T; 2], String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    let [a, b] = parts[..] else {
+        return Err(format!("{s:?}: expected two comma-separated numbers"));
+    };
+    Ok([one(a)?, one(b)?])
+}
+
+/// Two comma-separated whole numbers of 0 or more (`60,30`).
+pub fn whole_pair(s: &str) -> Result<[u32; 2], String> {
+    pair(s, |x| {
+        x.trim().parse::<u32>().map_err(|e| format!("{x:?}: {e}"))
+    })
+}
+
+/// A range `lo,hi` of positive finite numbers with `lo <= hi` (`0.3,1.2`).
+pub fn positive_range(s: &str) -> Result<[f64; 2], String> {
+    let [lo, hi] = pair(s, positive_finite)?;
+    if lo > hi {
+        return Err(format!(
+            "{s:?}: the range's low end {lo} is above its high end {hi}"
+        ));
+    }
+    Ok([lo, hi])
+}
+
+/// What a numeric flag may legitimately take beyond positive finite values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Accepts {
+    /// 0 is meaningful (a seed, a first index, a threshold that is off at 0).
+    Zero,
+}
+
+/// What [`audit_numeric_flags`] found.
+#[derive(Debug, Default)]
+pub struct Audit {
+    /// Every flag that reads a number, as `subcommand --flag`.
+    pub numeric: Vec<String>,
+    /// Every value a flag accepted that it must refuse, and allowances that are stale.
+    pub problems: Vec<String>,
+}
+
+/// Values no number flag may take: not a number, infinite, past `f64`.
+const NEVER: [&str; 5] = ["nan", "NaN", "inf", "-inf", "1e400"];
+/// Values only a flag allowed [`Accepts::Zero`] may take.
+const ZERO: [&str; 2] = ["0", "-0"];
+/// Values no flag of the toolkit takes (all its numbers are counts, sizes, rates).
+const NEGATIVE: [&str; 2] = ["-1", "-0.5"];
+/// Values a number flag takes when it is well formed (one of them must be accepted).
+const WELL_FORMED: [&str; 6] = ["1", "2", "10", "0.5", "1,1", "0.3,1.2"];
+
+/// Walks every flag of `cmd` and its subcommands that takes a value, finds those
+/// that read numbers (they refuse `abc` and accept one of a few well-formed
+/// numbers), and checks that each refuses NaN, infinities, overflow and negative
+/// numbers, and 0 unless `allow` lists it (`("train --seed", Accepts::Zero)`); for
+/// a flag that reads two numbers (`1,1`), each of its two places is checked. Only
+/// parsing runs: nothing is executed.
+pub fn audit_numeric_flags(cmd: &clap::Command, allow: &[(&str, Accepts)]) -> Audit {
+    let mut audit = Audit::default();
+    let mut used = vec![false; allow.len()];
+    let mut stack = vec![(Vec::<String>::new(), cmd.clone())];
+    while let Some((path, sub)) = stack.pop() {
+        for s in sub.get_subcommands() {
+            let mut p = path.clone();
+            p.push(s.get_name().to_string());
+            stack.push((p, s.clone()));
+        }
+        for arg in sub.get_arguments() {
+            let Some(long) = arg.get_long() else { continue };
+            if !arg.get_action().takes_values() || !arg.get_possible_values().is_empty() {
+                continue;
+            }
+            let accepts = |value: &str| {
+                let mut argv = vec![cmd.get_name().to_string()];
+                argv.extend(path.iter().cloned());
+                argv.push(format!("--{long}={value}"));
+                !matches!(
+                    cmd.clone().try_get_matches_from(argv),
+                    Err(e) if matches!(e.kind(), ErrorKind::ValueValidation | ErrorKind::InvalidValue)
+                )
+            };
+            if accepts("abc") || !WELL_FORMED.iter().any(|v| accepts(v)) {
+                continue;
+            }
+            let name = if path.is_empty() {
+                format!("--{long}")
+            } else {
+                format!("{} --{long}", path.join(" "))
+            };
+            let zero_ok = allow.iter().enumerate().any(|(k, (n, a))| {
+                let hit = *n == name && *a == Accepts::Zero;
+                used[k] |= hit;
+                hit
+            });
+            let two = accepts("1,1") && !accepts("1");
+            let forms = |v: &str| -> Vec<String> {
+                if two {
+                    vec![format!("{v},1"), format!("1,{v}")]
+                } else {
+                    vec![v.to_string()]
+                }
+            };
+            let mut refuse = |values: &[&str], why: &str| {
+                for v in values.iter().flat_map(|v| forms(v)) {
+                    if accepts(&v) {
+                        audit
+                            .problems
+                            .push(format!("{name}={v} is accepted ({why})"));
+                    }
+                }
+            };
+            refuse(&NEVER, "not a finite number");
+            refuse(&NEGATIVE, "negative");
+            if !zero_ok {
+                refuse(&ZERO, "0, and the flag is not allowed 0");
+            }
+            audit.numeric.push(name);
+        }
+    }
+    for (k, (n, _)) in allow.iter().enumerate() {
+        if !used[k] {
+            audit.problems.push(format!(
+                "{n}: allowed 0, but it is not a number flag of this command"
+            ));
+        }
+    }
+    audit.numeric.sort();
+    audit
+}
+
+/// What [`probe_binary`] ran and found.
+#[derive(Debug, Default)]
+pub struct Probe {
+    /// Every (sub)command whose `--help` was read, as `subcommand path`.
+    pub commands: Vec<String>,
+    /// Invocations run.
+    pub runs: usize,
+    /// Every invocation that did not end in a clean usage error.
+    pub problems: Vec<String>,
+}
+
+/// Values that have broken hand-written parsers elsewhere: empty, signs, non-finite,
+/// overflow, separators alone, non-ASCII digits and letters, a byte-order mark.
+pub const HOSTILE_VALUES: [&str; 14] = [
+    "",
+    "-1",
+    "0",
+    "nan",
+    "-inf",
+    "1e400",
+    "18446744073709551616",
+    ",",
+    "1,",
+    "1/0",
+    "auto/0",
+    "\u{663}",
+    "é,é",
+    "\u{feff}1",
+];
+
+/// The subcommands and the value-taking `--flags` that `help` (a `--help` text)
+/// lists.
+fn help_entries(help: &str) -> (Vec<String>, Vec<String>) {
+    let (mut commands, mut flags) = (Vec::new(), Vec::new());
+    let mut in_commands = false;
+    for line in help.lines() {
+        if line.starts_with("Commands:") {
+            in_commands = true;
+            continue;
+        }
+        if in_commands {
+            match line
+                .strip_prefix("  ")
+                .and_then(|l| l.split_whitespace().next())
+            {
+                Some(name) if !line.starts_with("   ") => {
+                    if name != "help" {
+                        commands.push(name.to_string());
+                    }
+                    continue;
+                }
+                _ => in_commands = !line.trim().is_empty() && line.starts_with("   "),
+            }
+        }
+        let t = line.trim_start();
+        let t = match t.split_once(", ") {
+            Some((short, rest)) if short.len() == 2 && short.starts_with('-') => rest,
+            _ => t,
+        };
+        if let Some(rest) = t.strip_prefix("--") {
+            let end = rest.find([' ', '=']).unwrap_or(rest.len());
+            let (name, tail) = rest.split_at(end);
+            if (tail.starts_with(" <") || tail.starts_with(" [<") || tail.starts_with("=<"))
+                && name != "help"
+            {
+                flags.push(name.to_string());
+            }
+        }
+    }
+    (commands, flags)
+}
+
+/// Runs `bin` over every value-taking flag of every subcommand its `--help` lists,
+/// once per [`HOSTILE_VALUES`] entry, each followed by an argument no command takes
+/// (so that nothing is executed when the value is accepted). Every run must end in
+/// a usage error (exit code 2) with an `error:` line, never a panic or a signal.
+pub fn probe_binary(bin: &std::path::Path) -> std::io::Result<Probe> {
+    use std::process::Command;
+    let mut probe = Probe::default();
+    let mut stack = vec![Vec::<String>::new()];
+    while let Some(path) = stack.pop() {
+        let out = Command::new(bin).args(&path).arg("--help").output()?;
+        let help = String::from_utf8_lossy(&out.stdout).into_owned();
+        if !out.status.success() {
+            probe
+                .problems
+                .push(format!("{} --help: {}", path.join(" "), out.status));
+            continue;
+        }
+        let (commands, flags) = help_entries(&help);
+        for c in commands {
+            let mut p = path.clone();
+            p.push(c);
+            stack.push(p);
+        }
+        for flag in flags {
+            for value in HOSTILE_VALUES {
+                let out = Command::new(bin)
+                    .args(&path)
+                    .arg(format!("--{flag}={value}"))
+                    .arg("--no-such-flag-f2m-probe")
+                    .output()?;
+                probe.runs += 1;
+                let stderr = String::from_utf8_lossy(&out.stderr);
+                if out.status.code() != Some(2)
+                    || !stderr.contains("error:")
+                    || stderr.contains("panicked")
+                {
+                    probe.problems.push(format!(
+                        "{} --{flag}={value:?}: {} {}",
+                        path.join(" "),
+                        out.status,
+                        stderr.lines().next().unwrap_or("")
+                    ));
+                }
+            }
+        }
+        probe.commands.push(path.join(" "));
+    }
+    probe.commands.sort();
+    Ok(probe)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::{Arg, Command};
+
+    fn toy() -> Command {
+        Command::new("toy")
+            .arg(Arg::new("name").long("name"))
+            .arg(Arg::new("count").long("count").value_parser(at_least::<1>))
+            .arg(Arg::new("rate").long("rate").value_parser(positive_finite))
+            .arg(
+                Arg::new("loose")
+                    .long("loose")
+                    .value_parser(clap::value_parser!(f64)),
+            )
+            .arg(
+                Arg::new("seed")
+                    .long("seed")
+                    .value_parser(clap::value_parser!(u64)),
+            )
+            .subcommand(
+                Command::new("run")
+                    .arg(
+                        Arg::new("size")
+                            .long("size")
+                            .required(true)
+                            .value_parser(positive_range),
+                    )
+                    .arg(Arg::new("grid").long("grid").value_parser(whole_pair)),
+            )
+    }
+
+    #[test]
+    fn the_audit_finds_number_flags_and_the_values_they_wrongly_accept() {
+        let audit = audit_numeric_flags(
+            &toy(),
+            &[("--seed", Accepts::Zero), ("--gone", Accepts::Zero)],
+        );
+        assert_eq!(
+            audit.numeric,
+            [
+                "--count",
+                "--loose",
+                "--rate",
+                "--seed",
+                "run --grid",
+                "run --size"
+            ]
+        );
+        let p = audit.problems.join("\n");
+        // A bare f64 takes NaN, infinities and negatives; u32 pairs take 0 in each place.
+        for expected in [
+            "--loose=nan",
+            "--loose=inf",
+            "--loose=-1",
+            "--loose=0",
+            "run --grid=0,1",
+            "run --grid=1,0",
+        ] {
+            assert!(
+                p.contains(&format!("{expected} is accepted")),
+                "{expected}: {p}"
+            );
+        }
+        assert!(p.contains("--gone: allowed 0"), "{p}");
+        // The validated flags, the string flag and the allowed seed raise nothing.
+        for quiet in ["--count", "--rate", "--name", "--seed", "run --size"] {
+            assert!(!p.contains(&format!("{quiet}=")), "{quiet}: {p}");
+        }
+        // --loose: 5 non-finite, 2 negative, 2 zero; --grid: 0 in each place; the stale allowance.
+        assert_eq!(audit.problems.len(), 9 + 2 + 1, "{p}");
+    }
+
+    #[test]
+    fn help_texts_give_their_subcommands_and_value_flags() {
+        let mut cmd = toy().subcommand(Command::new("sub").about("a\nlong\nabout"));
+        let help = cmd.render_long_help().to_string();
+        let (commands, flags) = help_entries(&help);
+        assert_eq!(commands, ["run", "sub"], "{help}");
+        assert_eq!(flags, ["name", "count", "rate", "loose", "seed"], "{help}");
+        let short = toy().render_help().to_string();
+        assert_eq!(help_entries(&short).1.len(), 5, "{short}");
+    }
+
+    #[test]
+    fn the_shared_parsers_refuse_what_they_name() {
+        assert_eq!(at_least::<2>("2"), Ok(2));
+        assert!(at_least::<2>("1").unwrap_err().contains("at least 2"));
+        assert!(positive_finite("0").is_err() && positive_finite("inf").is_err());
+        assert_eq!(non_negative_finite("0"), Ok(0.0));
+        assert!(fraction("1.5").is_err() && fraction("nan").is_err());
+        assert!(fraction_below_one("1").is_err() && fraction_below_one("0") == Ok(0.0));
+        assert_eq!(positive_range("0.3,1.2"), Ok([0.3, 1.2]));
+        assert!(positive_range("1.2,0.3").unwrap_err().contains("above"));
+        assert!(positive_range("1").unwrap_err().contains("two"));
+        assert_eq!(whole_pair("60, 30"), Ok([60, 30]));
+        assert!(whole_pair("60,-1").is_err());
+    }
+}
