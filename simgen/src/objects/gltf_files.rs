@@ -116,6 +116,12 @@ fn import(path: &Path, root: &Path) -> Result<Imported, LoadError> {
 
 /// Loads a glTF or GLB file whose buffers and images lie inside `root`.
 pub fn load(path: &Path, category: &str, root: &Path) -> Result<Object, LoadError> {
+    super::without_panics(path, "the glTF reader (gltf)", || {
+        load_unguarded(path, category, root)
+    })
+}
+
+fn load_unguarded(path: &Path, category: &str, root: &Path) -> Result<Object, LoadError> {
     let (doc, buffers, images) = import(path, root)?;
     let scene = doc
         .default_scene()
@@ -129,7 +135,18 @@ pub fn load(path: &Path, category: &str, root: &Path) -> Result<Object, LoadErro
     let mut parts = Vec::new();
     let mut textures: Vec<Texture> = Vec::new();
     let mut texture_slot: std::collections::HashMap<(usize, u32), u32> = Default::default();
+    let mut visited = vec![false; doc.nodes().len()];
     while let Some((node, parent)) = stack.pop() {
+        // glTF's node hierarchy is a forest; a cycle would be walked forever.
+        if std::mem::replace(&mut visited[node.index()], true) {
+            return Err(LoadError::new(
+                path,
+                format!(
+                    "node {} is reached twice: the node hierarchy has a cycle or a shared child",
+                    node.index()
+                ),
+            ));
+        }
         let local = Matrix4::from_fn(|r, c| f64::from(node.transform().matrix()[c][r]));
         let world = parent * local;
         stack.extend(node.children().map(|c| (c, world)));
@@ -418,5 +435,35 @@ mod tests {
         std::fs::write(&p, three_uvs).unwrap();
         let e = load(&p, "x", &lib).unwrap_err().to_string();
         assert!(e.contains("3 TEXCOORD_0 values for 4 vertices"), "{e}");
+    }
+
+    #[test]
+    fn a_position_accessor_past_the_accessors_is_an_error_not_a_panic() {
+        // Found by tests/fuzz.rs: gltf-json 1.4.1 indexes the accessors unchecked.
+        let dir = tempfile::tempdir().unwrap();
+        let p = write_fixture(dir.path());
+        let json = std::fs::read_to_string(&p).unwrap();
+        std::fs::write(&p, json.replace(r#""POSITION": 0"#, r#""POSITION": 7"#)).unwrap();
+        let e = load(&p, "x", dir.path()).unwrap_err().to_string();
+        assert!(e.contains("quad.gltf"), "{e}");
+    }
+
+    #[test]
+    fn a_node_that_is_its_own_child_is_an_error_not_an_endless_walk() {
+        // Found by tests/fuzz.rs: the walk grew without bound until the process died.
+        let dir = tempfile::tempdir().unwrap();
+        let p = write_fixture(dir.path());
+        let json = std::fs::read_to_string(&p).unwrap();
+        let cyclic = json.replace(
+            r#"{"mesh": 0, "translation": [0, 2, 0]}"#,
+            r#"{"mesh": 0, "translation": [0, 2, 0], "children": [0]}"#,
+        );
+        assert_ne!(cyclic, json);
+        std::fs::write(&p, cyclic).unwrap();
+        let e = load(&p, "x", dir.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("quad.gltf") && e.contains("node 0 is reached twice"),
+            "{e}"
+        );
     }
 }

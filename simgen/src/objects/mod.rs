@@ -109,6 +109,28 @@ impl LoadError {
     }
 }
 
+/// Runs a reader of outside files, turning a panic inside it (in a third-party parser)
+/// into an error naming the file. tests/fuzz.rs found two: tobj 4.0.5 panics on an
+/// MTL colour with fewer than three numbers (`Kd 0.1 0.1`), and gltf-json 1.4.1 on a
+/// POSITION attribute whose accessor index is past the accessors.
+pub(crate) fn without_panics<T>(
+    path: &Path,
+    reader: &str,
+    read: impl FnOnce() -> Result<T, LoadError>,
+) -> Result<T, LoadError> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(read)).unwrap_or_else(|payload| {
+        let why = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Err(LoadError::new(
+            path,
+            format!("{reader} failed on this file (it panicked: {why})"),
+        ))
+    })
+}
+
 /// Every file under `root` (recursively, sorted by path) whose extension is one of
 /// `extensions` (case-insensitive), with its parent folder's name as the category. An
 /// entry that a symlink takes out of `root` is an error naming it and the root; a

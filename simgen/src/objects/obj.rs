@@ -40,6 +40,17 @@ pub fn load(
     options: ObjOptions,
     root: &Path,
 ) -> Result<Object, LoadError> {
+    super::without_panics(path, "the OBJ/MTL reader (tobj)", || {
+        load_unguarded(path, category, options, root)
+    })
+}
+
+fn load_unguarded(
+    path: &Path,
+    category: &str,
+    options: ObjOptions,
+    root: &Path,
+) -> Result<Object, LoadError> {
     let allowed = AllowedRoot::new(root);
     let escaped = |e: Escape| LoadError::new(path, e.to_string());
     allowed.check(path).map_err(escaped)?;
@@ -370,5 +381,22 @@ mod tests {
             e.contains("out") && e.contains("outside its allowed root"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn an_mtl_colour_with_two_numbers_is_an_error_not_a_panic() {
+        // Found by tests/fuzz.rs: tobj 4.0.5 unwraps a two-number `Kd`.
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        std::fs::write(
+            d.join("m.obj"),
+            "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n",
+        )
+        .unwrap();
+        std::fs::write(d.join("m.mtl"), "newmtl a\nKd 0.1 0.1\n").unwrap();
+        let e = load_plain(&d.join("m.obj"), "x", d)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("m.obj") && e.contains("panicked"), "{e}");
     }
 }

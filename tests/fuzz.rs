@@ -1,0 +1,831 @@
+//! Fuzzing of every reader of files other people make, on stable Rust.
+//!
+//! Each target feeds its reader bytes that are either random or, mostly, a valid file
+//! mutated: bits flipped, bytes set to separators and signs, ranges deleted, doubled or
+//! spliced from another seed, the file truncated, and numbers replaced by `nan`, `-1`,
+//! `1e400` or an overflowing integer. A reader may refuse an input (that is what it is
+//! for); it must never panic. A panicking input is written to
+//! `target/fuzz-crashes/<target>/` and the test fails naming it; a copy placed in
+//! `tests/fuzz-regressions/<target>/` is replayed first on every run.
+//!
+//! `F2M_FUZZ_TRACE=1` keeps the input being read in `current.bin` there, for a
+//! process killed from outside (out of memory, out of time).
+//!
+//! Budget: by default each target runs 10,000 inputs or 60 s, whichever comes first
+//! (CI). `F2M_FUZZ_SECONDS=600` runs each target for 600 s instead. Each target prints
+//! `fuzz <target>: N inputs in T s (K refused, 0 panics)`:
+//!
+//! ```sh
+//! F2M_FUZZ_SECONDS=600 cargo test --release --test fuzz -- --nocapture --test-threads 2
+//! ```
+
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Replacements for number tokens and insertions: the values that break parsers.
+const TOKENS: [&str; 24] = [
+    "nan",
+    "-nan",
+    "inf",
+    "-1",
+    "0",
+    "-0",
+    "1e400",
+    "-1e400",
+    "18446744073709551616",
+    "4294967296",
+    "\n",
+    " ",
+    ",",
+    "{",
+    "}",
+    "[",
+    "]",
+    "\"",
+    ":",
+    "../",
+    "#",
+    "\t",
+    "\u{feff}",
+    "é",
+];
+/// Bytes a mutation sets.
+const BYTES: [u8; 12] = [
+    0, 0xff, b'-', b'.', b'\n', b' ', b'9', b'e', b'"', b',', 0x7f, 0x80,
+];
+
+/// A mutation of `seeds` (or random bytes), from `rng`.
+fn input(rng: &mut ChaCha8Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
+    if seeds.is_empty() || rng.random_bool(0.08) {
+        let n = rng.random_range(0..96);
+        return (0..n).map(|_| rng.random()).collect();
+    }
+    let mut b = seeds[rng.random_range(0..seeds.len())].clone();
+    for _ in 0..rng.random_range(1..=6) {
+        let at = |rng: &mut ChaCha8Rng, b: &Vec<u8>| rng.random_range(0..=b.len());
+        match rng.random_range(0..9) {
+            0 if !b.is_empty() => {
+                let i = rng.random_range(0..b.len());
+                b[i] ^= 1 << rng.random_range(0..8);
+            }
+            1 if !b.is_empty() => {
+                let i = rng.random_range(0..b.len());
+                b[i] = BYTES[rng.random_range(0..BYTES.len())];
+            }
+            2 => {
+                let i = at(rng, &b);
+                let j = (i + rng.random_range(0..16)).min(b.len());
+                b.drain(i..j);
+            }
+            3 => {
+                let i = at(rng, &b);
+                let j = (i + rng.random_range(0..32)).min(b.len());
+                let copy = b[i..j].to_vec();
+                let k = at(rng, &b);
+                b.splice(k..k, copy);
+            }
+            4 => {
+                let i = at(rng, &b);
+                b.truncate(i);
+            }
+            5 => {
+                let t = TOKENS[rng.random_range(0..TOKENS.len())].as_bytes();
+                let k = at(rng, &b);
+                b.splice(k..k, t.iter().copied());
+            }
+            6 | 7 => {
+                // Replace the number at or after a random place.
+                let start = at(rng, &b);
+                let Some(i) = (start..b.len()).find(|&i| b[i].is_ascii_digit()) else {
+                    continue;
+                };
+                let is_num = |c: u8| c.is_ascii_digit() || matches!(c, b'.' | b'e' | b'-' | b'+');
+                let mut lo = i;
+                while lo > 0 && is_num(b[lo - 1]) {
+                    lo -= 1;
+                }
+                let hi = (i..b.len()).find(|&k| !is_num(b[k])).unwrap_or(b.len());
+                let t = TOKENS[rng.random_range(0..10)].as_bytes();
+                b.splice(lo..hi, t.iter().copied());
+            }
+            _ => {
+                let other = &seeds[rng.random_range(0..seeds.len())];
+                let i = rng.random_range(0..=other.len());
+                let j = (i + rng.random_range(0..64)).min(other.len());
+                let k = at(rng, &b);
+                b.splice(k..k, other[i..j].iter().copied());
+            }
+        }
+    }
+    b
+}
+
+thread_local! {
+    /// The message of the last panic on this thread (the hook prints nothing: caught
+    /// panics inside readers are expected, and backtraces would slow fuzzing down).
+    static LAST_PANIC: std::cell::RefCell<String> = const { std::cell::RefCell::new(String::new()) };
+    /// Whether this thread is inside a reader under test.
+    static IN_READER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn quiet_panics() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let default = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !IN_READER.with(|r| r.get()) {
+                return default(info);
+            }
+            let at = info
+                .location()
+                .map(|l| format!(" at {}:{}", l.file(), l.line()))
+                .unwrap_or_default();
+            let message = info
+                .payload()
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| info.payload().downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            LAST_PANIC.with(|p| *p.borrow_mut() = format!("{message}{at}"));
+        }));
+    });
+}
+
+/// Runs `run` on the regression inputs of `name`, then on generated inputs for the
+/// budget; `run` returns whether the reader accepted the input.
+fn fuzz(name: &str, seeds: Vec<Vec<u8>>, mut run: impl FnMut(&[u8]) -> bool) {
+    let seconds = std::env::var("F2M_FUZZ_SECONDS").ok().map(|s| {
+        s.parse::<u64>()
+            .unwrap_or_else(|e| panic!("F2M_FUZZ_SECONDS={s:?}: {e}"))
+    });
+    let (max_cases, budget) = match seconds {
+        Some(s) => (usize::MAX, Duration::from_secs(s)),
+        None => (10_000, Duration::from_secs(60)),
+    };
+    let regressions = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fuzz-regressions")
+        .join(name);
+    let mut replay: Vec<(String, Vec<u8>)> = std::fs::read_dir(&regressions)
+        .into_iter()
+        .flatten()
+        .map(|e| {
+            let p = e.unwrap().path();
+            (p.display().to_string(), std::fs::read(&p).unwrap())
+        })
+        .collect();
+    replay.sort();
+    let mut seed_bytes = [0u8; 32];
+    for (k, c) in name.bytes().enumerate() {
+        seed_bytes[k % 32] ^= c;
+    }
+    let mut rng = ChaCha8Rng::from_seed(seed_bytes);
+    quiet_panics();
+    let t0 = Instant::now();
+    let (mut cases, mut refused) = (0usize, 0usize);
+    let trace = std::env::var_os("F2M_FUZZ_TRACE").is_some();
+    let crashes = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("target/fuzz-crashes")
+        .join(name);
+    let mut check = |label: &str, bytes: &[u8], refused: &mut usize| {
+        if trace {
+            // What a process killed from outside (memory, time) was reading.
+            std::fs::create_dir_all(&crashes).unwrap();
+            std::fs::write(crashes.join("current.bin"), bytes).unwrap();
+        }
+        IN_READER.with(|r| r.set(true));
+        let outcome = catch_unwind(AssertUnwindSafe(|| run(bytes)));
+        IN_READER.with(|r| r.set(false));
+        match outcome {
+            Ok(accepted) => *refused += usize::from(!accepted),
+            Err(_) => {
+                std::fs::create_dir_all(&crashes).unwrap();
+                let p = crashes.join(format!("{label}.bin"));
+                std::fs::write(&p, bytes).unwrap();
+                let why = LAST_PANIC.with(|m| m.borrow().clone());
+                panic!(
+                    "fuzz {name}: input {label} panicked ({why}); it is saved as {} (copy it into {} to keep it)",
+                    p.display(),
+                    regressions.display()
+                );
+            }
+        }
+    };
+    for (k, s) in seeds.iter().enumerate() {
+        let before = refused;
+        check(&format!("seed-{k}"), s, &mut refused);
+        assert_eq!(refused, before, "fuzz {name}: seed {k} is refused");
+    }
+    for (label, bytes) in &replay {
+        check(label, bytes, &mut refused);
+    }
+    while cases < max_cases && t0.elapsed() < budget {
+        let bytes = input(&mut rng, &seeds);
+        check(&format!("case-{cases}"), &bytes, &mut refused);
+        cases += 1;
+    }
+    eprintln!(
+        "fuzz {name}: {cases} inputs in {:.1} s ({refused} refused, {} regression inputs, 0 panics)",
+        t0.elapsed().as_secs_f64(),
+        replay.len()
+    );
+    assert!(
+        cases >= 1000.min(max_cases),
+        "fuzz {name}: only {cases} inputs ran"
+    );
+}
+
+/// Splits an input into a selector (its first byte) and the rest.
+fn select(bytes: &[u8], n: usize) -> (usize, &[u8]) {
+    match bytes.split_first() {
+        Some((s, rest)) => (*s as usize % n, rest),
+        None => (0, bytes),
+    }
+}
+
+/// `files` as seeds for a selector target: one seed per file, selector byte first.
+fn selector_seeds(files: &[&[u8]]) -> Vec<Vec<u8>> {
+    files
+        .iter()
+        .enumerate()
+        .map(|(k, f)| {
+            let mut v = vec![k as u8];
+            v.extend_from_slice(f);
+            v
+        })
+        .collect()
+}
+
+fn write(path: &Path, bytes: &[u8]) {
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// Two 8x6 frames of the synthetic room, and their poses.
+fn frames() -> Vec<rgbd::RgbdFrame> {
+    let k = rgbd::Intrinsics::PRIMESENSE_640X480.resized(8, 6);
+    (0..2)
+        .map(|i| rgbd::synthetic::room_frame(i, &k, 3.0))
+        .collect()
+}
+
+fn pose_rows(p: &rgbd::Pose) -> String {
+    let m = p.matrix();
+    (0..4)
+        .map(|r| {
+            (0..4)
+                .map(|c| format!("{:.9}", m[(r, c)]))
+                .collect::<Vec<_>>()
+                .join(" ")
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Opens a sequence and reads every pose and the first frame.
+fn exercise(seq: rgbd::Result<rgbd::Sequence>) -> bool {
+    match seq {
+        Ok(s) => {
+            let _ = s.poses();
+            s.load(0).is_ok()
+        }
+        Err(_) => false,
+    }
+}
+
+/// Opens a sequence and reads every pose (its frames are not the size its
+/// intrinsics file states).
+fn exercise_poses(seq: rgbd::Result<rgbd::Sequence>) -> bool {
+    seq.map(|s| s.poses()).is_ok()
+}
+
+#[test]
+fn fuzz_obj_and_mtl() {
+    use simgen::objects::obj::{ObjOptions, load};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    image::RgbaImage::from_pixel(2, 2, image::Rgba([9, 99, 199, 255]))
+        .save(d.join("t.png"))
+        .unwrap();
+    let obj = "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 1 2 0\nv 0 2 0\nvt 0 0\nvt 1 0\nvt 1 1\nvn 0 0 1\n\
+               usemtl a\nf 1/1/1 2/2/1 3/3/1\nusemtl b\nf 1 3 4\ng part\nf -1 -2 -3\n";
+    let mtl = "newmtl a\nKd 0.9 0.1 0.1\nKs 0.5 0.5 0.5\nNs 98\nd 0.5\nnewmtl b\nKd 1 1 1\nmap_Kd t.png\nmap_d t.png\n";
+    let seeds = vec![format!("{obj}\0{mtl}").into_bytes()];
+    fuzz("obj_mtl", seeds, |b| {
+        let split = b.iter().position(|&c| c == 0).unwrap_or(b.len());
+        write(&d.join("m.obj"), &b[..split]);
+        write(&d.join("m.mtl"), b.get(split + 1..).unwrap_or(&[]));
+        match load(
+            &d.join("m.obj"),
+            "x",
+            ObjOptions {
+                inverted_alpha: true,
+            },
+            d,
+        ) {
+            Ok(mut o) => o.normalize().is_ok(),
+            Err(_) => false,
+        }
+    });
+}
+
+/// A textured quad as glTF JSON over `quad.bin` and `quad.png`.
+const GLTF: &str = r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+ "nodes": [{"mesh": 0, "translation": [0, 2, 0], "children": [1]}, {"mesh": 0, "scale": [2, 2, 2]}],
+ "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2, "material": 0}]}],
+ "materials": [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0, "roughnessFactor": 0.9},
+   "alphaMode": "MASK", "alphaCutoff": 0.3}],
+ "textures": [{"source": 0}], "images": [{"uri": "quad.png"}],
+ "buffers": [{"uri": "quad.bin", "byteLength": 92}],
+ "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48}, {"buffer": 0, "byteOffset": 48, "byteLength": 32},
+   {"buffer": 0, "byteOffset": 80, "byteLength": 12}],
+ "accessors": [{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]},
+   {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC2"},
+   {"bufferView": 2, "componentType": 5123, "count": 6, "type": "SCALAR"}]}"#;
+
+fn quad_bin() -> Vec<u8> {
+    let mut bin = Vec::new();
+    for c in [0.0f32, 0., 0., 1., 0., 0., 1., 1., 0., 0., 1., 0.] {
+        bin.extend_from_slice(&c.to_le_bytes());
+    }
+    for c in [0.0f32, 1., 1., 1., 1., 0., 0., 0.] {
+        bin.extend_from_slice(&c.to_le_bytes());
+    }
+    for i in [0u16, 1, 2, 0, 2, 3] {
+        bin.extend_from_slice(&i.to_le_bytes());
+    }
+    bin
+}
+
+#[test]
+fn fuzz_gltf_and_glb() {
+    use simgen::objects::gltf_files::load;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let bin = quad_bin();
+    std::fs::write(d.join("quad.bin"), &bin).unwrap();
+    image::RgbaImage::from_pixel(2, 2, image::Rgba([200, 10, 10, 20]))
+        .save(d.join("quad.png"))
+        .unwrap();
+    // The same quad as one GLB: JSON chunk (buffer without a URI) and BIN chunk.
+    let json = GLTF.replace(
+        r#"{"uri": "quad.bin", "byteLength": 92}"#,
+        r#"{"byteLength": 92}"#,
+    );
+    let mut json = json.into_bytes();
+    while !json.len().is_multiple_of(4) {
+        json.push(b' ');
+    }
+    let mut glb = Vec::new();
+    let total = 12 + 8 + json.len() + 8 + bin.len();
+    glb.extend_from_slice(b"glTF");
+    glb.extend_from_slice(&2u32.to_le_bytes());
+    glb.extend_from_slice(&(total as u32).to_le_bytes());
+    glb.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    glb.extend_from_slice(b"JSON");
+    glb.extend_from_slice(&json);
+    glb.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    glb.extend_from_slice(b"BIN\0");
+    glb.extend_from_slice(&bin);
+    fuzz("gltf", selector_seeds(&[GLTF.as_bytes(), &glb]), |b| {
+        let (which, body) = select(b, 2);
+        let p = d.join(if which == 0 { "m.gltf" } else { "m.glb" });
+        write(&p, body);
+        match load(&p, "x", d) {
+            Ok(mut o) => o.normalize().is_ok(),
+            Err(_) => false,
+        }
+    });
+}
+
+#[test]
+fn fuzz_shapenet_taxonomy() {
+    use simgen::objects::shapenet::find_models;
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    write(
+        &root.join("03001627/aaa/models/model_normalized.obj"),
+        b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    );
+    let taxonomy =
+        br#"[{"synsetId": "03001627", "name": "chair", "children": [], "numInstances": 1},
+ {"synsetId": "04379243", "name": "table,tabletop", "children": ["04379244"], "numInstances": 0}]"#;
+    fuzz("shapenet_taxonomy", vec![taxonomy.to_vec()], |b| {
+        write(&root.join("taxonomy.json"), b);
+        let all = find_models(root, &[]).is_ok();
+        let _ = find_models(root, &["chair".into(), "04379243".into()]);
+        all
+    });
+}
+
+#[test]
+fn fuzz_dataset_registry() {
+    let checkout = include_bytes!("../datasets.toml").to_vec();
+    let small = br#"[datasets.mine]
+format = "tum"
+root = "${DATA}/rgbd_dataset_freiburg1_desk"
+depth_scale = 5000.0
+max_depth_m = 4.0
+intrinsics = { fx = 517.3, fy = 516.5, cx = 318.6, cy = 255.3, width = 640, height = 480 }
+splits = { train = ["a", "b"], val = ["c"] }
+"#
+    .to_vec();
+    let env = |v: &str| (v == "DATA").then(|| "/data".to_string());
+    fuzz("registry", vec![checkout, small], |b| {
+        let text = String::from_utf8_lossy(b);
+        match rgbd::Registry::parse(Path::new("datasets.toml"), &text, &env) {
+            Ok(r) => {
+                for e in r.datasets.values() {
+                    let _ = e.split_names();
+                }
+                let _ = r.get("mine");
+                true
+            }
+            Err(_) => false,
+        }
+    });
+}
+
+#[test]
+fn fuzz_simple_layout() {
+    use rgbd::image::{write_color, write_depth_png};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let fs = frames();
+    let mut poses = String::new();
+    for (i, f) in fs.iter().enumerate() {
+        write_color(&root.join(format!("color/{i:06}.png")), &f.color).unwrap();
+        write_depth_png(&root.join(format!("depth/{i:06}.png")), &f.depth, 1000.0).unwrap();
+        let m = f.world_from_camera.unwrap().matrix();
+        let row: Vec<String> = m.transpose().iter().map(|x| format!("{x:.9}")).collect();
+        poses.push_str(&format!("{i} {}\n", row.join(" ")));
+    }
+    let k = fs[0].intrinsics;
+    let intrinsics = format!("{} {} {} {} 8 6 1000\n", k.fx, k.fy, k.cx, k.cy);
+    let pairs = "# pairs\n000000 000001\n1 0\n";
+    let names = ["intrinsics.txt", "poses.txt", "pairs.txt"];
+    let seeds = selector_seeds(&[intrinsics.as_bytes(), poses.as_bytes(), pairs.as_bytes()]);
+    let originals = [intrinsics.clone(), poses.clone(), pairs.to_string()];
+    fuzz("simple_layout", seeds, |b| {
+        let (which, body) = select(b, 3);
+        for (k, n) in names.iter().enumerate() {
+            let content = if k == which {
+                body
+            } else {
+                originals[k].as_bytes()
+            };
+            write(&root.join(n), content);
+        }
+        exercise(rgbd::formats::simple::open(
+            "s",
+            root,
+            &rgbd::formats::ReadOptions::default(),
+        ))
+    });
+}
+
+#[test]
+fn fuzz_tum_lists_and_trajectory() {
+    use rgbd::image::{write_color, write_depth_png};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let (mut rgb, mut depth, mut gt) = (
+        String::from("# color images\n"),
+        String::new(),
+        String::from("# timestamp tx ty tz qx qy qz qw\n"),
+    );
+    for (i, f) in frames().iter().enumerate() {
+        let t = 100.0 + i as f64 * 0.1;
+        write_color(&root.join(format!("rgb/{t:.6}.png")), &f.color).unwrap();
+        write_depth_png(&root.join(format!("depth/{t:.6}.png")), &f.depth, 5000.0).unwrap();
+        rgb.push_str(&format!("{t:.6} rgb/{t:.6}.png\n"));
+        depth.push_str(&format!("{t:.6} depth/{t:.6}.png\n"));
+        let (tr, q) = f.world_from_camera.unwrap().to_tum();
+        gt.push_str(&format!(
+            "{t:.4} {} {} {} {} {} {} {}\n",
+            tr[0], tr[1], tr[2], q[0], q[1], q[2], q[3]
+        ));
+    }
+    let options = rgbd::formats::ReadOptions {
+        intrinsics: Some(frames()[0].intrinsics),
+        ..Default::default()
+    };
+    let names = ["rgb.txt", "depth.txt", "groundtruth.txt"];
+    let originals = [rgb, depth, gt];
+    let seeds = selector_seeds(&[
+        originals[0].as_bytes(),
+        originals[1].as_bytes(),
+        originals[2].as_bytes(),
+    ]);
+    fuzz("tum", seeds, |b| {
+        let (which, body) = select(b, 3);
+        for (k, n) in names.iter().enumerate() {
+            let content = if k == which {
+                body
+            } else {
+                originals[k].as_bytes()
+            };
+            write(&root.join(n), content);
+        }
+        let _ = rgbd::formats::tum::read_trajectory(&root.join("groundtruth.txt"));
+        exercise(rgbd::formats::tum::open("t", root, &options))
+    });
+}
+
+#[test]
+fn fuzz_redwood_and_3dmatch_logs() {
+    use rgbd::formats::log::*;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let m = pose_rows(&frames()[1].world_from_camera.unwrap());
+    let log = format!("0 0 2\n{m}\n1 1 2\n{m}\n");
+    let info_rows: Vec<String> = (0..6)
+        .map(|r| {
+            (0..6)
+                .map(|c| {
+                    if r == c {
+                        "12.5".to_string()
+                    } else {
+                        "0.25".to_string()
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join("\t")
+        })
+        .collect();
+    let info = format!("0\t1\t2\n{}\n", info_rows.join("\n"));
+    let seeds = selector_seeds(&[log.as_bytes(), log.as_bytes(), info.as_bytes()]);
+    fuzz("logs", seeds, |b| {
+        let (which, body) = select(b, 3);
+        let p = d.join("f.log");
+        write(&p, body);
+        match which {
+            0 => read_log(&p).is_ok(),
+            1 => read_gt_log(&p).is_ok(),
+            _ => read_gt_info(&p).is_ok(),
+        }
+    });
+}
+
+#[test]
+fn fuzz_scannet_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("scene0000_00");
+    rgbd::formats::scannet::write_scene(&root, frames().iter()).unwrap();
+    let pose = std::fs::read(root.join("pose/0.txt")).unwrap();
+    let depth_k = std::fs::read(root.join("intrinsic/intrinsic_depth.txt")).unwrap();
+    let color_k = std::fs::read(root.join("intrinsic/intrinsic_color.txt")).unwrap();
+    let names = [
+        "pose/0.txt",
+        "intrinsic/intrinsic_depth.txt",
+        "intrinsic/intrinsic_color.txt",
+    ];
+    let originals = [pose.clone(), depth_k.clone(), color_k.clone()];
+    fuzz(
+        "scannet",
+        selector_seeds(&[&pose, &depth_k, &color_k]),
+        |b| {
+            let (which, body) = select(b, 3);
+            for (k, n) in names.iter().enumerate() {
+                write(&root.join(n), if k == which { body } else { &originals[k] });
+            }
+            exercise(rgbd::formats::scannet::open(
+                "s",
+                &root,
+                &rgbd::formats::ReadOptions::default(),
+            ))
+        },
+    );
+}
+
+#[test]
+fn fuzz_scannetpp_json() {
+    use rgbd::image::{write_color, write_depth_png};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("0a5c013435");
+    let fs = frames();
+    let k = fs[0].intrinsics;
+    let mut entries = Vec::new();
+    for (i, f) in fs.iter().enumerate() {
+        let id = format!("frame_{i:06}");
+        write_color(&root.join(format!("iphone/rgb/{id}.jpg")), &f.color).unwrap();
+        write_depth_png(
+            &root.join(format!("iphone/depth/{id}.png")),
+            &f.depth,
+            1000.0,
+        )
+        .unwrap();
+        let m = f.world_from_camera.unwrap().matrix();
+        let rows: Vec<String> = (0..4)
+            .map(|r| {
+                format!(
+                    "[{}, {}, {}, {}]",
+                    m[(r, 0)],
+                    m[(r, 1)],
+                    m[(r, 2)],
+                    m[(r, 3)]
+                )
+            })
+            .collect();
+        entries.push(format!(
+            r#""{id}": {{"aligned_pose": [{}], "intrinsic": [[{}, 0, {}], [0, {}, {}], [0, 0, 1]]}}"#,
+            rows.join(", "),
+            k.fx,
+            k.cx,
+            k.fy,
+            k.cy
+        ));
+    }
+    let json = format!("{{{}}}", entries.join(",\n"));
+    let path = root.join("iphone/pose_intrinsic_imu.json");
+    fuzz("scannetpp", vec![json.into_bytes()], |b| {
+        write(&path, b);
+        exercise(rgbd::formats::scannetpp::open(
+            "s",
+            &root,
+            &rgbd::formats::ReadOptions::default(),
+        ))
+    });
+}
+
+#[test]
+fn fuzz_seven_scenes_and_3dmatch_rgbd() {
+    use rgbd::image::{write_color, write_depth_png};
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("chess/seq-01");
+    let fs = frames();
+    let encoding = rgbd::formats::seven_scenes::depth_encoding();
+    let mut pose0 = Vec::new();
+    for (i, f) in fs.iter().enumerate() {
+        write_color(&seq.join(format!("frame-{i:06}.color.png")), &f.color).unwrap();
+        write_depth_png(
+            &seq.join(format!("frame-{i:06}.depth.png")),
+            &f.depth,
+            encoding.scale,
+        )
+        .unwrap();
+        let text = pose_rows(&f.world_from_camera.unwrap()).replace(' ', "\t") + "\n";
+        write(&seq.join(format!("frame-{i:06}.pose.txt")), text.as_bytes());
+        if i == 0 {
+            pose0 = text.into_bytes();
+        }
+    }
+    let k = fs[0].intrinsics;
+    let intrinsics = format!("{} 0 {}\n0 {} {}\n0 0 1\n", k.fx, k.cx, k.fy, k.cy).into_bytes();
+    let names = [
+        seq.join("frame-000000.pose.txt"),
+        dir.path().join("chess/camera-intrinsics.txt"),
+    ];
+    let originals = [pose0.clone(), intrinsics.clone()];
+    fuzz(
+        "seven_scenes",
+        selector_seeds(&[&pose0, &intrinsics]),
+        |b| {
+            let (which, body) = select(b, 2);
+            for (k, p) in names.iter().enumerate() {
+                write(p, if k == which { body } else { &originals[k] });
+            }
+            exercise_poses(rgbd::formats::seven_scenes::open(
+                "s",
+                &seq,
+                &rgbd::formats::ReadOptions {
+                    intrinsics: None,
+                    ..Default::default()
+                },
+            ))
+        },
+    );
+}
+
+#[test]
+fn fuzz_images_depth_and_colour() {
+    use rgbd::image::{read_color, read_depth, write_color, write_depth_png};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let f = &frames()[0];
+    write_depth_png(&d.join("d.png"), &f.depth, 1000.0).unwrap();
+    write_color(&d.join("c.png"), &f.color).unwrap();
+    write_color(&d.join("c.jpg"), &f.color).unwrap();
+    simgen::output::write_depth_exr(&d.join("d.exr"), &f.depth).unwrap();
+    let files = ["d.png", "c.png", "c.jpg", "d.exr"].map(|n| std::fs::read(d.join(n)).unwrap());
+    let encoding = rgbd::DepthEncoding::millimetres();
+    fuzz(
+        "images",
+        selector_seeds(&[&files[0], &files[1], &files[2], &files[3]]),
+        |b| {
+            let (which, body) = select(b, 5);
+            let p = d.join(["x.png", "x.png", "x.jpg", "x.exr", "x.png"][which]);
+            write(&p, body);
+            match which {
+                0 => read_depth(&p, &encoding).is_ok(),
+                1 | 2 => read_color(&p).is_ok(),
+                3 => simgen::output::read_depth_exr(&p).is_ok(),
+                _ => simgen::texture::Texture::load(&p).is_ok(),
+            }
+        },
+    );
+}
+
+#[test]
+fn fuzz_checkpoint_metadata() {
+    use registration::train::{checkpoint, unsupervised};
+    let reports = Path::new(env!("CARGO_MANIFEST_DIR")).join("reports/ablation-cpu/checkpoints");
+    let config = std::fs::read(reports.join("warmup-only/config.json")).unwrap();
+    let record = std::fs::read(reports.join("frame-to-model/subsequences/0000.json")).unwrap();
+    let state =
+        br#"{"epochs_completed": 1, "steps": 12, "finished": false, "subsequences_completed": 3}"#;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    fuzz(
+        "checkpoint",
+        selector_seeds(&[&config, &record, state]),
+        |b| {
+            let (which, body) = select(b, 3);
+            match which {
+                0 => {
+                    write(&d.join("config.json"), body);
+                    checkpoint::read_config(d).is_ok()
+                }
+                1 => {
+                    let _ = std::fs::remove_dir_all(d.join("subsequences"));
+                    write(&d.join("subsequences/0000.json"), body);
+                    unsupervised::read_records(d).is_ok()
+                }
+                _ => {
+                    write(&d.join("last/state.json"), body);
+                    let _ = state;
+                    checkpoint::read_state(d).is_ok()
+                }
+            }
+        },
+    );
+}
+
+/// A one-scene Sim-RGBD sequence dataset of 3 frames at 16x12, made once.
+fn tiny_simgen_dataset(out: &Path) {
+    use simgen::generate::*;
+    let mut config = GenerateConfig {
+        scenes: 1,
+        split: [1, 0],
+        width: 16,
+        height: 12,
+        spp: 1,
+        max_depth: 2,
+        mode: Mode::Sequence,
+        backend: "obvhs".into(),
+        ..GenerateConfig::default()
+    };
+    config.sequence.frames = 3;
+    config.recipe.objects = 5;
+    let library = simgen::objects::procedural::ProceduralLibrary::new();
+    claim_output(out, &config).unwrap();
+    let mut stats = RunStats::default();
+    generate_scene(
+        &config,
+        &library,
+        out,
+        0,
+        &mut stats,
+        &indicatif::ProgressBar::hidden(),
+    )
+    .unwrap();
+    assert!(write_manifest(out, &config).unwrap());
+}
+
+#[test]
+fn fuzz_simgen_manifest_and_scene_record() {
+    use simgen::export::layouts::{ExportOptions, Layout, export};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    tiny_simgen_dataset(&data);
+    let manifest_path = data.join("manifest.json");
+    let scene_path = data
+        .join("scenes")
+        .join(simgen::generate::scene_name(0))
+        .join("scene.json");
+    let originals = [
+        std::fs::read(&manifest_path).unwrap(),
+        std::fs::read(&scene_path).unwrap(),
+    ];
+    let paths = [manifest_path, scene_path];
+    let mut case = 0u64;
+    fuzz(
+        "simgen_dataset",
+        selector_seeds(&[&originals[0], &originals[1]]),
+        |b| {
+            let (which, body) = select(b, 2);
+            for (k, p) in paths.iter().enumerate() {
+                write(p, if k == which { body } else { &originals[k] });
+            }
+            case += 1;
+            let out: PathBuf = dir.path().join(format!("out{}", case % 2));
+            let _ = std::fs::remove_dir_all(&out);
+            export(&data, &out, &ExportOptions::new(Layout::ThreedmatchRgbd)).is_ok()
+        },
+    );
+}
