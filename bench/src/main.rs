@@ -423,10 +423,10 @@ fn pair_list(
     // Shards started together build the list once: the others wait, then read it.
     // (Removing the lock file is safe: whoever holds a lock reads the cache first.)
     let lock = rgbd::io::FileLock::acquire(&path.with_extension("lock"))?;
-    let mut list = match PairList::read(path) {
+    let built = match PairList::read(path) {
         Ok(cached) if cached.key == key => {
             log::info!("pairs: reusing {}", path.display());
-            cached
+            Ok(cached)
         }
         _ => {
             let n: usize = source
@@ -434,14 +434,22 @@ fn pair_list(
                 .map(|s| bench::pairs::sequence_pairs(s, &key.protocol).len())
                 .sum();
             let pb = bar(n, "measuring pairs", "pairs");
-            let list = build_pair_list(source, key, &|| pb.inc(1))?;
+            let built = build_pair_list(source, key, &|| pb.inc(1))
+                .map_err(anyhow::Error::from)
+                .and_then(|list| {
+                    list.write(path)?;
+                    Ok(list)
+                });
             pb.finish_and_clear();
-            list.write(path)?;
-            log::info!("pairs: {} written to {}", list.pairs.len(), path.display());
-            list
+            if let Ok(list) = &built {
+                log::info!("pairs: {} written to {}", list.pairs.len(), path.display());
+            }
+            built
         }
     };
+    // Released whether or not the list could be built: a failed run leaves no lock.
     lock.remove()?;
+    let mut list = built?;
     if let Some(n) = limit {
         list.pairs.truncate(n);
     }

@@ -226,3 +226,327 @@ fn no_flag_value_reaches_a_panic_in_the_real_binary() {
         probe.runs
     );
 }
+
+/// Every file under `root` (none when it does not exist).
+fn files_under(root: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+/// The bad-input corpus: one broken dataset or registry per row of issue 25, each run
+/// through `bench datasets check` and `bench run`. Each must fail with a message that
+/// names the file (and its line or key where there is one), and `bench run` must
+/// leave no file under its `--out`.
+#[test]
+fn the_bad_input_corpus_fails_by_name_and_writes_nothing() {
+    use rgbd::image::{write_color, write_depth_png};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let k = rgbd::Intrinsics::PRIMESENSE_640X480.resized(32, 24);
+    let frames: Vec<_> = (0..3)
+        .map(|i| rgbd::synthetic::room_frame(i, &k, 3.0))
+        .collect();
+    // Builders of one valid sequence per layout.
+    let tum = |d: &Path| {
+        let (mut rgb, mut depth, mut gt) = (String::new(), String::new(), String::new());
+        for (i, f) in frames.iter().enumerate() {
+            let t = 10.0 + i as f64;
+            write_color(&d.join(format!("rgb/{t:.6}.png")), &f.color).unwrap();
+            write_depth_png(&d.join(format!("depth/{t:.6}.png")), &f.depth, 5000.0).unwrap();
+            rgb.push_str(&format!("{t:.6} rgb/{t:.6}.png\n"));
+            depth.push_str(&format!("{t:.6} depth/{t:.6}.png\n"));
+            let (tr, q) = f.world_from_camera.unwrap().to_tum();
+            gt.push_str(&format!(
+                "{t:.4} {} {} {} {} {} {} {}\n",
+                tr[0], tr[1], tr[2], q[0], q[1], q[2], q[3]
+            ));
+        }
+        std::fs::write(d.join("rgb.txt"), rgb).unwrap();
+        std::fs::write(d.join("depth.txt"), depth).unwrap();
+        std::fs::write(d.join("groundtruth.txt"), gt).unwrap();
+    };
+    let scannet = |d: &Path| {
+        rgbd::formats::scannet::write_scene(d, frames.iter()).unwrap();
+    };
+    let seven = |d: &Path| {
+        let seq = d.join("seq-01");
+        let enc = rgbd::formats::seven_scenes::depth_encoding();
+        for (i, f) in frames.iter().enumerate() {
+            write_color(&seq.join(format!("frame-{i:06}.color.png")), &f.color).unwrap();
+            write_depth_png(
+                &seq.join(format!("frame-{i:06}.depth.png")),
+                &f.depth,
+                enc.scale,
+            )
+            .unwrap();
+            let m = f.world_from_camera.unwrap().matrix();
+            let rows: Vec<String> = (0..4)
+                .map(|r| {
+                    (0..4)
+                        .map(|c| m[(r, c)].to_string())
+                        .collect::<Vec<_>>()
+                        .join("\t")
+                })
+                .collect();
+            std::fs::write(seq.join(format!("frame-{i:06}.pose.txt")), rows.join("\n")).unwrap();
+        }
+    };
+    let scannetpp = |d: &Path| {
+        let mut entries = Vec::new();
+        for (i, f) in frames.iter().enumerate() {
+            let id = format!("frame_{i:06}");
+            write_color(&d.join(format!("iphone/rgb/{id}.jpg")), &f.color).unwrap();
+            write_depth_png(&d.join(format!("iphone/depth/{id}.png")), &f.depth, 1000.0).unwrap();
+            let m = f.world_from_camera.unwrap().matrix();
+            let rows: Vec<String> = (0..4)
+                .map(|r| {
+                    format!(
+                        "[{}, {}, {}, {}]",
+                        m[(r, 0)],
+                        m[(r, 1)],
+                        m[(r, 2)],
+                        m[(r, 3)]
+                    )
+                })
+                .collect();
+            entries.push(format!(
+                "\"{id}\": {{\"aligned_pose\": [{}], \"intrinsic\": [[{}, 0, {}], [0, {}, {}], [0, 0, 1]]}}",
+                rows.join(", "),
+                k.fx,
+                k.cx,
+                k.fy,
+                k.cy
+            ));
+        }
+        std::fs::write(
+            d.join("iphone/pose_intrinsic_imu.json"),
+            format!("{{\n{}\n}}\n", entries.join(",\n")),
+        )
+        .unwrap();
+    };
+    let intrinsics = format!(
+        "intrinsics = {{ fx = {}, fy = {}, cx = {}, cy = {}, width = 32, height = 24 }}\n",
+        k.fx, k.fy, k.cx, k.cy
+    );
+    type Build<'a> = &'a dyn Fn(&Path);
+    type Break = fn(&Path);
+    /// Case name, format, builder, extra registry lines, breakage, what the message names.
+    type Case<'a> = (&'a str, &'a str, Build<'a>, String, Break, &'a [&'a str]);
+    let cases: Vec<Case> = vec![
+        (
+            "tum-nan-groundtruth",
+            "tum",
+            &tum,
+            intrinsics.clone(),
+            |d| {
+                let t = std::fs::read_to_string(d.join("groundtruth.txt")).unwrap();
+                let mut lines: Vec<String> = t.lines().map(str::to_string).collect();
+                lines[1] = "11.0000 nan 0 0 0 0 0 1".into();
+                std::fs::write(d.join("groundtruth.txt"), lines.join("\n")).unwrap();
+            },
+            &["groundtruth.txt:2"],
+        ),
+        (
+            "tum-malformed-rgb-list",
+            "tum",
+            &tum,
+            intrinsics.clone(),
+            |d| {
+                std::fs::write(d.join("rgb.txt"), "10.000000 rgb/10.000000.png\n11.0 \n").unwrap();
+            },
+            &["rgb.txt:2"],
+        ),
+        (
+            "tum-listed-file-outside",
+            "tum",
+            &tum,
+            intrinsics.clone(),
+            |d| {
+                std::fs::copy(d.join("rgb/10.000000.png"), d.join("../outside.png")).unwrap();
+                std::fs::write(d.join("rgb.txt"), "10.000000 ../outside.png\n").unwrap();
+            },
+            &["outside.png", "outside its allowed root"],
+        ),
+        (
+            "scannet-missing-intrinsic",
+            "scannet",
+            &scannet,
+            String::new(),
+            |d| {
+                std::fs::remove_dir_all(d.join("intrinsic")).unwrap();
+            },
+            &["intrinsic"],
+        ),
+        (
+            "seven-scenes-missing-depth",
+            "seven-scenes",
+            &seven,
+            intrinsics.clone(),
+            |d| {
+                std::fs::remove_file(d.join("seq-01/frame-000001.depth.png")).unwrap();
+            },
+            &["frame-000001"],
+        ),
+        (
+            "seven-scenes-missing-pose",
+            "seven-scenes",
+            &seven,
+            intrinsics.clone(),
+            |d| {
+                std::fs::remove_file(d.join("seq-01/frame-000002.pose.txt")).unwrap();
+            },
+            &["frame-000002.pose.txt"],
+        ),
+        (
+            "scannetpp-malformed-json",
+            "scannetpp-iphone",
+            &scannetpp,
+            String::new(),
+            |d| {
+                let p = d.join("iphone/pose_intrinsic_imu.json");
+                let t = std::fs::read_to_string(&p).unwrap();
+                std::fs::write(
+                    &p,
+                    t.replacen("\"aligned_pose\": [", "\"aligned_pose\": [,", 1),
+                )
+                .unwrap();
+            },
+            &["pose_intrinsic_imu.json", "line 2"],
+        ),
+        (
+            "truncated-16-bit-depth",
+            "tum",
+            &tum,
+            intrinsics.clone(),
+            |d| {
+                let p = d.join("depth/11.000000.png");
+                let b = std::fs::read(&p).unwrap();
+                std::fs::write(&p, &b[..b.len() / 2]).unwrap();
+            },
+            &["11.000000.png"],
+        ),
+    ];
+    for (case, format, build, extra, breakage, named) in cases {
+        let data = root.join(case).join("data");
+        build(&data);
+        breakage(&data);
+        let reg = root.join(case).join("datasets.toml");
+        std::fs::write(
+            &reg,
+            format!(
+                "[datasets.bad]\nformat = \"{format}\"\nroot = \"{}\"\n{extra}",
+                data.display()
+            ),
+        )
+        .unwrap();
+        let out = root.join(case).join("out");
+        let runs = [
+            bench(&[
+                "--datasets",
+                reg.to_str().unwrap(),
+                "datasets",
+                "check",
+                "bad",
+            ]),
+            bench(&[
+                "--datasets",
+                reg.to_str().unwrap(),
+                "run",
+                "--dataset",
+                "bad",
+                "--setting",
+                "1",
+                "--methods",
+                "identity",
+                "--out",
+                out.to_str().unwrap(),
+            ]),
+        ];
+        for o in &runs {
+            let msg = text(o);
+            assert!(!o.status.success(), "{case}: {msg}");
+            assert!(o.status.code().is_some_and(|c| c != 101), "{case}: {msg}");
+            for n in named {
+                assert!(
+                    msg.contains(n),
+                    "{case}: the message does not name {n:?}: {msg}"
+                );
+            }
+        }
+        assert!(
+            files_under(&out).is_empty(),
+            "{case}: {:?}",
+            files_under(&out)
+        );
+    }
+    // A truncated checkpoint, named by the method that reads it.
+    let data = root.join("ckpt").join("data");
+    tum(&data);
+    let ckpt = root.join("ckpt").join("model");
+    std::fs::create_dir_all(&ckpt).unwrap();
+    std::fs::write(ckpt.join("config.json"), "{\"model\": {\"kind\": ").unwrap();
+    let reg = root.join("ckpt").join("datasets.toml");
+    std::fs::write(
+        &reg,
+        format!(
+            "[datasets.ok]\nformat = \"tum\"\nroot = \"{}\"\n{intrinsics}",
+            data.display()
+        ),
+    )
+    .unwrap();
+    let out = root.join("ckpt").join("out");
+    let method = format!("f2m:{}", ckpt.display());
+    let o = bench(&[
+        "--datasets",
+        reg.to_str().unwrap(),
+        "run",
+        "--dataset",
+        "ok",
+        "--setting",
+        "1",
+        "--methods",
+        &method,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let msg = text(&o);
+    assert!(!o.status.success() && msg.contains("config.json"), "{msg}");
+    assert!(files_under(&out).is_empty(), "{:?}", files_under(&out));
+    // The registry itself: a TOML syntax error and an unset variable.
+    for (case, text_of, named) in [
+        (
+            "toml-syntax",
+            "[datasets.x\nformat = \"tum\"\n",
+            &["datasets.toml:1:"][..],
+        ),
+        (
+            "unset-variable",
+            "[datasets.x]\nformat = \"tum\"\nroot = \"${F2M_NO_SUCH_VARIABLE}/x\"\n",
+            &["datasets.toml:3:", "F2M_NO_SUCH_VARIABLE"][..],
+        ),
+    ] {
+        let reg = root.join(case).join("datasets.toml");
+        std::fs::create_dir_all(reg.parent().unwrap()).unwrap();
+        std::fs::write(&reg, text_of).unwrap();
+        let o = bench(&["--datasets", reg.to_str().unwrap(), "datasets", "list"]);
+        let msg = text(&o);
+        assert!(!o.status.success(), "{case}: {msg}");
+        for n in named {
+            assert!(
+                msg.contains(n),
+                "{case}: the message does not name {n:?}: {msg}"
+            );
+        }
+    }
+}
