@@ -550,3 +550,68 @@ fn the_bad_input_corpus_fails_by_name_and_writes_nothing() {
         }
     }
 }
+
+/// `bench run` SIGKILLed at five points and rerun after each ends with the bytes of an
+/// uninterrupted run: the pair list and every method's estimates (the timings CSV,
+/// which records each attempt, excepted).
+#[test]
+fn bench_run_killed_five_times_ends_with_the_bytes_of_one_run() {
+    let registry = checkout_registry();
+    let dir = tempfile::tempdir().unwrap();
+    let run = |out: &Path| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_bench"));
+        c.args([
+            "--datasets",
+            &registry,
+            "run",
+            "--dataset",
+            "iclnuim_livingroom1_clean_211",
+            "--setting",
+            "20",
+            "--protocol",
+            "all",
+            "--every",
+            "15",
+            "--methods",
+            "icp,identity",
+            "--out",
+        ])
+        .arg(out);
+        c
+    };
+    let whole = dir.path().join("whole");
+    let t0 = std::time::Instant::now();
+    let o = run(&whole).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let wall = t0.elapsed();
+    let killed_dir = dir.path().join("killed");
+    let mut kills = 0;
+    for fraction in [0.1, 0.3, 0.2, 0.45, 0.25] {
+        let killed = rgbd::cli::kill_when(run(&killed_dir), || true, wall.mul_f64(fraction));
+        kills += usize::from(killed.unwrap());
+    }
+    assert!(
+        kills >= 4,
+        "only {kills} of 5 runs were still running when killed"
+    );
+    let o = run(&killed_dir).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let kept = |root: &Path| -> std::collections::BTreeMap<std::path::PathBuf, Vec<u8>> {
+        files_under(root)
+            .into_iter()
+            .filter(|p| !p.to_string_lossy().ends_with(".timings.csv"))
+            .map(|p| {
+                (
+                    p.strip_prefix(root).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                )
+            })
+            .collect()
+    };
+    let (a, b) = (kept(&whole), kept(&killed_dir));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    assert!(a.len() >= 5, "{:?}", a.keys());
+    for (k, v) in &a {
+        assert!(b[k] == *v, "{} differs after the kills", k.display());
+    }
+}

@@ -307,3 +307,107 @@ fn f2m_train_resumes_and_its_checkpoint_registers() {
         text(&o)
     );
 }
+
+/// `f2m train` SIGKILLed at five points and rerun after each ends with the bytes of an
+/// uninterrupted run: the weights, the optimiser state, the state and the
+/// configuration, and the step and epoch records without their timing columns
+/// (provenance, which records when each run started, excepted).
+#[test]
+fn f2m_train_killed_five_times_ends_with_the_bytes_of_one_run() {
+    let dir = tempfile::tempdir().unwrap();
+    write_scene(&dir.path().join("scenes/a"), 0);
+    write_scene(&dir.path().join("scenes/b"), 10);
+    let registry = dir.path().join("datasets.toml");
+    std::fs::write(
+        &registry,
+        format!(
+            "[datasets.tiny]\nformat = \"simple\"\nroot = \"{}\"\nsplits = {{ train = [\"scenes/a\"], val = [\"scenes/b\"] }}\n",
+            dir.path().display()
+        ),
+    )
+    .unwrap();
+    let train = |ckpt: &Path| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_f2m"));
+        c.args([
+            "--datasets",
+            registry.to_str().unwrap(),
+            "train",
+            "--dataset",
+            "tiny",
+        ])
+        .args(["--model", "compact", "--epochs", "4", "--batch-size", "1"])
+        .args(["--val-pairs", "1", "--lr", "1e-3", "--out"])
+        .arg(ckpt);
+        c
+    };
+    let whole = dir.path().join("whole");
+    let t0 = std::time::Instant::now();
+    let o = train(&whole).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let wall = t0.elapsed();
+    let killed = dir.path().join("killed");
+    let steps = |d: &Path| {
+        std::fs::read_to_string(d.join("steps.csv"))
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    // Each run is killed once it has taken an optimiser step, after a delay of a
+    // few steps' time, so that every kill interrupts an epoch somewhere else.
+    let step = wall / 10;
+    let mut kills = 0;
+    for delay in [0.0, 1.5, 0.5, 2.5, 1.0] {
+        let start = steps(&killed);
+        kills += usize::from(
+            rgbd::cli::kill_when(
+                train(&killed),
+                || steps(&killed) > start,
+                step.mul_f64(delay),
+            )
+            .unwrap(),
+        );
+    }
+    let o = train(&killed).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let mut differ = Vec::new();
+    let mut compared = 0;
+    let mut stack = vec![whole.clone()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+                continue;
+            }
+            let rel = p.strip_prefix(&whole).unwrap();
+            if rel == Path::new("provenance.json") {
+                continue; // When and how each run was started.
+            }
+            let read = |p: &Path| {
+                let bytes = std::fs::read(p).unwrap_or_default();
+                if p.extension().is_some_and(|e| e == "csv") {
+                    // The last column is the wall time of the step or epoch.
+                    String::from_utf8(bytes)
+                        .unwrap()
+                        .lines()
+                        .map(|l| l.rsplit_once(',').map_or(l, |(kept, _)| kept).to_string() + "\n")
+                        .collect::<String>()
+                        .into_bytes()
+                } else {
+                    bytes
+                }
+            };
+            let (a, b) = (read(&p), read(&killed.join(rel)));
+            compared += 1;
+            if a != b {
+                differ.push(rel.display().to_string());
+            }
+        }
+    }
+    differ.sort();
+    assert!(compared >= 6, "{compared}");
+    assert!(differ.is_empty(), "{differ:?}");
+    assert!(
+        kills >= 4,
+        "only {kills} of 5 runs were still running when killed"
+    );
+}

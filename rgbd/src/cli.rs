@@ -306,6 +306,39 @@ pub fn probe_binary(bin: &std::path::Path) -> std::io::Result<Probe> {
     Ok(probe)
 }
 
+/// Starts `command` (output discarded) and SIGKILLs it `after` once `ready()` holds
+/// (checked every 2 ms from the start); returns whether it was killed (false: it
+/// finished first). For the tests that kill a long writer at chosen points and check
+/// that a rerun ends with the bytes of an uninterrupted run: `ready` can wait for the
+/// run to make progress (a record line written) so that every kill interrupts work.
+pub fn kill_when(
+    mut command: std::process::Command,
+    ready: impl Fn() -> bool,
+    after: std::time::Duration,
+) -> std::io::Result<bool> {
+    use std::process::Stdio;
+    let mut child = command
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()?;
+    let mut since: Option<std::time::Instant> = None;
+    loop {
+        if child.try_wait()?.is_some() {
+            return Ok(false);
+        }
+        match since {
+            None if ready() => since = Some(std::time::Instant::now()),
+            Some(t) if t.elapsed() >= after => {
+                child.kill()?;
+                child.wait()?;
+                return Ok(true);
+            }
+            _ => {}
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

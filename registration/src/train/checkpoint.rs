@@ -168,6 +168,25 @@ pub fn load_optimizer(dir: &Path, optimizer: ModuleOptimizer) -> anyhow::Result<
         .map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))
 }
 
+/// A burnpack with its tensors in name order. burn 0.22.1 writes the optimiser's
+/// tensors in the order of a `HashMap`, which differs from process to process: the same
+/// training gave different `optimizer.bpk` bytes, so a resumed run could not be told
+/// from an uninterrupted one by its files.
+fn in_name_order(bytes: burn_pack::Bytes) -> Result<Vec<u8>, burn_pack::Error> {
+    let reader = burn_pack::Reader::from_bytes(bytes)?;
+    let (scalars, metadata) = (reader.scalars().clone(), reader.metadata().clone());
+    let mut tensors = reader.into_tensors()?;
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut writer = burn_pack::Writer::new(tensors);
+    for (k, v) in &scalars {
+        writer = writer.with_scalar(k, *v);
+    }
+    for (k, v) in &metadata {
+        writer = writer.with_metadata(k, v);
+    }
+    Ok(writer.into_bytes()?.to_vec())
+}
+
 /// Saves model, optimiser and state as the new `last/`.
 pub fn save(
     dir: &Path,
@@ -184,9 +203,13 @@ pub fn save(
         .clone()
         .save_file(tmp.join("model.bpk"))
         .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.join("model.bpk").display()))?;
-    optimizer
-        .save(tmp.join("optimizer.bpk"))
-        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.join("optimizer.bpk").display()))?;
+    let optimizer_path = tmp.join("optimizer.bpk");
+    let bytes = optimizer
+        .into_bytes()
+        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", optimizer_path.display()))?;
+    let bytes = in_name_order(bytes)
+        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", optimizer_path.display()))?;
+    rgbd::io::atomic_write_bytes(&optimizer_path, &bytes)?;
     let json = serde_json::to_string_pretty(state).expect("serialisable");
     rgbd::io::atomic_write_bytes(&tmp.join("state.json"), json.as_bytes())?;
     let (last, old) = (dir.join("last"), dir.join("last.old"));
