@@ -388,3 +388,98 @@ fn no_flag_value_reaches_a_panic_in_the_real_binary() {
         probe.runs
     );
 }
+
+/// The object-file rows of the bad-input corpus, through the real binary: an MTL
+/// colour with two numbers (tobj panics on it), a glTF node that is its own child,
+/// and a glTF buffer outside the library. Each stops the run with an error naming
+/// the file, and no dataset (no manifest) is left behind.
+#[test]
+fn bad_object_files_stop_the_run_naming_the_file_and_leave_no_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let quad = r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+      "nodes": [{"mesh": 0CHILDREN}], "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+      "buffers": [{"uri": "URI", "byteLength": 36}],
+      "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36}],
+      "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
+                     "min": [0, 0, 0], "max": [1, 1, 0]}]}"#;
+    let bin: Vec<u8> = [0.0f32, 0., 0., 1., 0., 0., 0., 1., 0.]
+        .iter()
+        .flat_map(|c| c.to_le_bytes())
+        .collect();
+    std::fs::write(dir.path().join("outside.bin"), &bin).unwrap();
+    let cases: [(&str, &str, Vec<(&str, String)>, &str); 3] = [
+        (
+            "obj",
+            "kd",
+            vec![
+                (
+                    "m.obj",
+                    "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n".into(),
+                ),
+                ("m.mtl", "newmtl a\nKd 0.1 0.1\n".into()),
+            ],
+            "m.obj",
+        ),
+        (
+            "gltf",
+            "cycle",
+            vec![(
+                "q.gltf",
+                quad.replace("CHILDREN", r#", "children": [0]"#)
+                    .replace("URI", "q.bin"),
+            )],
+            "node 0 is reached twice",
+        ),
+        (
+            "gltf",
+            "outside",
+            vec![(
+                "q.gltf",
+                quad.replace("CHILDREN", "")
+                    .replace("URI", "../../outside.bin"),
+            )],
+            "outside its allowed root",
+        ),
+    ];
+    for (kind, case, files, named) in cases {
+        let lib = dir.path().join(case).join("lib/thing");
+        std::fs::create_dir_all(&lib).unwrap();
+        std::fs::write(lib.join("q.bin"), &bin).unwrap();
+        for (name, text) in &files {
+            std::fs::write(lib.join(name), text).unwrap();
+        }
+        let out = dir.path().join(case).join("out");
+        let o = simgen()
+            .env("RUST_BACKTRACE", "0")
+            .args(["--scenes", "1", "--pairs-per-scene", "1", "--objects", "3"])
+            .args([
+                "--width",
+                "16",
+                "--height",
+                "12",
+                "--spp",
+                "1",
+                "--backend",
+                "obvhs",
+            ])
+            .arg("--fail-on-bad-object")
+            .arg("--objects-from")
+            .arg(format!("{kind}:{}", lib.parent().unwrap().display()))
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        let code = o.status.code();
+        assert!(
+            code.is_some_and(|c| c != 0 && c != 101),
+            "{case}: {code:?} {err}"
+        );
+        let last = err.lines().rfind(|l| l.starts_with("Error")).unwrap_or("");
+        assert!(
+            last.contains(named) && last.contains(lib.to_str().unwrap()),
+            "{case}: {err}"
+        );
+        assert!(!out.join("manifest.json").exists(), "{case}");
+    }
+}
