@@ -407,7 +407,9 @@ fn bad_object_files_stop_the_run_naming_the_file_and_leave_no_dataset() {
         .flat_map(|c| c.to_le_bytes())
         .collect();
     std::fs::write(dir.path().join("outside.bin"), &bin).unwrap();
-    let cases: [(&str, &str, Vec<(&str, String)>, &str); 3] = [
+    /// Library kind, case, files of the library, what the error names.
+    type Case<'a> = (&'a str, &'a str, Vec<(&'a str, String)>, &'a str);
+    let cases: [Case; 3] = [
         (
             "obj",
             "kd",
