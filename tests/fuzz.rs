@@ -494,23 +494,19 @@ fn fuzz_tum_lists_and_trajectory() {
     use rgbd::image::{write_color, write_depth_png};
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
-    let (mut rgb, mut depth, mut gt) = (
-        String::from("# color images\n"),
-        String::new(),
-        String::from("# timestamp tx ty tz qx qy qz qw\n"),
-    );
+    let (mut rgb, mut depth, mut poses) =
+        (String::from("# color images\n"), String::new(), Vec::new());
     for (i, f) in frames().iter().enumerate() {
         let t = 100.0 + i as f64 * 0.1;
         write_color(&root.join(format!("rgb/{t:.6}.png")), &f.color).unwrap();
         write_depth_png(&root.join(format!("depth/{t:.6}.png")), &f.depth, 5000.0).unwrap();
         rgb.push_str(&format!("{t:.6} rgb/{t:.6}.png\n"));
         depth.push_str(&format!("{t:.6} depth/{t:.6}.png\n"));
-        let (tr, q) = f.world_from_camera.unwrap().to_tum();
-        gt.push_str(&format!(
-            "{t:.4} {} {} {} {} {} {} {}\n",
-            tr[0], tr[1], tr[2], q[0], q[1], q[2], q[3]
-        ));
+        poses.push((t, f.world_from_camera.unwrap()));
     }
+    let gt_path = root.join("groundtruth.txt");
+    rgbd::formats::tum::write_trajectory(&gt_path, &poses).unwrap();
+    let gt = std::fs::read_to_string(&gt_path).unwrap();
     let options = rgbd::formats::ReadOptions {
         intrinsics: Some(frames()[0].intrinsics),
         ..Default::default()

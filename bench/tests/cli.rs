@@ -259,22 +259,18 @@ fn the_bad_input_corpus_fails_by_name_and_writes_nothing() {
         .collect();
     // Builders of one valid sequence per layout.
     let tum = |d: &Path| {
-        let (mut rgb, mut depth, mut gt) = (String::new(), String::new(), String::new());
+        let (mut rgb, mut depth, mut gt) = (String::new(), String::new(), Vec::new());
         for (i, f) in frames.iter().enumerate() {
             let t = 10.0 + i as f64;
             write_color(&d.join(format!("rgb/{t:.6}.png")), &f.color).unwrap();
             write_depth_png(&d.join(format!("depth/{t:.6}.png")), &f.depth, 5000.0).unwrap();
             rgb.push_str(&format!("{t:.6} rgb/{t:.6}.png\n"));
             depth.push_str(&format!("{t:.6} depth/{t:.6}.png\n"));
-            let (tr, q) = f.world_from_camera.unwrap().to_tum();
-            gt.push_str(&format!(
-                "{t:.4} {} {} {} {} {} {} {}\n",
-                tr[0], tr[1], tr[2], q[0], q[1], q[2], q[3]
-            ));
+            gt.push((t, f.world_from_camera.unwrap()));
         }
         std::fs::write(d.join("rgb.txt"), rgb).unwrap();
         std::fs::write(d.join("depth.txt"), depth).unwrap();
-        std::fs::write(d.join("groundtruth.txt"), gt).unwrap();
+        rgbd::formats::tum::write_trajectory(&d.join("groundtruth.txt"), &gt).unwrap();
     };
     let scannet = |d: &Path| {
         rgbd::formats::scannet::write_scene(d, frames.iter()).unwrap();
