@@ -108,13 +108,13 @@ struct JobArgs {
     /// Analysis splits to tabulate.
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = SplitKind::ALL.to_vec())]
     split: Vec<SplitKind>,
-    /// Methods: identity, oracle, icp, fpfh, fpfh-svd, keypoints, and trained checkpoints as
+    /// Methods: identity, oracle, icp, fpfh, fpfh-svd, sift, and trained checkpoints as
     /// f2m:CKPT_DIR (`f2m train`); METHOD+icp refines any of them, or an --external by its
     /// name, with fpfh's ICP (e.g. f2m:CKPT+icp).
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "identity,oracle,icp,fpfh,keypoints"
+        default_value = "identity,oracle,icp,fpfh,sift"
     )]
     methods: Vec<String>,
     /// An external method, NAME=COMMAND (repeatable; see `bench::external`).

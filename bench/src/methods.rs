@@ -1,10 +1,10 @@
 //! The methods the bench can run, built from their names: `identity`, `oracle`,
-//! `icp`, `fpfh`, `fpfh-svd`, `keypoints`, trained checkpoints (`f2m:CKPT_DIR`, see
+//! `icp`, `fpfh`, `fpfh-svd`, `sift`, trained checkpoints (`f2m:CKPT_DIR`, see
 //! [`registration::learned`]) and external programs (see [`crate::external`]); any of
 //! them followed by `+icp` is refined by `fpfh`'s ICP ([`registration::classic::refine`]).
 
 use registration::classic::refine::IcpRefined;
-use registration::classic::{FpfhMethod, FpfhSvdMethod, IcpMethod, KeypointMethod};
+use registration::classic::{FpfhMethod, FpfhSvdMethod, IcpMethod, SiftMethod};
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
 
 use crate::external::ExternalMethod;
@@ -22,8 +22,8 @@ pub enum MethodSpec {
     Fpfh,
     /// FPFH + the F2M pose estimator (mutual top-k, randomised weighted SVD, RANSAC) + ICP.
     FpfhSvd,
-    /// Visual keypoints + depth + RANSAC.
-    Keypoints,
+    /// SIFT (OpenCV's, reimplemented) + depth + RANSAC: the paper's classic SIFT row.
+    Sift,
     /// A checkpoint of the registration model (`f2m:CKPT_DIR`).
     Learned {
         /// Name used in tables: `f2m-` and the checkpoint folder's name.
@@ -82,10 +82,17 @@ impl MethodSpec {
             "icp" => MethodSpec::Icp,
             "fpfh" => MethodSpec::Fpfh,
             "fpfh-svd" => MethodSpec::FpfhSvd,
-            "keypoints" => MethodSpec::Keypoints,
+            "keypoints" => {
+                return Err(
+                    "method \"keypoints\" (ORB/BRIEF) was replaced by \"sift\", the paper's \
+                     keypoint baseline, which beat it on every set measured"
+                        .into(),
+                );
+            }
+            "sift" => MethodSpec::Sift,
             other => {
                 return Err(format!(
-                    "unknown method {other:?} (built in: identity, oracle, icp, fpfh, fpfh-svd, keypoints; \
+                    "unknown method {other:?} (built in: identity, oracle, icp, fpfh, fpfh-svd, sift; \
                      checkpoints as f2m:CKPT_DIR; add programs with --external NAME=COMMAND; \
                      METHOD+icp refines any of them with ICP)"
                 ));
@@ -137,7 +144,7 @@ impl MethodSpec {
             MethodSpec::Icp => "icp",
             MethodSpec::Fpfh => "fpfh",
             MethodSpec::FpfhSvd => "fpfh-svd",
-            MethodSpec::Keypoints => "keypoints",
+            MethodSpec::Sift => "sift",
             MethodSpec::Learned { name, .. }
             | MethodSpec::External { name, .. }
             | MethodSpec::Refined { name, .. } => name,
@@ -152,7 +159,7 @@ impl MethodSpec {
         };
         let settings = match self {
             MethodSpec::Identity | MethodSpec::Oracle => serde_json::Value::Null,
-            MethodSpec::Icp | MethodSpec::Fpfh | MethodSpec::Keypoints => classic(),
+            MethodSpec::Icp | MethodSpec::Fpfh | MethodSpec::Sift => classic(),
             MethodSpec::FpfhSvd => {
                 let m = FpfhSvdMethod::default();
                 serde_json::json!({ "classic": classic(), "matching": m.matching })
@@ -202,7 +209,7 @@ impl MethodSpec {
             MethodSpec::Icp => Box::new(IcpMethod::default()),
             MethodSpec::Fpfh => Box::new(FpfhMethod::default()),
             MethodSpec::FpfhSvd => Box::new(FpfhSvdMethod::default()),
-            MethodSpec::Keypoints => Box::new(KeypointMethod::default()),
+            MethodSpec::Sift => Box::new(SiftMethod::default()),
             MethodSpec::Learned { name, checkpoint } => {
                 match registration::learned::LearnedMethod::load(
                     name,
@@ -283,9 +290,9 @@ mod tests {
     fn refinement_parses_for_builtins_and_externals_and_names_its_inner_method() {
         let ext = MethodSpec::external("mine=python3 x.py", 30.0).unwrap();
         let externals = [ext.clone()];
-        let r = MethodSpec::parse("keypoints+icp", &externals).unwrap();
-        assert_eq!(r.name(), "keypoints+icp");
-        assert_eq!(r, MethodSpec::refined(MethodSpec::Keypoints));
+        let r = MethodSpec::parse("sift+icp", &externals).unwrap();
+        assert_eq!(r.name(), "sift+icp");
+        assert_eq!(r, MethodSpec::refined(MethodSpec::Sift));
         let r = MethodSpec::parse("mine+icp", &externals).unwrap();
         assert_eq!(r.name(), "mine+icp");
         assert_eq!(r, MethodSpec::refined(ext));
@@ -300,6 +307,9 @@ mod tests {
         );
         let err = MethodSpec::parse("nope+icp", &externals).unwrap_err();
         assert!(err.contains("unknown method \"nope\""), "{err}");
+        // The removed ORB/BRIEF method says what replaced it.
+        let err = MethodSpec::parse("keypoints", &externals).unwrap_err();
+        assert!(err.contains("replaced by \"sift\""), "{err}");
         // The fingerprint names the inner method, so a resumed run notices a change.
         assert_ne!(
             MethodSpec::refined(MethodSpec::Icp).fingerprint(),

@@ -1,113 +1,83 @@
-//! Visual keypoints lifted to 3-D: oriented FAST corners and BRIEF descriptors
-//! (`imageproc`) on the grey image, Hamming nearest neighbours with Lowe's ratio test,
-//! depth back-projection, then RANSAC on the 3-D matches and a Kabsch refit on the
+//! SIFT keypoints lifted to 3-D: [`super::sift`] features of both grey images, brute-force
+//! L2 nearest neighbours with Lowe's ratio test, and the matched pixels back-projected
+//! with their depth. The caller runs RANSAC on the 3-D matches and a Kabsch refit on the
 //! inliers.
+//!
+//! (An ORB/BRIEF front end lived here until SIFT replaced it: on ICL-NUIM's 20 pairs at
+//! 20 frames it scored 80 % at 5 deg against SIFT's 100 %, and 23.5 % against 52.9 % on
+//! the 17 pairs at 50 frames.)
 
-use imageproc::binary_descriptors::BinaryDescriptor;
-use imageproc::binary_descriptors::brief::{BriefDescriptor, TestPair, brief};
-use imageproc::corners::oriented_fast;
-use imageproc::point::Point;
 use nalgebra::Point3;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use rgbd::image::is_valid_depth;
 use rgbd::{Correspondence, RgbdFrame};
 
-/// BRIEF patches are 31x31: keypoints keep this far from the border.
-const BRIEF_MARGIN: u32 = 17;
-
-/// Settings of the keypoint front end.
+/// Settings of the SIFT front end.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct KeypointConfig {
-    /// Corners kept per image.
-    pub max_corners: usize,
-    /// BRIEF length in bits (a multiple of 128).
-    pub descriptor_bits: usize,
-    /// Lowe's ratio between the best and second-best Hamming distances.
+#[serde(deny_unknown_fields)]
+pub struct SiftMatchConfig {
+    /// The detector and descriptor (OpenCV's defaults).
+    pub sift: super::sift::SiftConfig,
+    /// Lowe's ratio between the best and second-best L2 distances.
     pub ratio: f32,
-    /// Fewer depth-backed matches than this is a failure.
+    /// Fewer depth-backed matches than this is a failure (METHOD-SOURCES.md §11: 6).
     pub min_matches: usize,
 }
 
-impl Default for KeypointConfig {
+impl Default for SiftMatchConfig {
     fn default() -> Self {
-        KeypointConfig {
-            max_corners: 500,
-            descriptor_bits: 256,
+        SiftMatchConfig {
+            sift: super::sift::SiftConfig::default(),
             ratio: 0.8,
             min_matches: 6,
         }
     }
 }
 
-/// BRIEF's test pairs, drawn once from a fixed seed so descriptors are reproducible
-/// (an isotropic Gaussian of sigma 6.6 around the patch centre, as `imageproc`'s own).
-pub fn test_pairs(bits: usize, seed: u64) -> Vec<TestPair> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut pairs = Vec::with_capacity(bits);
-    let mut gauss = || loop {
-        // Box-Muller.
-        let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
-        let v = 16.0 + 6.6 * (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
-        if (0.0..31.0).contains(&v) {
-            return v as u32;
-        }
-    };
-    while pairs.len() < bits {
-        pairs.push(TestPair {
-            p0: Point::new(gauss(), gauss()),
-            p1: Point::new(gauss(), gauss()),
-        });
-    }
-    pairs
-}
-
-fn features(
+/// SIFT features of a frame whose keypoint (rounded to its pixel) has a valid depth,
+/// with that 3-D point.
+fn sift_features(
     frame: &RgbdFrame,
-    config: &KeypointConfig,
-    pairs: &Vec<TestPair>,
-    seed: u64,
-) -> Vec<BriefDescriptor> {
-    let grey = image::DynamicImage::ImageRgb8(frame.color.clone()).to_luma8();
-    let (w, h) = grey.dimensions();
-    if w <= 2 * BRIEF_MARGIN || h <= 2 * BRIEF_MARGIN {
-        return Vec::new();
-    }
-    let corners = oriented_fast(&grey, None, config.max_corners, BRIEF_MARGIN, Some(seed));
-    let points: Vec<Point<u32>> = corners
-        .iter()
-        .map(|c| Point::new(c.corner.x, c.corner.y))
-        .filter(|p| is_valid_depth(frame.depth.get(p.x, p.y)))
-        .collect();
-    brief(&grey, &points, config.descriptor_bits, Some(pairs))
-        .map(|(d, _)| d)
-        .unwrap_or_default()
+    config: &super::sift::SiftConfig,
+) -> Vec<(Point3<f32>, [f32; super::sift::SIFT_DESCRIPTOR_LEN])> {
+    let grey = super::sift::opencv_grey(&frame.color);
+    let (kps, descriptors) = super::sift::detect_and_describe(&grey, config);
+    let (w, h) = (frame.depth.width as f32, frame.depth.height as f32);
+    kps.iter()
+        .zip(descriptors)
+        .filter_map(|(kp, d)| {
+            let (u, v) = (kp.x.round_ties_even(), kp.y.round_ties_even());
+            if !(u >= 0.0 && v >= 0.0 && u < w && v < h) {
+                return None;
+            }
+            let z = frame.depth.get(u as u32, v as u32);
+            is_valid_depth(z).then(|| {
+                let p = frame
+                    .intrinsics
+                    .backproject(f64::from(u), f64::from(v), f64::from(z));
+                (p.cast(), d)
+            })
+        })
+        .collect()
 }
 
-/// Depth-backed matches from `src` to `reference` that pass the ratio test.
-pub fn match_keypoints(
+/// Depth-backed SIFT matches from `src` to `reference` that pass the ratio test (brute
+/// force, as OpenCV's `BFMatcher(NORM_L2).knnMatch(k = 2)`). The weight is
+/// `1 - best / second`.
+pub fn match_sift(
     reference: &RgbdFrame,
     src: &RgbdFrame,
-    config: &KeypointConfig,
-    seed: u64,
+    config: &SiftMatchConfig,
 ) -> Vec<Correspondence> {
-    let pairs = test_pairs(config.descriptor_bits, 0x0b81ef);
-    let fr = features(reference, config, &pairs, seed);
-    let fs = features(src, config, &pairs, seed ^ 1);
-    let lift = |frame: &RgbdFrame, d: &BriefDescriptor| -> Point3<f32> {
-        let p = d.position();
-        let z = frame.depth.get(p.x, p.y);
-        frame
-            .intrinsics
-            .backproject(f64::from(p.x), f64::from(p.y), f64::from(z))
-            .cast()
-    };
+    let fr = sift_features(reference, &config.sift);
+    let fs = sift_features(src, &config.sift);
+    let sq =
+        |a: &[f32], b: &[f32]| -> f32 { a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum() };
     fs.iter()
-        .filter_map(|s| {
-            let mut best = (u32::MAX, usize::MAX);
-            let mut second = u32::MAX;
-            for (j, r) in fr.iter().enumerate() {
-                let d = s.hamming_distance(r);
+        .filter_map(|(ps, ds)| {
+            let mut best = (f32::INFINITY, usize::MAX);
+            let mut second = f32::INFINITY;
+            for (j, (_, dr)) in fr.iter().enumerate() {
+                let d = sq(ds, dr);
                 if d < best.0 {
                     second = best.0;
                     best = (d, j);
@@ -115,11 +85,11 @@ pub fn match_keypoints(
                     second = d;
                 }
             }
-            let ok = best.1 != usize::MAX && (best.0 as f32) < config.ratio * second as f32;
-            ok.then(|| Correspondence {
-                src: lift(src, s),
-                reference: lift(reference, &fr[best.1]),
-                weight: 1.0 - best.0 as f32 / config.descriptor_bits as f32,
+            let (d1, d2) = (best.0.sqrt(), second.sqrt());
+            (best.1 != usize::MAX && d1 < config.ratio * d2).then(|| Correspondence {
+                src: *ps,
+                reference: fr[best.1].0,
+                weight: 1.0 - d1 / d2.max(f32::MIN_POSITIVE),
             })
         })
         .collect()

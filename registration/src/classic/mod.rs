@@ -1,5 +1,6 @@
 //! Classic registration baselines, usable outside the bench: point-to-plane ICP,
-//! FPFH + RANSAC (+ ICP refinement), visual keypoints lifted to 3-D + RANSAC, and ICP
+//! FPFH + RANSAC (+ ICP refinement), SIFT keypoints (OpenCV's, the paper's classic row)
+//! lifted to 3-D + RANSAC, and ICP
 //! refinement of any method's estimate ([`refine`]).
 //! Each is a [`rgbd::RegistrationMethod`]. Their defaults are the well-tuned settings
 //! of METHOD-SOURCES.md §11 (2.5 cm voxels, 12.5 cm FPFH radius, 3.75 cm RANSAC
@@ -14,6 +15,7 @@ pub mod icp;
 pub mod keypoints;
 pub mod ransac;
 pub mod refine;
+pub mod sift;
 
 use std::time::Instant;
 
@@ -24,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use cloud::PreparedCloud;
 use fpfh::{FPFH_DIM, compute_fpfh};
 use icp::{IcpStage, icp_point_to_plane};
-use keypoints::{KeypointConfig, match_keypoints};
+use keypoints::{SiftMatchConfig, match_sift};
 use ransac::{RansacConfig, ransac};
 
 /// Shared cloud preparation and ICP settings.
@@ -41,8 +43,8 @@ pub struct ClassicConfig {
     pub ransac: RansacConfig,
     /// ICP stages.
     pub icp: Vec<IcpStage>,
-    /// Keypoint front end.
-    pub keypoints: KeypointConfig,
+    /// SIFT front end.
+    pub sift: SiftMatchConfig,
     /// Base seed.
     pub seed: u64,
 }
@@ -64,7 +66,7 @@ impl Default for ClassicConfig {
                     max_iterations: 30,
                 },
             ],
-            keypoints: KeypointConfig::default(),
+            sift: SiftMatchConfig::default(),
             seed: 77,
         }
     }
@@ -292,44 +294,37 @@ impl RegistrationMethod for FpfhSvdMethod {
     }
 }
 
-/// Visual keypoints with depth, RANSAC on the 3-D matches, Kabsch on the inliers.
+/// SIFT keypoints with depth (OpenCV's SIFT, [`sift`]), RANSAC on the 3-D matches,
+/// Kabsch on the inliers: the paper's classic SIFT baseline.
 #[derive(Clone, Debug, Default)]
-pub struct KeypointMethod {
+pub struct SiftMethod {
     /// Settings.
     pub config: ClassicConfig,
 }
 
-impl RegistrationMethod for KeypointMethod {
+impl RegistrationMethod for SiftMethod {
     fn name(&self) -> &str {
-        "keypoints"
+        "sift"
     }
 
     fn register(&mut self, pair: &FramePair) -> Result<Estimate, MethodError> {
         let t0 = Instant::now();
-        let seed = self.config.pair_seed(pair);
-        let matches = match_keypoints(
-            &pair.ref_frame,
-            &pair.src_frame,
-            &self.config.keypoints,
-            seed,
-        );
-        if matches.len() < self.config.keypoints.min_matches {
+        let matches = match_sift(&pair.ref_frame, &pair.src_frame, &self.config.sift);
+        if matches.len() < self.config.sift.min_matches {
             return Err(MethodError::InsufficientData(format!(
-                "{} depth-backed keypoint matches (need {})",
+                "{} depth-backed SIFT matches (need {})",
                 matches.len(),
-                self.config.keypoints.min_matches
+                self.config.sift.min_matches
             )));
         }
         let t1 = Instant::now();
-        let pose = ransac_on_matches(&matches, &self.config.ransac, seed).ok_or_else(|| {
-            MethodError::NotConverged("no RANSAC hypothesis passed the checkers".into())
-        })?;
+        let pose = ransac_on_matches(&matches, &self.config.ransac, self.config.pair_seed(pair))
+            .ok_or_else(|| {
+                MethodError::NotConverged("no RANSAC hypothesis passed the checkers".into())
+            })?;
         let mut e = Estimate::new(pose);
         e.correspondences = Some(matches);
-        e.timings = vec![
-            ("keypoints".into(), t1 - t0),
-            ("ransac".into(), t1.elapsed()),
-        ];
+        e.timings = vec![("sift".into(), t1 - t0), ("ransac".into(), t1.elapsed())];
         Ok(e)
     }
 }
@@ -408,10 +403,10 @@ mod tests {
     }
 
     #[test]
-    fn keypoints_register_a_textured_pair() {
+    fn sift_registers_a_textured_pair() {
         let p = pair(4);
-        let (rre, rte) = errors(&mut KeypointMethod::default(), &p);
-        assert!(rre < 2.0 && rte < 0.05, "keypoints: {rre} deg {rte} m");
+        let (rre, rte) = errors(&mut SiftMethod::default(), &p);
+        assert!(rre < 2.0 && rte < 0.05, "sift: {rre} deg {rte} m");
     }
 
     #[test]
@@ -429,7 +424,7 @@ mod tests {
         for m in [
             &mut IcpMethod::default() as &mut dyn RegistrationMethod,
             &mut FpfhMethod::default(),
-            &mut KeypointMethod::default(),
+            &mut SiftMethod::default(),
         ] {
             assert!(
                 matches!(m.register(&p), Err(MethodError::InsufficientData(_))),
