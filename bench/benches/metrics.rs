@@ -2,7 +2,8 @@
 //! points):
 //! - `eval_one_pair_128`: every metric of one estimate on frames 0 and 20, from the
 //!   definition (`chamfer_definition`) and with the pair prepared once (`rre_rte_chamfer`
-//!   includes the preparation; `per_estimate` does not);
+//!   includes the preparation; `per_estimate` does not, and searches through the images
+//!   as eval does; `per_estimate_trees` through k-d trees only);
 //! - `eval_ci_job`: what `bench`'s eval stage computes for `.ci/run`'s reference job
 //!   (pairs (i, i + 20) for every 10th i, six methods, plus the identity baseline),
 //!   parallel over pairs. Its throughput, in estimates per second, is the figure to set
@@ -47,6 +48,14 @@ fn metrics(c: &mut Criterion) {
         b.iter(|| pair_errors(&est, &gt, &src, &reference))
     });
     let prepared = PairMetrics::new(&src, &reference, &gt);
+    g.bench_function("per_estimate_trees", |b| b.iter(|| prepared.errors(&est)));
+    let prepared = PairMetrics::with_images(
+        &src,
+        &reference,
+        &pair.src_frame.intrinsics,
+        &pair.ref_frame.intrinsics,
+        &gt,
+    );
     g.bench_function("per_estimate", |b| b.iter(|| prepared.errors(&est)));
     g.bench_function("overlap", |b| {
         b.iter(|| {
@@ -94,7 +103,8 @@ fn metrics(c: &mut Criterion) {
             }));
             let src = backproject_dense(&pair.src_frame.depth, &pair.src_frame.intrinsics);
             let reference = backproject_dense(&pair.ref_frame.depth, &pair.ref_frame.intrinsics);
-            (src, reference, gt, estimates)
+            let k = (pair.src_frame.intrinsics, pair.ref_frame.intrinsics);
+            (src, reference, gt, estimates, k)
         })
         .collect();
     let n_estimates: usize = pairs.iter().map(|p| p.3.len()).sum();
@@ -105,10 +115,10 @@ fn metrics(c: &mut Criterion) {
         b.iter(|| {
             pairs
                 .par_iter()
-                .map(|(src, reference, gt, estimates)| {
+                .map(|(src, reference, gt, estimates, (src_k, ref_k))| {
                     // As bench's eval stage: prepared once, the identity baseline, then
                     // every method's estimate.
-                    let metrics = PairMetrics::new(src, reference, gt);
+                    let metrics = PairMetrics::with_images(src, reference, src_k, ref_k, gt);
                     let baseline = metrics.errors(&Pose::identity());
                     let errors: Vec<_> = estimates.iter().map(|e| metrics.errors(e)).collect();
                     (baseline, errors)
@@ -124,7 +134,7 @@ fn metrics(c: &mut Criterion) {
             b.iter(|| {
                 pairs
                     .par_iter()
-                    .map(|(src, reference, gt, estimates)| {
+                    .map(|(src, reference, gt, estimates, _)| {
                         let chamfer = |e: &Pose| chamfer_urr(src, reference, e, gt);
                         let baseline = chamfer(&Pose::identity());
                         let errors: Vec<_> = estimates.iter().map(chamfer).collect();

@@ -80,7 +80,13 @@ pub fn evaluate(
             let pair = source.load(record)?;
             let src = backproject_dense(&pair.src_frame.depth, &pair.src_frame.intrinsics);
             let reference = backproject_dense(&pair.ref_frame.depth, &pair.ref_frame.intrinsics);
-            let metrics = PairMetrics::new(&src, &reference, &record.gt_ref_from_src);
+            let metrics = PairMetrics::with_images(
+                &src,
+                &reference,
+                &pair.src_frame.intrinsics,
+                &pair.ref_frame.intrinsics,
+                &record.gt_ref_from_src,
+            );
             let identity = metrics.errors(&Pose::identity());
             let evals = methods
                 .iter()

@@ -15,12 +15,17 @@
 //! - a reference pixel's predicted and ground-truth positions are in opposite clouds, so
 //!   the distance between them bounds both its searches, with the distance to `P0`
 //!   (known) bounding the second too. A bounded search prunes all that is farther, so
-//!   a good estimate costs little.
+//!   a good estimate costs little;
+//! - a distance to a set moves by at most as much as the query does, so in image order
+//!   a pixel's result plus its step from the previous pixel bounds its own search too,
+//!   which keeps the bound tight where the estimate is poor and its moves are long.
 
 use nalgebra::Point3;
 use rayon::prelude::*;
 use rgbd::Pose;
 use rgbd::geometry::knn::NearestNeighbors;
+
+use super::image_grid::ImageGrid;
 
 /// The Chamfer distance of UR&R for one pair, straight from the definition (see the
 /// module doc). [`ChamferPair`] gives the same value when a pair has several estimates.
@@ -72,6 +77,19 @@ pub struct ChamferPair {
     gt_ref_points: Vec<Point3<f32>>,
     /// Their squared distances to `P0`.
     gt_ref_to_src_m2: Vec<f64>,
+    /// With the clouds' images: searches through them (see [`super::image_grid`]).
+    grids: Option<Grids>,
+}
+
+/// The two dense clouds' images, for searches that need no k-d tree.
+struct Grids {
+    /// `P0`'s pixels, indexing `src_dense`.
+    src: ImageGrid,
+    src_dense: Vec<Point3<f32>>,
+    /// `P1`'s pixels, indexing the distinct reference points (`ref_points` order).
+    reference: ImageGrid,
+    /// `src_from_ref_gt`.
+    src_from_ref_gt: Pose,
 }
 
 impl ChamferPair {
@@ -98,7 +116,42 @@ impl ChamferPair {
             gt_tree: NearestNeighbors::new(&gt_joint),
             gt_ref_points,
             gt_ref_to_src_m2,
+            grids: None,
         }
+    }
+
+    /// As [`Self::new`] for dense clouds of depth images with intrinsics `src_k` and
+    /// `ref_k` (row-major, as `backproject_dense` leaves them): most searches then go
+    /// through the images instead of the k-d trees, with the same results. Clouds whose
+    /// sizes do not match their intrinsics fall back to [`Self::new`]'s searches.
+    pub fn with_images(
+        src_dense: &[Point3<f32>],
+        ref_dense: &[Point3<f32>],
+        src_k: &rgbd::Intrinsics,
+        ref_k: &rgbd::Intrinsics,
+        gt_ref_from_src: &Pose,
+    ) -> Self {
+        let mut pair = ChamferPair::new(src_dense, ref_dense, gt_ref_from_src);
+        let unique_index: rustc_hash::FxHashMap<[u32; 3], u32> = pair
+            .ref_points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| ([p.x.to_bits(), p.y.to_bits(), p.z.to_bits()], i as u32))
+            .collect();
+        let reference = ImageGrid::new(ref_dense, ref_k, |i| {
+            let p = ref_dense[i];
+            unique_index[&[p.x.to_bits(), p.y.to_bits(), p.z.to_bits()]]
+        });
+        let src = ImageGrid::new(src_dense, src_k, |i| i as u32);
+        if let (Some(src), Some(reference)) = (src, reference) {
+            pair.grids = Some(Grids {
+                src,
+                src_dense: src_dense.to_vec(),
+                reference,
+                src_from_ref_gt: gt_ref_from_src.inverse(),
+            });
+        }
+        pair
     }
 
     /// The Chamfer distance of `est_ref_from_src`; equal to [`chamfer_urr`] up to the
@@ -107,9 +160,10 @@ impl ChamferPair {
         if self.joint_len == 0 {
             return 0.0;
         }
-        let pred_ref: Vec<Point3<f32>> =
-            moved(&self.ref_points, &est_ref_from_src.inverse()).collect();
-        let pred_ref_tree = NearestNeighbors::new(&pred_ref);
+        let src_from_ref_est = est_ref_from_src.inverse();
+        let pred_ref: Vec<Point3<f32>> = moved(&self.ref_points, &src_from_ref_est).collect();
+        // Built only if some search needs it.
+        let pred_ref_tree = std::sync::OnceLock::new();
         // Each reference pixel's own move between the two clouds bounds its searches.
         let moved_m2: Vec<f64> = pred_ref
             .par_iter()
@@ -118,20 +172,53 @@ impl ChamferPair {
             .collect();
         // Predicted -> ground truth: P0's points are at zero; the moved reference
         // points search the ground-truth joint cloud.
-        let pred_to_gt: Vec<f64> = pred_ref
-            .par_iter()
-            .zip(&moved_m2)
-            .map(|(p, &bound)| self.gt_tree.nearest_squared_below(p, bound))
-            .collect();
+        // Query k in the reference camera, moved by the estimate then by the inverse
+        // ground truth (or the other way round), composed in f64 from the original point.
+        let ref_from_ref_gt_est = self
+            .grids
+            .as_ref()
+            .map(|g| g.src_from_ref_gt.inverse() * src_from_ref_est);
+        let pred_to_gt = coherent_searches(&pred_ref, &moved_m2, |k, p, bound| {
+            let Some(g) = self.grids.as_ref() else {
+                return self.gt_tree.nearest_squared_below(p, bound);
+            };
+            g.src
+                .nearest_squared_below(p, &p.cast(), &g.src_dense, bound)
+                .and_then(|to_src| {
+                    let camera = ref_from_ref_gt_est
+                        .expect("set with the grids")
+                        .transform_point(&self.ref_points[k].cast());
+                    g.reference
+                        .nearest_squared_below(p, &camera, &self.gt_ref_points, to_src)
+                })
+                .unwrap_or_else(|tighter| self.gt_tree.nearest_squared_below(p, tighter))
+        });
         // Ground truth -> predicted: the distance to P0 is known; the search among the
         // moved reference points only has to beat it.
-        let gt_to_pred: Vec<f64> = self
-            .gt_ref_points
-            .par_iter()
-            .zip(&self.gt_ref_to_src_m2)
+        let known: Vec<f64> = self
+            .gt_ref_to_src_m2
+            .iter()
             .zip(&moved_m2)
-            .map(|((q, &to_src), &bound)| pred_ref_tree.nearest_squared_below(q, to_src.min(bound)))
+            .map(|(&to_src, &m)| to_src.min(m))
             .collect();
+        let ref_from_ref_est_gt = ref_from_ref_gt_est.map(|m| m.inverse());
+        let gt_to_pred = coherent_searches(&self.gt_ref_points, &known, |k, q, bound| {
+            let through_images = match self.grids.as_ref() {
+                Some(g) => {
+                    let camera = ref_from_ref_est_gt
+                        .expect("set with the grids")
+                        .transform_point(&self.ref_points[k].cast());
+                    g.reference
+                        .nearest_squared_below(q, &camera, &pred_ref, bound)
+                }
+                None => Err(bound),
+            };
+            through_images.unwrap_or_else(|tighter| {
+                pred_ref_tree
+                    .get_or_init(|| NearestNeighbors::new(&pred_ref))
+                    .nearest_squared_below(q, tighter)
+            })
+        });
         let weighted = |d: &[f64]| -> f64 {
             d.iter()
                 .zip(&self.ref_counts)
@@ -142,6 +229,42 @@ impl ChamferPair {
     }
 }
 
+/// `search(index, query, bound)` for every query, where `search` returns the squared distance
+/// from the query to a fixed set, or `bound` when nothing is nearer, and `bounds[i]` is
+/// a squared distance from query `i` to some point of that set. Each query's bound is
+/// tightened by the previous query's result plus the step between the two (the
+/// triangle inequality), which leaves every result exact. Chunks of consecutive queries
+/// run in parallel; the result does not depend on the chunking.
+fn coherent_searches(
+    queries: &[Point3<f32>],
+    bounds: &[f64],
+    search: impl Fn(usize, &Point3<f32>, f64) -> f64 + Sync,
+) -> Vec<f64> {
+    const CHUNK: usize = 512;
+    let mut out = vec![0.0; queries.len()];
+    out.par_chunks_mut(CHUNK)
+        .zip(queries.par_chunks(CHUNK))
+        .zip(bounds.par_chunks(CHUNK))
+        .enumerate()
+        .for_each(|(chunk, ((out, queries), bounds))| {
+            let mut previous: Option<(Point3<f64>, f64)> = None;
+            for (i, ((slot, q), &bound)) in out.iter_mut().zip(queries).zip(bounds).enumerate() {
+                let here = q.cast::<f64>();
+                let bound = match previous {
+                    Some((p, d2)) => {
+                        let reach = d2.sqrt() + (here - p).norm();
+                        // Widened by a few ulps so rounding never cuts the true distance.
+                        bound.min(reach * reach * (1.0 + 1e-12))
+                    }
+                    None => bound,
+                };
+                *slot = search(chunk * CHUNK + i, q, bound);
+                previous = Some((here, *slot));
+            }
+        });
+    out
+}
+
 fn moved<'a>(
     points: &'a [Point3<f32>],
     a_from_b: &'a Pose,
@@ -149,27 +272,24 @@ fn moved<'a>(
     points.iter().map(|p| a_from_b.transform_point_f32(p))
 }
 
-/// The distinct points, sorted by bit pattern, and how many times each occurs.
+/// The distinct points in order of first occurrence (image order for a dense cloud, so
+/// neighbours in the list are mostly neighbours in space), and how many times each
+/// occurs.
 fn unique_points(points: &[Point3<f32>]) -> (Vec<Point3<f32>>, Vec<u32>) {
-    let mut keyed: Vec<[u32; 3]> = points
-        .iter()
-        .map(|p| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()])
-        .collect();
-    keyed.sort_unstable();
-    let mut unique: Vec<Point3<f32>> = Vec::with_capacity(keyed.len());
-    let mut counts: Vec<u32> = Vec::with_capacity(keyed.len());
-    let mut last = None;
-    for k in keyed {
-        if last == Some(k) {
-            *counts.last_mut().expect("a point was pushed") += 1;
-        } else {
-            unique.push(Point3::new(
-                f32::from_bits(k[0]),
-                f32::from_bits(k[1]),
-                f32::from_bits(k[2]),
-            ));
-            counts.push(1);
-            last = Some(k);
+    let mut index: rustc_hash::FxHashMap<[u32; 3], usize> = Default::default();
+    let mut unique: Vec<Point3<f32>> = Vec::with_capacity(points.len());
+    let mut counts: Vec<u32> = Vec::with_capacity(points.len());
+    for p in points {
+        // By bit pattern: exact duplicates only (a 0.0 and a -0.0 stay two entries,
+        // which changes no distance).
+        let key = [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
+        match index.entry(key) {
+            std::collections::hash_map::Entry::Occupied(e) => counts[*e.get()] += 1,
+            std::collections::hash_map::Entry::Vacant(e) => {
+                e.insert(unique.len());
+                unique.push(*p);
+                counts.push(1);
+            }
         }
     }
     (unique, counts)
@@ -280,6 +400,52 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn searches_through_the_images_give_the_definitions_values() {
+        use rgbd::geometry::backproject::backproject_dense;
+        let k = rgbd::Intrinsics::PRIMESENSE_640X480.resized(40, 30);
+        let (a, b) = (
+            rgbd::synthetic::room_frame(0, &k, 2.0),
+            rgbd::synthetic::room_frame(6, &k, 2.0),
+        );
+        let mut a_depth = a.depth.clone();
+        // Holes, so that zero-depth pixels are in the clouds.
+        for i in (0..a_depth.data.len()).step_by(13) {
+            a_depth.data[i] = 0.0;
+        }
+        let (src, reference) = (
+            backproject_dense(&b.depth, &k),
+            backproject_dense(&a_depth, &k),
+        );
+        let gt =
+            rgbd::pair::relative_pose(&a.world_from_camera.unwrap(), &b.world_from_camera.unwrap());
+        let pair = ChamferPair::with_images(&src, &reference, &k, &k, &gt);
+        assert!(pair.grids.is_some());
+        let perturbed = |deg: f64, m: f64| {
+            Pose::from_parts(
+                UnitQuaternion::from_euler_angles(deg.to_radians(), -0.5 * deg.to_radians(), 0.0),
+                Vector3::new(m, -0.5 * m, 0.7 * m),
+            ) * gt
+        };
+        for est in [
+            gt,
+            perturbed(0.3, 0.005),
+            perturbed(2.0, 0.05),
+            perturbed(10.0, 0.3),
+            Pose::identity(),
+        ] {
+            let definition = chamfer_urr(&src, &reference, &est, &gt);
+            let through_images = pair.distance(&est);
+            assert!(
+                (through_images - definition).abs() <= 1e-9 * definition.max(1.0),
+                "{through_images} vs {definition}"
+            );
+        }
+        // A cloud that is not its image's size is searched by trees, with the same value.
+        let cropped = ChamferPair::with_images(&src[1..], &reference, &k, &k, &gt);
+        assert!(cropped.grids.is_none());
     }
 
     #[test]

@@ -4,6 +4,7 @@
 
 pub mod aggregate;
 pub mod chamfer;
+pub mod image_grid;
 pub mod psnr3d;
 
 use nalgebra::Point3;
@@ -115,6 +116,27 @@ impl PairMetrics {
         PairMetrics {
             gt_ref_from_src: *gt_ref_from_src,
             chamfer: chamfer::ChamferPair::new(src_dense, ref_dense, gt_ref_from_src),
+        }
+    }
+
+    /// As [`Self::new`], for dense clouds of depth images with these intrinsics: the
+    /// same values, most searches through the images (see [`chamfer::ChamferPair::with_images`]).
+    pub fn with_images(
+        src_dense: &[Point3<f32>],
+        ref_dense: &[Point3<f32>],
+        src_k: &rgbd::Intrinsics,
+        ref_k: &rgbd::Intrinsics,
+        gt_ref_from_src: &Pose,
+    ) -> Self {
+        PairMetrics {
+            gt_ref_from_src: *gt_ref_from_src,
+            chamfer: chamfer::ChamferPair::with_images(
+                src_dense,
+                ref_dense,
+                src_k,
+                ref_k,
+                gt_ref_from_src,
+            ),
         }
     }
 
