@@ -581,9 +581,27 @@ fn bench_run_killed_five_times_ends_with_the_bytes_of_one_run() {
     assert!(o.status.success(), "{}", text(&o));
     let wall = t0.elapsed();
     let killed_dir = dir.path().join("killed");
+    // Estimates on disk so far: each run is killed once it has added one, after a delay
+    // of a few estimates' time, so that the kills interrupt different stages of the run.
+    let estimates = |out: &Path| -> usize {
+        ["icp", "identity"]
+            .iter()
+            .map(|m| {
+                std::fs::read_to_string(out.join(format!("all-20-every-15/runs/{m}.jsonl")))
+                    .map(|t| t.lines().count())
+                    .unwrap_or(0)
+            })
+            .sum()
+    };
+    let per_estimate = wall / estimates(&whole).max(1) as u32;
     let mut kills = 0;
-    for fraction in [0.1, 0.3, 0.2, 0.45, 0.25] {
-        let killed = rgbd::cli::kill_when(run(&killed_dir), || true, wall.mul_f64(fraction));
+    for delay in [0.0, 1.5, 0.5, 2.5, 1.0] {
+        let start = estimates(&killed_dir);
+        let killed = rgbd::cli::kill_when(
+            run(&killed_dir),
+            || estimates(&killed_dir) > start,
+            per_estimate.mul_f64(delay),
+        );
         kills += usize::from(killed.unwrap());
     }
     assert!(
