@@ -341,21 +341,29 @@ fn f2m_train_killed_five_times_ends_with_the_bytes_of_one_run() {
         c
     };
     let whole = dir.path().join("whole");
-    let t0 = std::time::Instant::now();
     let o = train(&whole).output().unwrap();
     assert!(o.status.success(), "{}", text(&o));
-    let wall = t0.elapsed();
     let killed = dir.path().join("killed");
     let steps = |d: &Path| {
         std::fs::read_to_string(d.join("steps.csv"))
             .map(|t| t.lines().count())
             .unwrap_or(0)
     };
-    // Each run is killed once it has taken an optimiser step, after a delay of a
-    // few steps' time, so that every kill interrupts an epoch somewhere else.
-    let step = wall / 10;
+    // Each run is killed once it has taken an optimiser step, after a delay of under a
+    // step's time, so that every kill interrupts an epoch somewhere else. The step time
+    // is the uninterrupted run's own (the `seconds` column): a share of the whole wall
+    // time would count start-up as steps and let later runs finish before their kill.
+    let seconds: Vec<f64> = std::fs::read_to_string(whole.join("steps.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.rsplit(',').next()?.parse().ok())
+        .collect();
+    assert!(seconds.len() >= 8, "{} steps", seconds.len());
+    let step =
+        std::time::Duration::from_secs_f64(seconds.iter().sum::<f64>() / seconds.len() as f64);
     let mut kills = 0;
-    for delay in [0.0, 1.5, 0.5, 2.5, 1.0] {
+    for delay in [0.0, 0.6, 0.2, 0.9, 0.4] {
         let start = steps(&killed);
         kills += usize::from(
             rgbd::cli::kill_when(
