@@ -69,6 +69,8 @@ pub struct ChamferPair {
     /// stands for.
     ref_points: Vec<Point3<f32>>,
     ref_counts: Vec<u32>,
+    /// Per reference pixel, its index in `ref_points`.
+    ref_unique_of: Vec<u32>,
     /// Points in one joint cloud: `|P0| + |P1|`.
     joint_len: usize,
     /// The whole ground-truth joint cloud, indexed.
@@ -99,8 +101,8 @@ impl ChamferPair {
         ref_dense: &[Point3<f32>],
         gt_ref_from_src: &Pose,
     ) -> Self {
-        let (ref_points, ref_counts) = unique_points(ref_dense);
-        let (src_unique, _) = unique_points(src_dense);
+        let (ref_points, ref_counts, ref_unique_of) = unique_points(ref_dense);
+        let (src_unique, _, _) = unique_points(src_dense);
         let gt_ref_points = moved(&ref_points, &gt_ref_from_src.inverse()).collect::<Vec<_>>();
         let src_tree = NearestNeighbors::new(&src_unique);
         // Both parts are distinct already; a point in both costs the tree nothing.
@@ -112,6 +114,7 @@ impl ChamferPair {
         ChamferPair {
             ref_points,
             ref_counts,
+            ref_unique_of,
             joint_len: src_dense.len() + ref_dense.len(),
             gt_tree: NearestNeighbors::new(&gt_joint),
             gt_ref_points,
@@ -132,16 +135,7 @@ impl ChamferPair {
         gt_ref_from_src: &Pose,
     ) -> Self {
         let mut pair = ChamferPair::new(src_dense, ref_dense, gt_ref_from_src);
-        let unique_index: rustc_hash::FxHashMap<[u32; 3], u32> = pair
-            .ref_points
-            .iter()
-            .enumerate()
-            .map(|(i, p)| ([p.x.to_bits(), p.y.to_bits(), p.z.to_bits()], i as u32))
-            .collect();
-        let reference = ImageGrid::new(ref_dense, ref_k, |i| {
-            let p = ref_dense[i];
-            unique_index[&[p.x.to_bits(), p.y.to_bits(), p.z.to_bits()]]
-        });
+        let reference = ImageGrid::new(ref_dense, ref_k, |i| pair.ref_unique_of[i]);
         let src = ImageGrid::new(src_dense, src_k, |i| i as u32);
         if let (Some(src), Some(reference)) = (src, reference) {
             pair.grids = Some(Grids {
@@ -274,25 +268,25 @@ fn moved<'a>(
 
 /// The distinct points in order of first occurrence (image order for a dense cloud, so
 /// neighbours in the list are mostly neighbours in space), and how many times each
-/// occurs.
-fn unique_points(points: &[Point3<f32>]) -> (Vec<Point3<f32>>, Vec<u32>) {
-    let mut index: rustc_hash::FxHashMap<[u32; 3], usize> = Default::default();
+/// occurs, and the index among them of each input point.
+fn unique_points(points: &[Point3<f32>]) -> (Vec<Point3<f32>>, Vec<u32>, Vec<u32>) {
+    let mut index: rustc_hash::FxHashMap<[u32; 3], u32> = Default::default();
     let mut unique: Vec<Point3<f32>> = Vec::with_capacity(points.len());
     let mut counts: Vec<u32> = Vec::with_capacity(points.len());
+    let mut unique_of: Vec<u32> = Vec::with_capacity(points.len());
     for p in points {
         // By bit pattern: exact duplicates only (a 0.0 and a -0.0 stay two entries,
         // which changes no distance).
         let key = [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
-        match index.entry(key) {
-            std::collections::hash_map::Entry::Occupied(e) => counts[*e.get()] += 1,
-            std::collections::hash_map::Entry::Vacant(e) => {
-                e.insert(unique.len());
-                unique.push(*p);
-                counts.push(1);
-            }
-        }
+        let j = *index.entry(key).or_insert_with(|| {
+            unique.push(*p);
+            counts.push(0);
+            (unique.len() - 1) as u32
+        });
+        counts[j as usize] += 1;
+        unique_of.push(j);
     }
-    (unique, counts)
+    (unique, counts, unique_of)
 }
 
 #[cfg(test)]
