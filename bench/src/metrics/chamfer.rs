@@ -10,22 +10,22 @@
 //! [`chamfer_urr`] computes that definition directly. [`ChamferPair`] computes the same
 //! value for many estimates of one pair, faster, from three exact observations:
 //! - `P0` is in both joint clouds, so its points contribute zero in both directions;
-//! - the ground-truth cloud does not depend on the estimate, so its k-d tree and the
+//! - the ground-truth cloud does not depend on the estimate, so its index and the
 //!   distances from `src_from_ref_gt · P1` to `P0` are computed once per pair;
 //! - a reference pixel's predicted and ground-truth positions are in opposite clouds, so
 //!   the distance between them bounds both its searches, with the distance to `P0`
-//!   (known) bounding the second too. A bounded search prunes all that is farther, so
-//!   a good estimate costs little;
-//! - a distance to a set moves by at most as much as the query does, so in image order
-//!   a pixel's result plus its step from the previous pixel bounds its own search too,
-//!   which keeps the bound tight where the estimate is poor and its moves are long.
+//!   (known) bounding the second too.
+//!
+//! Dense clouds of depth images are searched by tiles of their images
+//! ([`super::tiles`]); other clouds by k-d trees.
 
 use nalgebra::Point3;
 use rayon::prelude::*;
 use rgbd::Pose;
 use rgbd::geometry::knn::NearestNeighbors;
 
-use super::image_grid::ImageGrid;
+use super::pixel_probe::PixelProbe;
+use super::tiles::{TiledCloud, Tiling};
 
 /// The Chamfer distance of UR&R for one pair, straight from the definition (see the
 /// module doc). [`ChamferPair`] gives the same value when a pair has several estimates.
@@ -69,28 +69,31 @@ pub struct ChamferPair {
     /// stands for.
     ref_points: Vec<Point3<f32>>,
     ref_counts: Vec<u32>,
-    /// Per reference pixel, its index in `ref_points`.
-    ref_unique_of: Vec<u32>,
     /// Points in one joint cloud: `|P0| + |P1|`.
     joint_len: usize,
-    /// The whole ground-truth joint cloud, indexed.
-    gt_tree: NearestNeighbors,
     /// `src_from_ref_gt · P1` (distinct points, in `ref_points` order).
     gt_ref_points: Vec<Point3<f32>>,
     /// Their squared distances to `P0`.
     gt_ref_to_src_m2: Vec<f64>,
-    /// With the clouds' images: searches through them (see [`super::image_grid`]).
-    grids: Option<Grids>,
+    /// With the clouds' images: searches by tiles of them.
+    tiles: Option<Tiles>,
+    /// Otherwise: `P0`'s distinct points and `gt_ref_points`, indexed.
+    trees: Option<(NearestNeighbors, NearestNeighbors)>,
 }
 
-/// The two dense clouds' images, for searches that need no k-d tree.
-struct Grids {
-    /// `P0`'s pixels, indexing `src_dense`.
-    src: ImageGrid,
-    src_dense: Vec<Point3<f32>>,
-    /// `P1`'s pixels, indexing the distinct reference points (`ref_points` order).
-    reference: ImageGrid,
-    /// `src_from_ref_gt`.
+/// The two dense clouds cut into tiles of their images, for searches that need no k-d
+/// tree (see [`super::tiles`]).
+struct Tiles {
+    /// The reference's distinct points by tiles of its image: the tiles of the moved
+    /// reference clouds, and the batches of every search.
+    reference: Tiling,
+    /// The ground-truth joint cloud: `P0`'s distinct points and `gt_ref_points`.
+    gt_joint: TiledCloud,
+    /// Bounds from the points at a query's pixel, of `P0` (in `src_points` order) and
+    /// of `P1` (in `ref_points` order).
+    src_probe: PixelProbe,
+    src_points: Vec<Point3<f32>>,
+    ref_probe: PixelProbe,
     src_from_ref_gt: Pose,
 }
 
@@ -101,26 +104,7 @@ impl ChamferPair {
         ref_dense: &[Point3<f32>],
         gt_ref_from_src: &Pose,
     ) -> Self {
-        let (ref_points, ref_counts, ref_unique_of) = unique_points(ref_dense);
-        let (src_unique, _, _) = unique_points(src_dense);
-        let gt_ref_points = moved(&ref_points, &gt_ref_from_src.inverse()).collect::<Vec<_>>();
-        let src_tree = NearestNeighbors::new(&src_unique);
-        // Both parts are distinct already; a point in both costs the tree nothing.
-        let gt_joint = [src_unique.as_slice(), &gt_ref_points].concat();
-        let gt_ref_to_src_m2 = gt_ref_points
-            .par_iter()
-            .map(|q| src_tree.nearest_squared(q))
-            .collect();
-        ChamferPair {
-            ref_points,
-            ref_counts,
-            ref_unique_of,
-            joint_len: src_dense.len() + ref_dense.len(),
-            gt_tree: NearestNeighbors::new(&gt_joint),
-            gt_ref_points,
-            gt_ref_to_src_m2,
-            grids: None,
-        }
+        ChamferPair::build(src_dense, ref_dense, None, gt_ref_from_src)
     }
 
     /// As [`Self::new`] for dense clouds of depth images with intrinsics `src_k` and
@@ -134,18 +118,79 @@ impl ChamferPair {
         ref_k: &rgbd::Intrinsics,
         gt_ref_from_src: &Pose,
     ) -> Self {
-        let mut pair = ChamferPair::new(src_dense, ref_dense, gt_ref_from_src);
-        let reference = ImageGrid::new(ref_dense, ref_k, |i| pair.ref_unique_of[i]);
-        let src = ImageGrid::new(src_dense, src_k, |i| i as u32);
-        if let (Some(src), Some(reference)) = (src, reference) {
-            pair.grids = Some(Grids {
-                src,
-                src_dense: src_dense.to_vec(),
-                reference,
-                src_from_ref_gt: gt_ref_from_src.inverse(),
-            });
+        ChamferPair::build(src_dense, ref_dense, Some((src_k, ref_k)), gt_ref_from_src)
+    }
+
+    fn build(
+        src_dense: &[Point3<f32>],
+        ref_dense: &[Point3<f32>],
+        images: Option<(&rgbd::Intrinsics, &rgbd::Intrinsics)>,
+        gt_ref_from_src: &Pose,
+    ) -> Self {
+        let (ref_points, ref_counts, ref_unique_of) = unique_points(ref_dense);
+        let (src_points, _, src_unique_of) = unique_points(src_dense);
+        let gt_ref_points = moved(&ref_points, &gt_ref_from_src.inverse()).collect::<Vec<_>>();
+        let tilings = images.and_then(|(src_k, ref_k)| {
+            let tiling = |dense: &[Point3<f32>], k: &rgbd::Intrinsics, len, unique_of: &[u32]| {
+                let (w, h) = (k.width as usize, k.height as usize);
+                (dense.len() == w * h && !dense.is_empty())
+                    .then(|| Tiling::of_image(w, h, len, |i| unique_of[i], |i| dense[i].z > 0.0))
+            };
+            Some((
+                tiling(src_dense, src_k, src_points.len(), &src_unique_of)?,
+                tiling(ref_dense, ref_k, ref_points.len(), &ref_unique_of)?,
+            ))
+        });
+        let (gt_ref_to_src_m2, tiles, trees) = match tilings {
+            Some((src, reference)) => {
+                let (src_k, ref_k) = images.expect("tilings come from images");
+                let src_probe =
+                    PixelProbe::new(src_k, |i| src_unique_of[i], |i| src_dense[i].z > 0.0);
+                let ref_probe =
+                    PixelProbe::new(ref_k, |i| ref_unique_of[i], |i| ref_dense[i].z > 0.0);
+                let src_cloud = TiledCloud::new(&[(&src_points, &src)]);
+                let (near, settled): (Vec<f64>, Vec<bool>) = gt_ref_points
+                    .par_iter()
+                    .map(|q| {
+                        let spot = src_probe.locate(&q.cast());
+                        let d =
+                            src_probe.bound_squared(spot.as_ref(), q, &src_points, f64::INFINITY);
+                        (d, src_probe.covers(spot.as_ref(), d))
+                    })
+                    .unzip();
+                let to_src =
+                    src_cloud.nearest_squared_below(&gt_ref_points, &reference, &near, &settled);
+                let gt_joint =
+                    TiledCloud::new(&[(&src_points, &src), (&gt_ref_points, &reference)]);
+                let tiles = Tiles {
+                    reference,
+                    gt_joint,
+                    src_probe,
+                    src_points,
+                    ref_probe,
+                    src_from_ref_gt: gt_ref_from_src.inverse(),
+                };
+                (to_src, Some(tiles), None)
+            }
+            None => {
+                let src_tree = NearestNeighbors::new(&src_points);
+                let to_src = gt_ref_points
+                    .par_iter()
+                    .map(|q| src_tree.nearest_squared(q))
+                    .collect();
+                let gt_ref_tree = NearestNeighbors::new(&gt_ref_points);
+                (to_src, None, Some((src_tree, gt_ref_tree)))
+            }
+        };
+        ChamferPair {
+            ref_points,
+            ref_counts,
+            joint_len: src_dense.len() + ref_dense.len(),
+            gt_ref_points,
+            gt_ref_to_src_m2,
+            tiles,
+            trees,
         }
-        pair
     }
 
     /// The Chamfer distance of `est_ref_from_src`; equal to [`chamfer_urr`] up to the
@@ -154,39 +199,14 @@ impl ChamferPair {
         if self.joint_len == 0 {
             return 0.0;
         }
-        let src_from_ref_est = est_ref_from_src.inverse();
-        let pred_ref: Vec<Point3<f32>> = moved(&self.ref_points, &src_from_ref_est).collect();
-        // Built only if some search needs it.
-        let pred_ref_tree = std::sync::OnceLock::new();
+        let pred_ref: Vec<Point3<f32>> =
+            moved(&self.ref_points, &est_ref_from_src.inverse()).collect();
         // Each reference pixel's own move between the two clouds bounds its searches.
         let moved_m2: Vec<f64> = pred_ref
             .par_iter()
             .zip(&self.gt_ref_points)
             .map(|(p, q)| (p.cast::<f64>() - q.cast::<f64>()).norm_squared())
             .collect();
-        // Predicted -> ground truth: P0's points are at zero; the moved reference
-        // points search the ground-truth joint cloud.
-        // Query k in the reference camera, moved by the estimate then by the inverse
-        // ground truth (or the other way round), composed in f64 from the original point.
-        let ref_from_ref_gt_est = self
-            .grids
-            .as_ref()
-            .map(|g| g.src_from_ref_gt.inverse() * src_from_ref_est);
-        let pred_to_gt = coherent_searches(&pred_ref, &moved_m2, |k, p, bound| {
-            let Some(g) = self.grids.as_ref() else {
-                return self.gt_tree.nearest_squared_below(p, bound);
-            };
-            g.src
-                .nearest_squared_below(p, &p.cast(), &g.src_dense, bound)
-                .and_then(|to_src| {
-                    let camera = ref_from_ref_gt_est
-                        .expect("set with the grids")
-                        .transform_point(&self.ref_points[k].cast());
-                    g.reference
-                        .nearest_squared_below(p, &camera, &self.gt_ref_points, to_src)
-                })
-                .unwrap_or_else(|tighter| self.gt_tree.nearest_squared_below(p, tighter))
-        });
         // Ground truth -> predicted: the distance to P0 is known; the search among the
         // moved reference points only has to beat it.
         let known: Vec<f64> = self
@@ -195,24 +215,94 @@ impl ChamferPair {
             .zip(&moved_m2)
             .map(|(&to_src, &m)| to_src.min(m))
             .collect();
-        let ref_from_ref_est_gt = ref_from_ref_gt_est.map(|m| m.inverse());
-        let gt_to_pred = coherent_searches(&self.gt_ref_points, &known, |k, q, bound| {
-            let through_images = match self.grids.as_ref() {
-                Some(g) => {
-                    let camera = ref_from_ref_est_gt
-                        .expect("set with the grids")
-                        .transform_point(&self.ref_points[k].cast());
-                    g.reference
-                        .nearest_squared_below(q, &camera, &pred_ref, bound)
-                }
-                None => Err(bound),
-            };
-            through_images.unwrap_or_else(|tighter| {
-                pred_ref_tree
-                    .get_or_init(|| NearestNeighbors::new(&pred_ref))
-                    .nearest_squared_below(q, tighter)
-            })
-        });
+        // Predicted -> ground truth: P0's points are at zero; the moved reference
+        // points search the ground-truth joint cloud.
+        let (pred_to_gt, gt_to_pred) = match (&self.tiles, &self.trees) {
+            (Some(tiles), _) => {
+                // Bounds from the points at each query's pixels, settled where they
+                // cover every nearer point: a predicted point's pixels in P0 and in
+                // the ground-truth reference cloud, a ground-truth point's in the
+                // predicted one. The tiles search the rest.
+                let ref_gt_from_src = tiles.src_from_ref_gt.inverse();
+                let ref_est_from_src = *est_ref_from_src;
+                let (near_gt, settled_gt): (Vec<f64>, Vec<bool>) = pred_ref
+                    .par_iter()
+                    .zip(&moved_m2)
+                    .map(|(p, &m)| {
+                        if m == 0.0 {
+                            return (0.0, true);
+                        }
+                        let in_src = tiles.src_probe.locate(&p.cast());
+                        let in_ref = tiles
+                            .ref_probe
+                            .locate(&ref_gt_from_src.transform_point(&p.cast()));
+                        let (in_src, in_ref) = (in_src.as_ref(), in_ref.as_ref());
+                        let d = tiles
+                            .src_probe
+                            .bound_squared(in_src, p, &tiles.src_points, m);
+                        let d = tiles
+                            .ref_probe
+                            .bound_squared(in_ref, p, &self.gt_ref_points, d);
+                        let settled =
+                            tiles.src_probe.covers(in_src, d) && tiles.ref_probe.covers(in_ref, d);
+                        (d, settled)
+                    })
+                    .unzip();
+                let (near_pred, settled_pred): (Vec<f64>, Vec<bool>) = self
+                    .gt_ref_points
+                    .par_iter()
+                    .zip(&known)
+                    .map(|(q, &known)| {
+                        if known == 0.0 {
+                            return (0.0, true);
+                        }
+                        let in_ref = tiles
+                            .ref_probe
+                            .locate(&ref_est_from_src.transform_point(&q.cast()));
+                        let d = tiles
+                            .ref_probe
+                            .bound_squared(in_ref.as_ref(), q, &pred_ref, known);
+                        (d, tiles.ref_probe.covers(in_ref.as_ref(), d))
+                    })
+                    .unzip();
+                let pred_to_gt = tiles.gt_joint.nearest_squared_below(
+                    &pred_ref,
+                    &tiles.reference,
+                    &near_gt,
+                    &settled_gt,
+                );
+                let gt_to_pred = if settled_pred.iter().all(|&s| s) {
+                    near_pred
+                } else {
+                    TiledCloud::new(&[(&pred_ref, &tiles.reference)]).nearest_squared_below(
+                        &self.gt_ref_points,
+                        &tiles.reference,
+                        &near_pred,
+                        &settled_pred,
+                    )
+                };
+                (pred_to_gt, gt_to_pred)
+            }
+            (None, Some((src_tree, gt_ref_tree))) => {
+                let pred_tree = NearestNeighbors::new(&pred_ref);
+                (
+                    pred_ref
+                        .par_iter()
+                        .zip(&moved_m2)
+                        .map(|(p, &bound)| {
+                            let to_ref = gt_ref_tree.nearest_squared_below(p, bound);
+                            src_tree.nearest_squared_below(p, to_ref)
+                        })
+                        .collect::<Vec<_>>(),
+                    self.gt_ref_points
+                        .par_iter()
+                        .zip(&known)
+                        .map(|(q, &bound)| pred_tree.nearest_squared_below(q, bound))
+                        .collect(),
+                )
+            }
+            (None, None) => unreachable!("a pair has its tiles or its trees"),
+        };
         let weighted = |d: &[f64]| -> f64 {
             d.iter()
                 .zip(&self.ref_counts)
@@ -221,42 +311,6 @@ impl ChamferPair {
         };
         1000.0 * (weighted(&pred_to_gt) + weighted(&gt_to_pred)) / self.joint_len as f64
     }
-}
-
-/// `search(index, query, bound)` for every query, where `search` returns the squared distance
-/// from the query to a fixed set, or `bound` when nothing is nearer, and `bounds[i]` is
-/// a squared distance from query `i` to some point of that set. Each query's bound is
-/// tightened by the previous query's result plus the step between the two (the
-/// triangle inequality), which leaves every result exact. Chunks of consecutive queries
-/// run in parallel; the result does not depend on the chunking.
-fn coherent_searches(
-    queries: &[Point3<f32>],
-    bounds: &[f64],
-    search: impl Fn(usize, &Point3<f32>, f64) -> f64 + Sync,
-) -> Vec<f64> {
-    const CHUNK: usize = 512;
-    let mut out = vec![0.0; queries.len()];
-    out.par_chunks_mut(CHUNK)
-        .zip(queries.par_chunks(CHUNK))
-        .zip(bounds.par_chunks(CHUNK))
-        .enumerate()
-        .for_each(|(chunk, ((out, queries), bounds))| {
-            let mut previous: Option<(Point3<f64>, f64)> = None;
-            for (i, ((slot, q), &bound)) in out.iter_mut().zip(queries).zip(bounds).enumerate() {
-                let here = q.cast::<f64>();
-                let bound = match previous {
-                    Some((p, d2)) => {
-                        let reach = d2.sqrt() + (here - p).norm();
-                        // Widened by a few ulps so rounding never cuts the true distance.
-                        bound.min(reach * reach * (1.0 + 1e-12))
-                    }
-                    None => bound,
-                };
-                *slot = search(chunk * CHUNK + i, q, bound);
-                previous = Some((here, *slot));
-            }
-        });
-    out
 }
 
 fn moved<'a>(
@@ -416,7 +470,7 @@ mod tests {
         let gt =
             rgbd::pair::relative_pose(&a.world_from_camera.unwrap(), &b.world_from_camera.unwrap());
         let pair = ChamferPair::with_images(&src, &reference, &k, &k, &gt);
-        assert!(pair.grids.is_some());
+        assert!(pair.tiles.is_some());
         let perturbed = |deg: f64, m: f64| {
             Pose::from_parts(
                 UnitQuaternion::from_euler_angles(deg.to_radians(), -0.5 * deg.to_radians(), 0.0),
@@ -439,7 +493,7 @@ mod tests {
         }
         // A cloud that is not its image's size is searched by trees, with the same value.
         let cropped = ChamferPair::with_images(&src[1..], &reference, &k, &k, &gt);
-        assert!(cropped.grids.is_none());
+        assert!(cropped.tiles.is_none());
     }
 
     #[test]

@@ -4,8 +4,9 @@
 
 pub mod aggregate;
 pub mod chamfer;
-pub mod image_grid;
+pub mod pixel_probe;
 pub mod psnr3d;
+pub mod tiles;
 
 use nalgebra::Point3;
 use rgbd::geometry::pose_error::{rotation_error_deg, translation_error_m};
@@ -104,6 +105,9 @@ pub fn pair_errors(
 pub struct PairMetrics {
     gt_ref_from_src: Pose,
     chamfer: chamfer::ChamferPair,
+    /// The identity's errors, asked for twice on most pairs (eval's baseline and the
+    /// `identity` method), computed once.
+    identity: std::sync::OnceLock<PairErrors>,
 }
 
 impl PairMetrics {
@@ -116,6 +120,7 @@ impl PairMetrics {
         PairMetrics {
             gt_ref_from_src: *gt_ref_from_src,
             chamfer: chamfer::ChamferPair::new(src_dense, ref_dense, gt_ref_from_src),
+            identity: Default::default(),
         }
     }
 
@@ -137,11 +142,19 @@ impl PairMetrics {
                 ref_k,
                 gt_ref_from_src,
             ),
+            identity: Default::default(),
         }
     }
 
     /// The errors of one estimate.
     pub fn errors(&self, est_ref_from_src: &Pose) -> PairErrors {
+        if *est_ref_from_src == Pose::identity() {
+            return *self.identity.get_or_init(|| self.compute(est_ref_from_src));
+        }
+        self.compute(est_ref_from_src)
+    }
+
+    fn compute(&self, est_ref_from_src: &Pose) -> PairErrors {
         let gt = &self.gt_ref_from_src;
         PairErrors {
             rre_deg: rotation_error_deg(est_ref_from_src, gt),
@@ -183,6 +196,21 @@ mod tests {
         let set = [c(0.0), c(0.05), c(0.099), c(0.2)];
         assert_eq!(inlier_ratio(&set, &gt), Some(0.75));
         assert_eq!(inlier_ratio(&[], &gt), None);
+    }
+
+    #[test]
+    fn the_identity_read_back_is_the_identity_and_its_errors_are_shared() {
+        // Estimates come back from the runs' files as row-major matrices: the identity
+        // must still be recognised.
+        let read_back = Pose::from_row_major(&Pose::identity().row_major()).unwrap();
+        assert_eq!(read_back, Pose::identity());
+        let gt = Pose::from_parts(UnitQuaternion::identity(), Vector3::new(0.2, 0.0, 0.0));
+        let src = vec![Point3::new(0.0f32, 0.0, 1.0), Point3::new(0.5, 0.0, 1.0)];
+        let metrics = PairMetrics::new(&src, &src, &gt);
+        let first = metrics.errors(&read_back);
+        assert_eq!(first, metrics.compute(&Pose::identity()));
+        assert_eq!(metrics.errors(&Pose::identity()), first);
+        assert!((first.rte_cm - 20.0).abs() < 1e-9 && first.chamfer > 0.0);
     }
 
     #[test]
