@@ -318,21 +318,17 @@ pub struct Provenance {
     pub config_hash: String,
     /// The seed.
     pub seed: u64,
-    /// Git revision of the toolkit checkout, when known.
+    /// Git revision of the toolkit checkout (`rgbd::provenance::git_revision`: with
+    /// `-dirty` when tracked files had changes), or `unknown`.
     pub git_revision: String,
 }
 
 impl Provenance {
     /// The provenance of a run with `config`.
     pub fn of(config: &GenerateConfig) -> Self {
-        let git_revision = std::process::Command::new("git")
-            .args(["-C", env!("CARGO_MANIFEST_DIR"), "rev-parse", "HEAD"])
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map_or("unknown".into(), |o| {
-                String::from_utf8_lossy(&o.stdout).trim().to_string()
-            });
+        // As every report of the toolkit names it: `-dirty` when tracked files had
+        // changes, so that a dataset never claims a revision it was not made at.
+        let git_revision = rgbd::provenance::git_revision().unwrap_or_else(|| "unknown".into());
         Provenance {
             generator: format!("simgen {}", env!("CARGO_PKG_VERSION")),
             config_hash: config.hash(),
