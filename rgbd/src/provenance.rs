@@ -1,5 +1,28 @@
 //! What a report records about where it was made: the toolkit's git revision, the
-//! machine, the time, and commands quoted so that they paste back into a shell.
+//! machine, the time, and commands quoted so that they paste back into a shell; and
+//! the record of where a generated dataset came from.
+
+use serde::{Deserialize, Serialize};
+
+/// Where a generated dataset came from: written by `simgen` into its manifest and its
+/// registry entry, read back from `[datasets.NAME.provenance]` by the registry.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// Program and version, e.g. `simgen 0.1.0`.
+    #[serde(default)]
+    pub generator: Option<String>,
+    /// Hash of the resolved generator config.
+    #[serde(default)]
+    pub config_hash: Option<String>,
+    /// The seed.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Git revision of the toolkit that generated it ([`git_revision`]: with `-dirty`
+    /// when tracked files had changes), or `unknown`.
+    #[serde(default)]
+    pub git_revision: Option<String>,
+}
 
 /// `git rev-parse HEAD` of the checkout, with `-dirty` when tracked files have changes.
 pub fn git_revision() -> Option<String> {

@@ -143,23 +143,7 @@ enum RawSplit {
     File { file: String },
 }
 
-/// Where a generated dataset came from.
-#[derive(Clone, Debug, Default, PartialEq, Deserialize, serde::Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct Provenance {
-    /// Program and version, e.g. `simgen 0.1.0`.
-    #[serde(default)]
-    pub generator: Option<String>,
-    /// Hash of the resolved generator config.
-    #[serde(default)]
-    pub config_hash: Option<String>,
-    /// The seed.
-    #[serde(default)]
-    pub seed: Option<u64>,
-    /// Git revision of the toolkit that generated it.
-    #[serde(default)]
-    pub git_revision: Option<String>,
-}
+pub use crate::provenance::Provenance;
 
 /// Where an intrinsics entry points.
 #[derive(Clone, Debug, PartialEq)]

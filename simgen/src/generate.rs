@@ -31,6 +31,7 @@ use std::time::Instant;
 use indicatif::ProgressBar;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rgbd::provenance::Provenance;
 use rgbd::{DepthImage, Intrinsics, Pose};
 use serde::{Deserialize, Serialize};
 use sha2::Digest;
@@ -309,32 +310,14 @@ pub struct SceneRecord {
     pub skipped_objects: Vec<String>,
 }
 
-/// Where the toolkit came from.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Provenance {
-    /// `simgen <version>`.
-    pub generator: String,
-    /// [`GenerateConfig::hash`].
-    pub config_hash: String,
-    /// The seed.
-    pub seed: u64,
-    /// Git revision of the toolkit checkout (`rgbd::provenance::git_revision`: with
-    /// `-dirty` when tracked files had changes), or `unknown`.
-    pub git_revision: String,
-}
-
-impl Provenance {
-    /// The provenance of a run with `config`.
-    pub fn of(config: &GenerateConfig) -> Self {
-        // As every report of the toolkit names it: `-dirty` when tracked files had
-        // changes, so that a dataset never claims a revision it was not made at.
-        let git_revision = rgbd::provenance::git_revision().unwrap_or_else(|| "unknown".into());
-        Provenance {
-            generator: format!("simgen {}", env!("CARGO_PKG_VERSION")),
-            config_hash: config.hash(),
-            seed: config.seed,
-            git_revision,
-        }
+/// The provenance of a run with `config`: this program, [`GenerateConfig::hash`], the
+/// seed and the toolkit's git revision.
+pub fn provenance_of(config: &GenerateConfig) -> Provenance {
+    Provenance {
+        generator: Some(format!("simgen {}", env!("CARGO_PKG_VERSION"))),
+        config_hash: Some(config.hash()),
+        seed: Some(config.seed),
+        git_revision: Some(rgbd::provenance::git_revision().unwrap_or_else(|| "unknown".into())),
     }
 }
 
@@ -835,7 +818,7 @@ pub fn write_manifest(out: &Path, config: &GenerateConfig) -> Result<bool, Gener
         "format": "sim-rgbd-native/1",
         "complete": complete,
         "missing_scenes": missing,
-        "provenance": Provenance::of(config),
+        "provenance": provenance_of(config),
         "intrinsics": config.intrinsics(),
         "mode": config.mode,
         "depth_png_units_per_m": 1000,
@@ -862,7 +845,8 @@ pub fn write_manifest(out: &Path, config: &GenerateConfig) -> Result<bool, Gener
 
 /// The `datasets.toml` entry of a finished dataset.
 pub fn registry_entry(name: &str, out: &Path, config: &GenerateConfig) -> String {
-    let p = Provenance::of(config);
+    let p = provenance_of(config);
+    let text = |v: Option<String>| v.unwrap_or_default();
     let list = |split: &str| {
         (0..config.scenes)
             .filter(|&i| config.split_of(i) == split)
@@ -894,10 +878,10 @@ pub fn registry_entry(name: &str, out: &Path, config: &GenerateConfig) -> String
         config.width,
         config.height,
         config.spp,
-        p.generator,
-        p.config_hash,
-        p.seed,
-        p.git_revision
+        text(p.generator),
+        text(p.config_hash),
+        p.seed.unwrap_or(config.seed),
+        text(p.git_revision)
     )
 }
 
