@@ -96,11 +96,7 @@ fn a_broken_frame_is_reported_by_name_and_fails_the_check() {
     image::GrayImage::new(32, 24)
         .save(data.join("depth/000001.png"))
         .unwrap();
-    std::fs::write(
-        data.join("intrinsics.txt"),
-        format!("{} {} {} {} 32 24 1000\n", k.fx, k.fy, k.cx, k.cy),
-    )
-    .unwrap();
+    rgbd::formats::simple::write_intrinsics(&data, &k, 1000.0).unwrap();
     let reg = dir.path().join("datasets.toml");
     std::fs::write(&reg, "[datasets.d]\nformat = \"simple\"\nroot = \"d\"\n").unwrap();
     let o = bench(&[

@@ -47,14 +47,7 @@ fn write_sequence(root: &Path, n: usize, poses: Poses, no_depth: &[usize]) {
     if poses != Poses::Absent {
         std::fs::write(root.join("poses.txt"), text).unwrap();
     }
-    std::fs::write(
-        root.join("intrinsics.txt"),
-        format!(
-            "{} {} {} {} {} {} 1000\n",
-            k.fx, k.fy, k.cx, k.cy, k.width, k.height
-        ),
-    )
-    .unwrap();
+    rgbd::formats::simple::write_intrinsics(root, &k, 1000.0).unwrap();
 }
 
 /// A registry with one dataset `seq` over `root`.

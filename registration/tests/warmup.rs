@@ -162,14 +162,7 @@ fn write_scene(root: &Path, first: usize) {
         poses.push_str(&format!("{i:06} {}\n", row.join(" ")));
     }
     std::fs::write(root.join("poses.txt"), poses).unwrap();
-    std::fs::write(
-        root.join("intrinsics.txt"),
-        format!(
-            "{} {} {} {} {} {} 1000\n",
-            k.fx, k.fy, k.cx, k.cy, k.width, k.height
-        ),
-    )
-    .unwrap();
+    rgbd::formats::simple::write_intrinsics(root, &k, 1000.0).unwrap();
     std::fs::write(root.join("pairs.txt"), "000000 000001\n000002 000003\n").unwrap();
 }
 

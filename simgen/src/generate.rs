@@ -418,16 +418,6 @@ fn frame_paths(dir: &Path, i: u32, config: &GenerateConfig) -> Vec<PathBuf> {
     p
 }
 
-fn pose_line(id: &str, p: &Pose) -> String {
-    let v = p.row_major();
-    let mut s = id.to_string();
-    for x in v {
-        s.push_str(&format!(" {x:.17e}"));
-    }
-    s.push('\n');
-    s
-}
-
 /// The candidate search of a pairs-mode scene: for each pair, candidates are drawn
 /// from (seed, scene, pair, attempt) until one's overlap exceeds the threshold.
 fn search_pairs(
@@ -654,28 +644,22 @@ pub fn generate_scene(
     }
     // Scene files, then the record that marks the scene complete.
     let t3 = Instant::now();
-    let write =
-        |rel: &str, text: String| rgbd::io::atomic_write_bytes(&dir.join(rel), text.as_bytes());
-    write(
-        "intrinsics.txt",
-        format!(
-            "{} {} {} {} {} {} 1000\n",
-            k.fx, k.fy, k.cx, k.cy, k.width, k.height
-        ),
+    use rgbd::formats::simple;
+    simple::write_intrinsics(&dir, &k, 1000.0)?;
+    let ids: Vec<String> = (0..frames.len()).map(|i| format!("{i:06}")).collect();
+    simple::write_poses(
+        &dir,
+        ids.iter()
+            .map(String::as_str)
+            .zip(frames.iter().map(|f| &f.world_from_camera)),
     )?;
-    let mut poses =
-        String::from("# frame, then row-major world_from_camera (OpenCV axes, metres)\n");
-    for (i, f) in frames.iter().enumerate() {
-        poses.push_str(&pose_line(&format!("{i:06}"), &f.world_from_camera));
-    }
-    write("poses.txt", poses)?;
     match config.mode {
         Mode::Pairs => {
-            let mut text = String::from("# reference source\n");
-            for p in &pairs {
-                text.push_str(&format!("{:06} {:06}\n", p.reference, p.source));
-            }
-            write("pairs.txt", text)?;
+            let pair_ids: Vec<(String, String)> = pairs
+                .iter()
+                .map(|p| (format!("{:06}", p.reference), format!("{:06}", p.source)))
+                .collect();
+            simple::write_pairs(&dir, pair_ids.iter().map(|(r, s)| (r.as_str(), s.as_str())))?;
         }
         Mode::Sequence => {
             let fps = config.sequence.fps;

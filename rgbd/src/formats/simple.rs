@@ -10,6 +10,10 @@
 //!
 //! With `poses.txt`, the frames are exactly those it lists, in its order, and each
 //! must have its colour and depth file. Without it, the frames are the depth files.
+//!
+//! [`write_intrinsics`], [`write_poses`] and [`write_pairs`] write the text files (the
+//! images are the caller's: `image::write_color`, `image::write_depth_png`), each
+//! atomically, with each pose's 16 numbers written to the last bit.
 
 use std::path::{Path, PathBuf};
 
@@ -18,7 +22,49 @@ use crate::formats::ReadOptions;
 use crate::formats::text::{data_lines, read_indexed_poses};
 use crate::image::DepthEncoding;
 use crate::intrinsics::Intrinsics;
+use crate::pose::Pose;
 use crate::sequence::{ColorRegistration, FrameRecord, Sequence, list_files};
+
+/// Writes `root/intrinsics.txt`: `fx fy cx cy width height depth_scale`, each number
+/// as Rust prints it (the shortest text that reads back to the same value).
+pub fn write_intrinsics(root: &Path, k: &Intrinsics, depth_scale: f64) -> Result<()> {
+    let text = format!(
+        "{} {} {} {} {} {} {}\n",
+        k.fx, k.fy, k.cx, k.cy, k.width, k.height, depth_scale
+    );
+    crate::io::atomic_write_bytes(&root.join("intrinsics.txt"), text.as_bytes())
+}
+
+/// Writes `root/poses.txt`: a comment line, then per frame its id (the stem of its
+/// colour and depth files) and the 16 numbers of its `world_from_camera`, row-major,
+/// in `{:.17e}`, which reads back to the same numbers.
+pub fn write_poses<'a>(
+    root: &Path,
+    frames: impl IntoIterator<Item = (&'a str, &'a Pose)>,
+) -> Result<()> {
+    let mut text =
+        String::from("# frame, then row-major world_from_camera (OpenCV axes, metres)\n");
+    for (id, pose) in frames {
+        text.push_str(id);
+        for x in pose.row_major() {
+            text.push_str(&format!(" {x:.17e}"));
+        }
+        text.push('\n');
+    }
+    crate::io::atomic_write_bytes(&root.join("poses.txt"), text.as_bytes())
+}
+
+/// Writes `root/pairs.txt`: a comment line, then `reference source` frame ids per line.
+pub fn write_pairs<'a>(
+    root: &Path,
+    pairs: impl IntoIterator<Item = (&'a str, &'a str)>,
+) -> Result<()> {
+    let mut text = String::from("# reference source\n");
+    for (reference, source) in pairs {
+        text.push_str(&format!("{reference} {source}\n"));
+    }
+    crate::io::atomic_write_bytes(&root.join("pairs.txt"), text.as_bytes())
+}
 
 /// Opens the sequence at `root`.
 pub fn open(name: &str, root: &Path, options: &ReadOptions) -> Result<Sequence> {
@@ -181,33 +227,54 @@ mod tests {
     /// Writes `n` synthetic frames in the simple layout and returns the intrinsics.
     fn fixture(root: &Path, n: usize) -> Intrinsics {
         let k = Intrinsics::PRIMESENSE_640X480.resized(64, 48);
-        let mut poses = String::new();
+        let mut poses = Vec::new();
         for i in 0..n {
             let f = room_frame(i, &k, 2.0);
             write_color(&root.join(format!("color/{i:06}.jpg")), &f.color).unwrap();
             write_depth_png(&root.join(format!("depth/{i:06}.png")), &f.depth, 1000.0).unwrap();
-            let m = f.world_from_camera.unwrap().row_major();
-            let row: Vec<String> = m.iter().map(|v| format!("{v:.12}")).collect();
-            poses.push_str(&format!("{i} {}\n", row.join(" ")));
+            // Ids in poses.txt are zero-padded like the file names.
+            poses.push((format!("{i:06}"), f.world_from_camera.unwrap()));
         }
-        std::fs::write(
-            root.join("intrinsics.txt"),
-            format!(
-                "{} {} {} {} {} {} 1000\n",
-                k.fx, k.fy, k.cx, k.cy, k.width, k.height
-            ),
-        )
-        .unwrap();
-        // Ids in poses.txt are zero-padded like the file names.
-        let poses: String = poses
-            .lines()
-            .map(|l| {
-                let (i, rest) = l.split_once(' ').unwrap();
-                format!("{:06} {rest}\n", i.parse::<usize>().unwrap())
-            })
-            .collect();
-        std::fs::write(root.join("poses.txt"), poses).unwrap();
+        write_intrinsics(root, &k, 1000.0).unwrap();
+        write_poses(root, poses.iter().map(|(id, p)| (id.as_str(), p))).unwrap();
         k
+    }
+
+    #[test]
+    fn what_is_written_reads_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let k = fixture(dir.path(), 3);
+        write_pairs(dir.path(), [("000000", "000002"), ("000001", "000000")]).unwrap();
+        let seq = open("s", dir.path(), &ReadOptions::default()).unwrap();
+        assert_eq!(seq.intrinsics, k);
+        assert_eq!(seq.defined_pairs, Some(vec![(0, 2), (1, 0)]));
+        let poses = std::fs::read_to_string(dir.path().join("poses.txt")).unwrap();
+        for i in 0..3 {
+            let written = room_frame(i, &k, 2.0).world_from_camera.unwrap();
+            // The text holds the matrix to the last bit; the pose made from it (a
+            // quaternion) is within rounding of the one written.
+            let numbers: Vec<f64> = poses
+                .lines()
+                .nth(i + 1)
+                .unwrap()
+                .split_whitespace()
+                .skip(1)
+                .map(|v| v.parse().unwrap())
+                .collect();
+            assert_eq!(numbers, written.row_major());
+            let read = seq.load(i).unwrap().world_from_camera.unwrap();
+            let gap = (read.matrix() - written.matrix()).abs().max();
+            assert!(gap < 1e-12, "frame {i}: {gap}");
+        }
+        // The format simgen has always written (its datasets stay byte-identical).
+        let text = std::fs::read_to_string(dir.path().join("intrinsics.txt")).unwrap();
+        assert_eq!(
+            text,
+            format!("{} {} {} {} 64 48 1000\n", k.fx, k.fy, k.cx, k.cy)
+        );
+        let poses = std::fs::read_to_string(dir.path().join("poses.txt")).unwrap();
+        assert!(poses.starts_with("# frame, then row-major world_from_camera"));
+        assert!(poses.lines().nth(1).unwrap().starts_with("000000 "));
     }
 
     #[test]
@@ -230,7 +297,7 @@ mod tests {
         std::fs::remove_file(dir.path().join("depth/000001.png")).unwrap();
         let msg = crate::error::expect_err(open("s", dir.path(), &ReadOptions::default()));
         assert!(
-            msg.contains("poses.txt:2") && msg.contains("000001.png"),
+            msg.contains("poses.txt:3") && msg.contains("000001.png"),
             "{msg}"
         );
     }
