@@ -45,45 +45,7 @@ pub const REGISTRY_VAR: &str = "F2M_DATASETS";
 /// The environment variable naming the folder of the shared samples.
 pub const SHARED_DATA_VAR: &str = "F2M_SHARED_DATA";
 
-/// The on-disk layouts the toolkit reads.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Format {
-    /// `color/ depth/ poses.txt intrinsics.txt` (the shared samples).
-    Simple,
-    /// TUM RGB-D (`rgb.txt depth.txt groundtruth.txt`).
-    Tum,
-    /// 7-Scenes (`seq-XX/frame-XXXXXX.*`).
-    SevenScenes,
-    /// 3DMatch RGB-D (the 7-Scenes layout plus `camera-intrinsics.txt`).
-    ThreedmatchRgbd,
-    /// ScanNet export (`color/ depth/ pose/ intrinsic/`).
-    Scannet,
-    /// Redwood / Open3D (`color|image/ depth/ trajectory.log`).
-    Redwood,
-    /// ScanNet++ iPhone streams (`iphone/{rgb,depth}/ pose_intrinsic_imu.json`).
-    ScannetppIphone,
-}
-
-impl Format {
-    /// The name used in `datasets.toml`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Format::Simple => "simple",
-            Format::Tum => "tum",
-            Format::SevenScenes => "seven-scenes",
-            Format::ThreedmatchRgbd => "threedmatch-rgbd",
-            Format::Scannet => "scannet",
-            Format::Redwood => "redwood",
-            Format::ScannetppIphone => "scannetpp-iphone",
-        }
-    }
-
-    /// True when a scene folder holds several sequences (`seq-XX/`).
-    fn has_subsequences(self) -> bool {
-        matches!(self, Format::SevenScenes | Format::ThreedmatchRgbd)
-    }
-}
+pub use crate::formats::Format;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -488,16 +450,7 @@ impl DatasetEntry {
             keep_unposed: unposed,
             ..self.read_options(root)?
         };
-        let mut sequence = match self.format {
-            Format::Simple => formats::simple::open(name, root, &options),
-            Format::Tum => formats::tum::open(name, root, &options),
-            Format::SevenScenes | Format::ThreedmatchRgbd => {
-                formats::seven_scenes::open(name, root, &options)
-            }
-            Format::Scannet => formats::scannet::open(name, root, &options),
-            Format::Redwood => formats::redwood::open(name, root, &options),
-            Format::ScannetppIphone => formats::scannetpp::open(name, root, &options),
-        }?;
+        let mut sequence = self.format.open(name, root, &options)?;
         if let Some(camera) = self.color_camera {
             sequence.color_registration = ColorRegistration::Reproject(camera);
         }
@@ -520,7 +473,7 @@ impl DatasetEntry {
             || self.invalid_depth.is_some()
             || self.max_depth_m.is_some()
         {
-            let default = default_depth(self.format, root)?;
+            let default = self.format.default_depth(root)?;
             Some(DepthEncoding {
                 scale: self.depth_scale.unwrap_or(default.scale),
                 invalid: self.invalid_depth.clone().unwrap_or(default.invalid),
@@ -560,29 +513,6 @@ fn normalize(p: &Path) -> PathBuf {
 fn is_seq_folder(p: &Path) -> bool {
     p.file_name()
         .is_some_and(|n| n.to_string_lossy().starts_with("seq-"))
-}
-
-fn default_depth(format: Format, root: &Path) -> Result<DepthEncoding> {
-    Ok(match format {
-        Format::Tum => DepthEncoding {
-            scale: formats::tum::DEPTH_SCALE,
-            ..DepthEncoding::millimetres()
-        },
-        Format::SevenScenes | Format::ThreedmatchRgbd => formats::seven_scenes::depth_encoding(),
-        Format::Simple => {
-            let p = root.join("intrinsics.txt");
-            let scale = if p.exists() {
-                Intrinsics::read_simple(&p)?.1.unwrap_or(1000.0)
-            } else {
-                1000.0
-            };
-            DepthEncoding {
-                scale,
-                ..DepthEncoding::millimetres()
-            }
-        }
-        Format::Scannet | Format::Redwood | Format::ScannetppIphone => DepthEncoding::millimetres(),
-    })
 }
 
 /// Expands `${VAR}` and `${VAR:-default}`. `F2M_SHARED_DATA` defaults to

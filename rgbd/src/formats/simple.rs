@@ -25,6 +25,21 @@ use crate::intrinsics::Intrinsics;
 use crate::pose::Pose;
 use crate::sequence::{ColorRegistration, FrameRecord, Sequence, list_files};
 
+/// The depth decoding at `root`: millimetre conventions with the scale of
+/// `intrinsics.txt` when it gives one (1000 units per metre otherwise).
+pub fn depth_encoding(root: &Path) -> Result<DepthEncoding> {
+    let p = root.join("intrinsics.txt");
+    let scale = if p.exists() {
+        Intrinsics::read_simple(&p)?.1.unwrap_or(1000.0)
+    } else {
+        1000.0
+    };
+    Ok(DepthEncoding {
+        scale,
+        ..DepthEncoding::millimetres()
+    })
+}
+
 /// Writes `root/intrinsics.txt`: `fx fy cx cy width height depth_scale`, each number
 /// as Rust prints it (the shortest text that reads back to the same value).
 pub fn write_intrinsics(root: &Path, k: &Intrinsics, depth_scale: f64) -> Result<()> {
