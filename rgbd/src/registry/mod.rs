@@ -24,13 +24,13 @@
 //! `../shared/data` beside the registry's folder. Relative roots are relative to the
 //! registry's folder. Unknown keys and bad values are errors naming the file, line,
 //! column and key.
+//!
+//! The file as serde reads it is `schema`; `variables` expands roots; `errors` turns a
+//! span into the file, line, column and key; this module validates and resolves.
 
 use std::collections::BTreeMap;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
-
-use serde::Deserialize;
-use toml::Spanned;
 
 use crate::color_camera::ColorCamera;
 use crate::error::{Error, Result, read_text};
@@ -45,65 +45,15 @@ pub const REGISTRY_VAR: &str = "F2M_DATASETS";
 /// The environment variable naming the folder of the shared samples.
 pub const SHARED_DATA_VAR: &str = "F2M_SHARED_DATA";
 
+mod errors;
+mod schema;
+mod variables;
+
 pub use crate::formats::Format;
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawRegistry {
-    #[serde(default)]
-    datasets: BTreeMap<String, Spanned<RawEntry>>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawEntry {
-    format: Format,
-    root: Spanned<String>,
-    #[serde(default)]
-    description: Option<String>,
-    #[serde(default)]
-    depth_scale: Option<Spanned<f64>>,
-    #[serde(default)]
-    invalid_depth: Option<Vec<u16>>,
-    #[serde(default)]
-    max_depth_m: Option<Spanned<f64>>,
-    #[serde(default)]
-    intrinsics: Option<Spanned<RawIntrinsics>>,
-    #[serde(default)]
-    color_camera: Option<Spanned<ColorCamera>>,
-    #[serde(default)]
-    auto_exposure: Option<bool>,
-    #[serde(default)]
-    trajectory: Option<String>,
-    #[serde(default)]
-    splits: Option<BTreeMap<String, Spanned<RawSplit>>>,
-    #[serde(default)]
-    provenance: Option<Provenance>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(untagged)]
-enum RawIntrinsics {
-    Values(Intrinsics),
-    File(IntrinsicsFile),
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct IntrinsicsFile {
-    file: String,
-    #[serde(default)]
-    width: Option<u32>,
-    #[serde(default)]
-    height: Option<u32>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(untagged)]
-enum RawSplit {
-    Scenes(Vec<String>),
-    File { file: String },
-}
+use errors::{line_col, registry_error};
+use schema::{RawIntrinsics, RawRegistry, RawSplit};
+use variables::expand_vars;
 
 pub use crate::provenance::Provenance;
 
@@ -513,98 +463,6 @@ fn normalize(p: &Path) -> PathBuf {
 fn is_seq_folder(p: &Path) -> bool {
     p.file_name()
         .is_some_and(|n| n.to_string_lossy().starts_with("seq-"))
-}
-
-/// Expands `${VAR}` and `${VAR:-default}`. `F2M_SHARED_DATA` defaults to
-/// `<base>/../shared/data`.
-fn expand_vars(
-    spec: &str,
-    base: &Path,
-    env: &dyn Fn(&str) -> Option<String>,
-) -> std::result::Result<String, String> {
-    let mut out = String::new();
-    let mut rest = spec;
-    while let Some(start) = rest.find("${") {
-        out.push_str(&rest[..start]);
-        let after = &rest[start + 2..];
-        let end = after
-            .find('}')
-            .ok_or_else(|| format!("unterminated ${{...}} in {spec:?}"))?;
-        let inner = &after[..end];
-        let (var, default) = match inner.split_once(":-") {
-            Some((v, d)) => (v, Some(d)),
-            None => (inner, None),
-        };
-        if var.is_empty() || !var.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
-            return Err(format!("bad variable name {var:?} in {spec:?}"));
-        }
-        let value = env(var)
-            .filter(|v| !v.is_empty())
-            .or_else(|| default.map(String::from))
-            .or_else(|| {
-                (var == SHARED_DATA_VAR).then(|| {
-                    base.join("..")
-                        .join("shared")
-                        .join("data")
-                        .display()
-                        .to_string()
-                })
-            })
-            .ok_or_else(|| format!("environment variable {var} is not set"))?;
-        out.push_str(&value);
-        rest = &after[end + 1..];
-    }
-    out.push_str(rest);
-    Ok(out)
-}
-
-fn line_col(text: &str, offset: usize) -> (usize, usize) {
-    let offset = offset.min(text.len());
-    let before = &text[..offset];
-    let line = before.matches('\n').count() + 1;
-    let col = before.rfind('\n').map_or(offset, |i| offset - i - 1) + 1;
-    (line, col)
-}
-
-/// Builds a registry error at `span`, naming the dotted key found there.
-fn registry_error(path: &Path, text: &str, span: Range<usize>, message: &str) -> Error {
-    let (line, column) = line_col(text, span.start);
-    Error::Registry {
-        path: path.to_path_buf(),
-        line,
-        column,
-        key: key_at(text, line),
-        message: message.to_string(),
-    }
-}
-
-/// The dotted key of `line` (1-based): the enclosing `[table]` plus the line's own key.
-fn key_at(text: &str, line: usize) -> String {
-    let lines: Vec<&str> = text.lines().collect();
-    let own = lines
-        .get(line.saturating_sub(1))
-        .copied()
-        .unwrap_or("")
-        .trim();
-    let header = |l: &str| {
-        let l = l.trim();
-        (l.starts_with('[') && l.contains(']'))
-            .then(|| l.trim_matches(|c| c == '[' || c == ']').trim().to_string())
-    };
-    if let Some(h) = header(own) {
-        return h;
-    }
-    let table = lines[..line.saturating_sub(1).min(lines.len())]
-        .iter()
-        .rev()
-        .find_map(|l| header(l));
-    let key = own.split_once('=').map(|(k, _)| k.trim().to_string());
-    match (table, key) {
-        (Some(t), Some(k)) => format!("{t}.{k}"),
-        (Some(t), None) => t,
-        (None, Some(k)) => k,
-        (None, None) => "(top level)".into(),
-    }
 }
 
 #[cfg(test)]
