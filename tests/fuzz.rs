@@ -707,7 +707,7 @@ fn fuzz_images_depth_and_colour() {
     write_depth_png(&d.join("d.png"), &f.depth, 1000.0).unwrap();
     write_color(&d.join("c.png"), &f.color).unwrap();
     write_color(&d.join("c.jpg"), &f.color).unwrap();
-    simgen::output::write_depth_exr(&d.join("d.exr"), &f.depth).unwrap();
+    render::output::write_depth_exr(&d.join("d.exr"), &f.depth).unwrap();
     let files = ["d.png", "c.png", "c.jpg", "d.exr"].map(|n| std::fs::read(d.join(n)).unwrap());
     let encoding = rgbd::DepthEncoding::millimetres();
     fuzz(
@@ -720,8 +720,8 @@ fn fuzz_images_depth_and_colour() {
             match which {
                 0 => read_depth(&p, &encoding).is_ok(),
                 1 | 2 => read_color(&p).is_ok(),
-                3 => simgen::output::read_depth_exr(&p).is_ok(),
-                _ => simgen::texture::Texture::load(&p).is_ok(),
+                3 => render::output::read_depth_exr(&p).is_ok(),
+                _ => render::texture::Texture::load(&p).is_ok(),
             }
         },
     );

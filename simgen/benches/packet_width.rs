@@ -1,6 +1,6 @@
 //! Path-tracing speed with Embree's incoherent fast batches (`Traversal::Fast`, every
 //! round but the camera rays') in 8-wide against 16-wide packets
-//! (`simgen::accel::embree::PacketWidth`; camera rays always go in 16-wide ones), in
+//! (`render::accel::embree::PacketWidth`; camera rays always go in 16-wide ones), in
 //! one process: both casters over the same mesh, renders alternating width by width
 //! (the order swapped every round), so that the machine's drift hits both alike.
 //! Prints each round's Msamples/s and the median ratio 8 / 16 with its range, per
@@ -13,8 +13,8 @@
 
 use std::time::Instant;
 
-use simgen::accel::embree::{EmbreeCaster, PacketWidth};
-use simgen::integrator::{RenderSettings, render};
+use render::accel::embree::{EmbreeCaster, PacketWidth};
+use render::integrator::{RenderSettings, render};
 use simgen::speed_scenes::speed_scene;
 
 fn median(mut xs: Vec<f64>) -> f64 {

@@ -13,11 +13,11 @@
 
 use std::path::PathBuf;
 
-use simgen::accel::{Backend, build};
-use simgen::camera::PinholeCamera;
-use simgen::export::mitsuba::export_scene;
-use simgen::integrator::{RenderSettings, render};
-use simgen::output::{
+use render::accel::{Backend, build};
+use render::camera::PinholeCamera;
+use render::integrator::{RenderSettings, render};
+use render::mitsuba::export_scene;
+use render::output::{
     write_color_exr, write_color_npy, write_color_png, write_depth_exr, write_instance_png,
     write_normals_exr,
 };

@@ -6,11 +6,11 @@
 
 use std::path::PathBuf;
 
-use simgen::accel::{Backend, build};
-use simgen::clutter::{cameras, clutter_scene};
-use simgen::depth::render_depth;
-use simgen::export::mitsuba;
-use simgen::output::write_depth_npy;
+use render::accel::{Backend, build};
+use render::depth::render_depth;
+use render::fixtures::clutter::{cameras, clutter_scene};
+use render::mitsuba;
+use render::output::write_depth_npy;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();

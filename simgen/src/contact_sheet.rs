@@ -6,8 +6,6 @@ use std::path::Path;
 
 use image::{GenericImage, Rgb, RgbImage, imageops};
 
-use crate::generate::{GenerateConfig, PairRecord};
-
 const THUMB_W: u32 = 160;
 
 fn thumbs(dir: &Path, frame: u32, th: u32) -> rgbd::Result<(RgbImage, RgbImage)> {
@@ -37,20 +35,22 @@ fn thumbs(dir: &Path, frame: u32, th: u32) -> rgbd::Result<(RgbImage, RgbImage)>
     ))
 }
 
-/// Writes `dir/contact_sheet.png`.
-pub fn write(dir: &Path, config: &GenerateConfig, pairs: &[PairRecord]) -> rgbd::Result<()> {
-    let th = (THUMB_W * config.height / config.width).max(1);
+/// Writes `dir/contact_sheet.png` for a scene of `frames` frames of `width` x `height`
+/// pixels whose pairs are `pairs` (reference, source) frame ids; a sequence has none.
+pub fn write(
+    dir: &Path,
+    (width, height): (u32, u32),
+    frames: u32,
+    pairs: &[(u32, u32)],
+) -> rgbd::Result<()> {
+    let th = (THUMB_W * height / width).max(1);
     let rows: Vec<(u32, u32)> = if pairs.is_empty() {
-        let n = config.frames_per_scene();
-        (0..2).map(|r| (r * n / 2, (2 * r + 1) * n / 4)).collect()
+        (0..2)
+            .map(|r| (r * frames / 2, (2 * r + 1) * frames / 4))
+            .collect()
     } else {
         let step = (pairs.len() / 4).max(1);
-        pairs
-            .iter()
-            .step_by(step)
-            .take(4)
-            .map(|p| (p.reference, p.source))
-            .collect()
+        pairs.iter().step_by(step).take(4).copied().collect()
     };
     let mut sheet = RgbImage::from_pixel(
         4 * THUMB_W + 6,

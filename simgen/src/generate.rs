@@ -31,22 +31,22 @@ use std::time::Instant;
 use indicatif::ProgressBar;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use render::accel::{self, Backend, Layered, RayCaster};
+use render::camera::PinholeCamera;
+use render::depth::render_depth;
+use render::integrator::{RenderSettings, render};
+use render::output;
+use render::sampler::hash64;
+use render::scene::Scene;
+use render::trace::SceneCaster;
 use rgbd::provenance::Provenance;
 use rgbd::{DepthImage, Intrinsics, Pose};
 use serde::{Deserialize, Serialize};
 use sha2::Digest;
 
-use crate::accel::{self, Backend, Layered, RayCaster};
-use crate::camera::PinholeCamera;
-use crate::depth::render_depth;
-use crate::integrator::{RenderSettings, render};
 use crate::objects::ObjectLibrary;
-use crate::output;
 use crate::poses::{PairConfig, SequenceConfig, sample_pair, sequence};
 use crate::recipe::{CeilingLight, RecipeConfig, SceneSetup, build_scene, light_mesh, with_lights};
-use crate::sampler::hash64;
-use crate::scene::Scene;
-use crate::trace::SceneCaster;
 
 /// Pairs of frames, or smooth sequences.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -671,7 +671,13 @@ pub fn generate_scene(
             rgbd::formats::tum::write_trajectory(&dir.join("groundtruth.txt"), &traj)?;
         }
     }
-    crate::contact_sheet::write(&dir, config, &pairs)?;
+    let sheet_pairs: Vec<(u32, u32)> = pairs.iter().map(|p| (p.reference, p.source)).collect();
+    crate::contact_sheet::write(
+        &dir,
+        (config.width, config.height),
+        config.frames_per_scene(),
+        &sheet_pairs,
+    )?;
     let record = SceneRecord {
         name: name.clone(),
         index,

@@ -7,9 +7,9 @@
 
 use nalgebra::{Unit, UnitQuaternion, Vector3};
 use rand::Rng;
+use render::camera::look_at;
 use rgbd::Pose;
 
-use crate::clutter::look_at;
 use crate::recipe::gauss;
 
 /// Pair-sampling parameters (the paper's values by default).

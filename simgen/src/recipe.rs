@@ -8,12 +8,12 @@
 use nalgebra::{Matrix4, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use render::accel::TriangleMesh;
+use render::sampler::hash64;
+use render::scene::{Bsdf, Material, Scene};
 
-use crate::accel::TriangleMesh;
 use crate::objects::materials::{random_color, random_texture};
 use crate::objects::{LoadError, ObjectLibrary};
-use crate::sampler::hash64;
-use crate::scene::{Bsdf, Material, Scene};
 
 /// Recipe parameters.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -121,8 +121,8 @@ fn grid_face(
     nu: u32,
     nv: u32,
     holes: &[(u32, u32)],
-) -> crate::scene::ShadedMesh {
-    let mut m = crate::scene::ShadedMesh::default();
+) -> render::scene::ShadedMesh {
+    let mut m = render::scene::ShadedMesh::default();
     for i in 0..nu {
         for j in 0..nv {
             if holes.contains(&(i, j)) {

@@ -6,15 +6,15 @@
 use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use render::camera::PinholeCamera;
+use render::camera::look_at;
+use render::fixtures::scenes::{cornell, cornell_eye, cornell_glossy, cornell_textured, open_sky};
+use render::scene::Scene;
 
-use crate::camera::PinholeCamera;
-use crate::clutter::look_at;
 use crate::generate::GenerateConfig;
 use crate::objects::procedural::ProceduralLibrary;
 use crate::poses::sample_pair;
 use crate::recipe::{build_scene, with_lights};
-use crate::scene::Scene;
-use crate::testscenes::{cornell, cornell_eye, cornell_glossy, cornell_textured, open_sky};
 
 /// The names [`speed_scene`] knows.
 pub const SPEED_SCENES: [&str; 5] = ["diffuse", "glossy", "textured", "sky", "simrgbd"];

@@ -334,20 +334,20 @@ fn measure(config: &GenerateConfig, lib: &dyn ObjectLibrary) -> Result<Measured>
     let setup = simgen::recipe::build_scene(&config.recipe, lib, config.seed, 0)?;
     let scene = simgen::recipe::with_lights(&setup.scene, &setup.lights);
     let backend = if config.backend == "obvhs" {
-        simgen::accel::Backend::Obvhs
+        render::accel::Backend::Obvhs
     } else {
-        simgen::accel::Backend::Embree
+        render::accel::Backend::Embree
     };
-    let caster = simgen::accel::build(backend, &scene.mesh)?;
+    let caster = render::accel::build(backend, &scene.mesh)?;
     let (world_from_src, _) = simgen::poses::sample_pair(
         &config.pairs,
         &mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1),
     );
-    let camera = simgen::camera::PinholeCamera {
+    let camera = render::camera::PinholeCamera {
         intrinsics: config.intrinsics().resized(48, 36),
         world_from_camera: world_from_src,
     };
-    let settings = simgen::integrator::RenderSettings {
+    let settings = render::integrator::RenderSettings {
         spp: config.spp,
         max_depth: config.max_depth,
         rr_depth: 5,
@@ -355,16 +355,16 @@ fn measure(config: &GenerateConfig, lib: &dyn ObjectLibrary) -> Result<Measured>
     };
     // A first render prepares the per-material tables and the path tracer's BVH
     // (once per scene in a real run).
-    let warm = simgen::camera::PinholeCamera {
+    let warm = render::camera::PinholeCamera {
         intrinsics: config.intrinsics().resized(8, 6),
         ..camera
     };
-    simgen::integrator::render(&scene, caster.as_ref(), &warm, &settings);
+    render::integrator::render(&scene, caster.as_ref(), &warm, &settings);
     // Per-scene setup: objects, the BVHs (Embree builds its fast path-tracing scene on
     // the first render) and the material tables.
     let build_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    simgen::integrator::render(&scene, caster.as_ref(), &camera, &settings);
+    render::integrator::render(&scene, caster.as_ref(), &camera, &settings);
     let samples_per_s = f64::from(48 * 36 * config.spp) / t1.elapsed().as_secs_f64();
     Ok(Measured {
         build_s,

@@ -1,9 +1,8 @@
-//! Exporters: simgen scenes to Mitsuba (the renderer cross-check) and generated
-//! datasets to the layouts other registration code reads ([`layouts`], one module per
-//! layout).
+//! Exporters of generated datasets to the layouts other registration code reads
+//! ([`layouts`], one module per layout). Scenes go to Mitsuba through
+//! `render::mitsuba`.
 
 pub mod layouts;
-pub mod mitsuba;
 mod scannet;
 mod threedmatch;
 mod threedmatch_rgbd;

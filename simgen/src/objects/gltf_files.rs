@@ -14,11 +14,11 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix4;
+use render::scene::{Bsdf, Material, ShadedMesh};
+use render::texture::Texture;
 use rgbd::containment::AllowedRoot;
 
 use super::{LoadError, Object, Part};
-use crate::scene::{Bsdf, Material, ShadedMesh};
-use crate::texture::Texture;
 
 /// Every `.gltf` / `.glb` under `root` (recursively, sorted), category = parent folder.
 pub fn find_files(root: &Path) -> Result<Vec<(String, PathBuf)>, LoadError> {

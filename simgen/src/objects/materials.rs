@@ -3,9 +3,8 @@
 //! glossy plastic and metal.
 
 use rand::Rng;
-
-use crate::scene::Material;
-use crate::texture::Texture;
+use render::scene::Material;
+use render::texture::Texture;
 
 /// Texture size of the procedural textures, texels.
 const SIZE: u32 = 64;
@@ -102,7 +101,7 @@ pub fn random_material(rng: &mut impl Rng, textures: &mut Vec<Texture>, label: &
         if rng.random::<f32>() < 0.3 {
             // Some textured surfaces are varnished.
             Material {
-                bsdf: crate::scene::Bsdf::RoughPlastic {
+                bsdf: render::scene::Bsdf::RoughPlastic {
                     alpha: rng.random_range(0.1..0.5),
                     ior: 1.5,
                 },

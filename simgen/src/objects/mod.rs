@@ -15,8 +15,8 @@ pub mod shapes;
 
 use std::path::{Path, PathBuf};
 
-use crate::scene::{Material, ShadedMesh};
-use crate::texture::Texture;
+use render::scene::{Material, ShadedMesh};
+use render::texture::Texture;
 
 /// One mesh of an object with its material.
 #[derive(Clone, Debug)]
@@ -221,7 +221,7 @@ impl ObjectLibrary for FileLibrary {
     }
 
     fn object(&self, seed: u64, scene: u32, index: u32) -> Result<Object, LoadError> {
-        let k = (crate::sampler::hash64(&[seed, 0x6f626a, u64::from(scene), u64::from(index)])
+        let k = (render::sampler::hash64(&[seed, 0x6f626a, u64::from(scene), u64::from(index)])
             % self.files.len() as u64) as usize;
         let (category, path) = &self.files[k];
         let mut o = (self.load)(path, category, &self.root)?;

@@ -13,11 +13,11 @@
 
 use std::path::{Path, PathBuf};
 
+use render::scene::{Material, ShadedMesh};
+use render::texture::Texture;
 use rgbd::containment::{AllowedRoot, Escape};
 
 use super::{LoadError, Object, Part};
-use crate::scene::{Material, ShadedMesh};
-use crate::texture::Texture;
 
 /// How to read an OBJ file.
 #[derive(Clone, Copy, Debug, Default)]
@@ -252,7 +252,7 @@ mod tests {
             .find(|p| p.material.color_map.is_none())
             .unwrap();
         assert!(
-            matches!(red.material.bsdf, crate::scene::Bsdf::RoughPlastic { alpha, .. } if (alpha - 0.1414).abs() < 1e-3)
+            matches!(red.material.bsdf, render::scene::Bsdf::RoughPlastic { alpha, .. } if (alpha - 0.1414).abs() < 1e-3)
         );
         let tex = o
             .parts

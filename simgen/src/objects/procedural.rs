@@ -6,11 +6,11 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use render::scene::ShadedMesh;
 
 use super::shapes::{append, cuboid, cylinder, ellipsoid, lathe, place, torus};
 use super::{LoadError, Object, ObjectLibrary, Part};
 use crate::objects::materials::random_material;
-use crate::scene::ShadedMesh;
 
 /// The categories, in draw order.
 pub const CATEGORIES: [&str; 13] = [
@@ -336,7 +336,7 @@ pub fn make(category: &str, seed: u64) -> Object {
             let mut material =
                 random_material(&mut rng, &mut textures, &format!("{category}#{seed}/{i}"));
             if category == "plant" && i == 1 {
-                material = crate::scene::Material::diffuse([
+                material = render::scene::Material::diffuse([
                     rng.random_range(0.02..0.1),
                     rng.random_range(0.15..0.4),
                     rng.random_range(0.02..0.12),
@@ -363,7 +363,7 @@ impl ObjectLibrary for ProceduralLibrary {
     }
 
     fn object(&self, seed: u64, scene: u32, index: u32) -> Result<Object, LoadError> {
-        let h = crate::sampler::hash64(&[seed, 0x70726f63, u64::from(scene), u64::from(index)]);
+        let h = render::sampler::hash64(&[seed, 0x70726f63, u64::from(scene), u64::from(index)]);
         let category = self.categories[(h % self.categories.len() as u64) as usize];
         let mut o = make(category, h);
         o.normalize()

@@ -3,9 +3,8 @@
 //! places them into one part.
 
 use nalgebra::{Matrix4, Vector3, Vector4};
-
-use crate::accel::TriangleMesh;
-use crate::scene::ShadedMesh;
+use render::accel::TriangleMesh;
+use render::scene::ShadedMesh;
 
 /// Appends `other` transformed by `m` to `out` (normals by the inverse transpose).
 pub fn append(out: &mut ShadedMesh, other: &ShadedMesh, m: &Matrix4<f64>) {
@@ -163,7 +162,7 @@ pub fn disc(radius: f64, segments: u32, up: bool) -> ShadedMesh {
 
 /// An ellipsoid of semi-axes `radii` centred at `centre`.
 pub fn ellipsoid(radii: [f64; 3], centre: [f64; 3]) -> ShadedMesh {
-    let unit = crate::testscenes::smooth_sphere(12, 24);
+    let unit = render::primitives::smooth_sphere(12, 24);
     let mut m = ShadedMesh::default();
     append(&mut m, &unit, &place(centre, radii));
     m

@@ -1,6 +1,6 @@
 //! The OpenCV pinhole camera, built from `rgbd::Intrinsics` and `world_from_camera`.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use rgbd::{Intrinsics, Pose};
 
 use crate::accel::Ray;
@@ -86,10 +86,23 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     ]
 }
 
+/// An OpenCV camera at `eye` looking at `target`, world z up (camera y points down).
+pub fn look_at(eye: Vector3<f64>, target: Vector3<f64>) -> Pose {
+    let forward = (target - eye).normalize();
+    let up = if forward.z.abs() > 0.999 {
+        Vector3::y()
+    } else {
+        Vector3::z()
+    };
+    let right = forward.cross(&up).normalize();
+    let down = forward.cross(&right);
+    let m = Matrix3::from_columns(&[right, down, forward]);
+    Pose::from_parts(UnitQuaternion::from_matrix(&m), eye)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clutter::look_at;
 
     #[test]
     fn the_generator_gives_the_camera_rays_bit_for_bit() {
@@ -111,5 +124,15 @@ mod tests {
             );
             assert_eq!(g.origin, ray.origin);
         }
+    }
+
+    #[test]
+    fn look_at_is_opencv() {
+        let p = look_at(Vector3::new(0.0, -2.0, 0.0), Vector3::zeros());
+        // Camera z looks along +y (towards the target), camera y points down (-z world).
+        let r = p.rotation_matrix();
+        assert!((r.column(2) - Vector3::y()).norm() < 1e-12);
+        assert!((r.column(1) + Vector3::z()).norm() < 1e-12);
+        assert!((r.determinant() - 1.0).abs() < 1e-12);
     }
 }

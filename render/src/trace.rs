@@ -432,7 +432,7 @@ mod tests {
     #[test]
     fn packed_surface_points_match_the_full_precision_ones() {
         // Textured instances, a smooth sphere and a sphere light: every field matters.
-        let scene = crate::testscenes::cornell_textured();
+        let scene = crate::fixtures::scenes::cornell_textured();
         let inner = build(Backend::BruteForce, &scene.mesh).unwrap();
         let tables = SurfaceTables::new(&scene);
         // From inside the room: towards the smooth sphere, the sphere light, anywhere.

@@ -5,7 +5,8 @@ use rgbd::{Intrinsics, Pose};
 
 use super::*;
 use crate::accel::{Backend, TriangleMesh, build};
-use crate::clutter::{look_at, subdivided_cube, uv_sphere};
+use crate::camera::look_at;
+use crate::primitives::{subdivided_cube, uv_sphere};
 use crate::scene::Material;
 
 fn scaled(mesh: &TriangleMesh, s: f32, flip: bool) -> TriangleMesh {
@@ -271,8 +272,8 @@ fn the_same_seed_gives_the_same_image_whatever_the_thread_count() {
 fn bad_geometry_never_gives_a_nan_pixel() {
     // A room, then a mesh with a NaN vertex, zero-area triangles, normals that are NaN
     // or zero, UVs that are infinite, and a textured plastic and a cut-out on it.
-    let mut scene = crate::testscenes::cornell();
-    let tex = scene.add_texture(crate::testscenes::checker_texture(8, 2));
+    let mut scene = crate::fixtures::scenes::cornell();
+    let tex = scene.add_texture(crate::fixtures::scenes::checker_texture(8, 2));
     let bad = crate::scene::ShadedMesh {
         mesh: TriangleMesh {
             positions: vec![

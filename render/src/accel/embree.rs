@@ -4,7 +4,7 @@
 //! no cracks on shared edges; fast batches go through ray packets over a second,
 //! non-robust scene of high build quality that shares the geometry and is built on
 //! first use (path tracing casts tens of rays per pixel, so the slower build pays;
-//! figures in `cargo bench -p simgen --bench raycast`). [`Traversal::Fast`] packets
+//! figures in `cargo bench -p render --bench raycast`). [`Traversal::Fast`] packets
 //! have the CPU's vector width ([`PacketWidth`]); [`Traversal::FastCoherent`] ones
 //! always 16 lanes, since a frustum of more rays that go the same way saves more
 //! traversal steps (`cargo bench -p simgen --bench packet_width`).

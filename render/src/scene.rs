@@ -239,7 +239,7 @@ impl Scene {
     ) {
         let m = Matrix4::new_translation(&Vector3::from(centre)) * Matrix4::new_scaling(radius_m);
         self.push(
-            &crate::clutter::uv_sphere(24, 48),
+            &crate::primitives::uv_sphere(24, 48),
             &[],
             &[],
             &m,

@@ -1,5 +1,5 @@
 //! Ray-casting throughput on a Sim-RGBD-like scene (~970k triangles: the clutter scene
-//! of `simgen::clutter`, 400 objects), primary / diffuse-bounce / shadow rays from 4
+//! of `render::fixtures::clutter`, 400 objects), primary / diffuse-bounce / shadow rays from 4
 //! paper-style cameras at 640x480, for every backend next to raw Embree calls on the
 //! same rays. Prints Mrays/s (best of 5 rounds, rayon over chunks of 1024 rays); all
 //! rows alternate inside each round, so machine noise hits them alike and their ratios
@@ -11,7 +11,7 @@
 //! structure-of-arrays rays on a non-robust scene (for the batches and lanes, against
 //! the raw packets of the backend's width).
 //!
-//!     cargo bench -p simgen --bench raycast
+//!     cargo bench -p render --bench raycast
 
 use std::ops::Range;
 use std::time::Instant;
@@ -19,8 +19,8 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use simgen::accel::{Backend, Ray, RayCaster, RayLanes, Traversal, TriangleMesh, build};
-use simgen::clutter::{cameras, clutter_scene};
+use render::accel::{Backend, Ray, RayCaster, RayLanes, Traversal, TriangleMesh, build};
+use render::fixtures::clutter::{cameras, clutter_scene};
 
 fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     [
@@ -272,7 +272,7 @@ fn main() {
     #[cfg(feature = "embree")]
     {
         let row = |name: &str| rows.iter().find(|r| r.0 == name).expect("a row").1;
-        let width = simgen::accel::embree::PacketWidth::from_environment().lanes();
+        let width = render::accel::embree::PacketWidth::from_environment().lanes();
         println!("embree's fast batches and lanes use packets of {width} lanes");
         let packets = format!("raw embree3 packets, {width} lanes");
         for (ours, reference) in [

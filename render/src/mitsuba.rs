@@ -1,4 +1,4 @@
-//! A simgen scene for Mitsuba 3: the mesh as binary PLY and the cameras as JSON that
+//! A scene for Mitsuba 3: the mesh as binary PLY and the cameras as JSON that
 //! `simgen/reference/mitsuba_depth.py` turns into Mitsuba sensors.
 //!
 //! Camera conversion (RENDERER.md §1.1): Mitsuba's camera frame is OpenCV's rotated
@@ -170,12 +170,12 @@ fn write_texture_exr(path: &Path, texture: &Texture, tint: [f32; 3]) -> rgbd::Re
 
 /// Writes a full [`Scene`] for Mitsuba: one PLY per (material, emission) group (with
 /// shading normals and UVs) and `scene.json` with each group's BSDF (exported
-/// `twosided`, as simgen's BSDFs are; textured colours as linear EXR bitmaps with the
+/// `twosided`, as our BSDFs are; textured colours as linear EXR bitmaps with the
 /// constant colour multiplied in) and area-emitter radiance (one-sided along the face
-/// normal, as in simgen), the constant or image environment, the cameras and the
+/// normal, as here), the constant or image environment, the cameras and the
 /// integrator settings (Mitsuba's `path` integrator with the same `max_depth` and
 /// `rr_depth`). Alpha cut-outs are refused: Mitsuba's `mask` is stochastic where
-/// simgen's cut-outs are a deterministic threshold (they are tested analytically).
+/// our cut-outs are a deterministic threshold (they are tested analytically).
 pub fn export_scene(
     dir: &Path,
     scene: &Scene,

@@ -28,8 +28,8 @@ use std::ops::Range;
 use crate::accel::{Hit, RayCaster, RayLanes, Traversal};
 use crate::bsdf;
 use crate::camera::RayGenerator;
+use crate::context::{Context, environment_radiance};
 use crate::glossy_lanes::GlossyLanes;
-use crate::integrator::{Context, environment_radiance};
 use crate::lanes::{
     Lanes3, W, at, column, dot, frame, lanes, lanes_mut, load, load3, padded, resize3, set, store,
     store3, sub,
