@@ -764,7 +764,9 @@ fn fuzz_checkpoint_metadata() {
 
 /// A one-scene Sim-RGBD sequence dataset of 3 frames at 16x12, made once.
 fn tiny_simgen_dataset(out: &Path) {
-    use simgen::generate::*;
+    use simgen::config::{GenerateConfig, Mode};
+    use simgen::dataset::{claim_output, write_manifest};
+    use simgen::generate::{RunStats, generate_scene};
     let mut config = GenerateConfig {
         scenes: 1,
         split: [1, 0],
@@ -802,7 +804,7 @@ fn fuzz_simgen_manifest_and_scene_record() {
     let manifest_path = data.join("manifest.json");
     let scene_path = data
         .join("scenes")
-        .join(simgen::generate::scene_name(0))
+        .join(simgen::manifest::scene_name(0))
         .join("scene.json");
     let originals = [
         std::fs::read(&manifest_path).unwrap(),

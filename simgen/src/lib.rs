@@ -10,18 +10,23 @@
 //! poses, randomness derived from (seed, scene, frame, pixel, sample).
 //!
 //! Map: objects from procedural shapes, OBJ, glTF and ShapeNet folders ([`objects`]);
-//! the scene recipe ([`recipe`]); camera pairs and sequences ([`poses`]); the run with
-//! its layout and manifest ([`generate`]) and its contact sheet ([`contact_sheet`]);
-//! the layouts other registration code reads ([`export`]); a run as a Slurm job array
-//! ([`slurm`]). The named scenes of the speed figures are in `speed_scenes`, behind
+//! the scene recipe ([`recipe`]); camera poses ([`poses`]) and the pair search over
+//! them (the private `pair_search`); the configuration ([`config`]); the run, scene by
+//! scene ([`generate`]), with its records ([`manifest`]), its shared dataset folder
+//! ([`dataset`]) and a contact sheet per scene ([`contact_sheet`]); the layouts other
+//! registration code reads ([`export`]); a run as a Slurm job array ([`slurm`]). The named scenes of the speed figures are in `speed_scenes`, behind
 //! the `fixtures` feature.
 
 #![deny(missing_docs)]
 
+pub mod config;
 pub mod contact_sheet;
+pub mod dataset;
 pub mod export;
 pub mod generate;
+pub mod manifest;
 pub mod objects;
+mod pair_search;
 pub mod poses;
 pub mod recipe;
 pub mod slurm;

@@ -11,7 +11,7 @@ use render::camera::look_at;
 use render::fixtures::scenes::{cornell, cornell_eye, cornell_glossy, cornell_textured, open_sky};
 use render::scene::Scene;
 
-use crate::generate::GenerateConfig;
+use crate::config::GenerateConfig;
 use crate::objects::procedural::ProceduralLibrary;
 use crate::poses::sample_pair;
 use crate::recipe::{build_scene, with_lights};

@@ -7,10 +7,11 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use rgbd::cli::{fraction, fraction_below_one, positive_finite, positive_range, whole_pair};
+use simgen::config::{GenerateConfig, GenerateError, Mode};
+use simgen::dataset::{claim_output, registry_entry, write_manifest};
 use simgen::export::layouts::{ExportOptions, Layout, export};
-use simgen::generate::{
-    GenerateConfig, Mode, RunStats, claim_output, generate_scene, registry_entry, write_manifest,
-};
+use simgen::generate::{RunStats, generate_scene};
+use simgen::manifest::Manifest;
 use simgen::objects::{
     FileLibrary, ObjectLibrary, gltf_files, obj, procedural::ProceduralLibrary, shapenet,
 };
@@ -586,15 +587,7 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
         }
         claim_output(&out, &config)?;
         if !write_manifest(&out, &config)? {
-            let path = out.join("manifest.json");
-            let manifest: serde_json::Value = serde_json::from_slice(
-                &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
-            )
-            .with_context(|| format!("{}", path.display()))?;
-            let missing: Vec<&str> = manifest["missing_scenes"]
-                .as_array()
-                .map(|m| m.iter().filter_map(|v| v.as_str()).collect())
-                .unwrap_or_default();
+            let missing = Manifest::read(&out.join("manifest.json"))?.missing_scenes;
             bail!(
                 "{} is incomplete: {} of {} scenes missing ({}); rerun the tasks of their shards (scene k is shard k mod N + 1), finished scenes are kept",
                 out.display(),
@@ -626,7 +619,7 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
         progress.set_message(format!("scene {i}"));
         let r = match generate_scene(&config, lib.as_ref(), &out, i, &mut stats, &progress) {
             Ok(r) => r,
-            Err(e @ simgen::generate::GenerateError::Busy { .. }) => {
+            Err(e @ GenerateError::Busy { .. }) => {
                 busy += 1;
                 progress.suspend(|| println!("{e}"));
                 continue;

@@ -41,7 +41,8 @@ use rgbd::formats::ReadOptions;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::generate::{Mode, SceneRecord};
+use crate::config::Mode;
+use crate::manifest::{Manifest, SceneRecord};
 
 /// The export formats.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -151,20 +152,6 @@ pub struct ExportRecord {
     pub pairs: usize,
 }
 
-#[derive(Deserialize)]
-struct Manifest {
-    complete: bool,
-    mode: Mode,
-    #[serde(default)]
-    missing_scenes: Vec<String>,
-    scenes: Vec<ManifestScene>,
-}
-
-#[derive(Deserialize)]
-struct ManifestScene {
-    name: String,
-}
-
 /// A finished scene of the source.
 pub(crate) struct SourceScene {
     pub record: SceneRecord,
@@ -182,8 +169,7 @@ fn read_source(
     let manifest_path = dataset.join("manifest.json");
     let bytes = std::fs::read(&manifest_path).map_err(|e| rgbd::Error::io(&manifest_path, e))?;
     let sha = format!("{:x}", Sha256::digest(&bytes));
-    let m: Manifest = serde_json::from_slice(&bytes)
-        .map_err(|e| invalid(&manifest_path, format!("line {}: {e}", e.line())))?;
+    let m = Manifest::parse(&manifest_path, &bytes)?;
     if !m.complete && !options.allow_incomplete {
         return Err(invalid(
             &manifest_path,

@@ -1,0 +1,261 @@
+//! What determines a dataset's bytes: the generator's configuration
+//! ([`GenerateConfig`], hashed into every record it writes) with its checks, the
+//! provenance it records, and why a run stops ([`GenerateError`]).
+
+use std::path::PathBuf;
+
+use render::accel::{self, Backend};
+use rgbd::Intrinsics;
+use rgbd::provenance::Provenance;
+use serde::{Deserialize, Serialize};
+use sha2::Digest;
+
+use crate::poses::{PairConfig, SequenceConfig};
+use crate::recipe::RecipeConfig;
+
+/// Pairs of frames, or smooth sequences.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Camera pairs filtered by overlap (the paper's Sim-RGBD).
+    Pairs,
+    /// Smooth trajectories with ground truth per frame.
+    Sequence,
+}
+
+/// Everything that determines a dataset's bytes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GenerateConfig {
+    /// Number of scenes.
+    pub scenes: u32,
+    /// Pairs per scene (pairs mode).
+    pub pairs_per_scene: u32,
+    /// Train/validation proportions (the paper: 60 and 30 of 90).
+    pub split: [u32; 2],
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Samples per pixel.
+    pub spp: u32,
+    /// Maximum path vertices.
+    pub max_depth: u32,
+    /// The seed.
+    pub seed: u64,
+    /// Object source as given on the command line (`procedural`, `shapenet:PATH`, ...).
+    pub objects_from: String,
+    /// Pairs or sequences.
+    pub mode: Mode,
+    /// The recipe.
+    pub recipe: RecipeConfig,
+    /// Pair sampling.
+    pub pairs: PairConfig,
+    /// Sequence sampling.
+    pub sequence: SequenceConfig,
+    /// A pair is kept when its overlap exceeds this.
+    pub min_overlap: f64,
+    /// Candidate pairs tried per kept pair before the scene is an error.
+    pub max_tries_per_pair: u32,
+    /// Strength of the lighting change between a pair's frames (0 = none).
+    pub lighting_change: f64,
+    /// Write camera-frame normals.
+    pub normals: bool,
+    /// Write instance ids.
+    pub instances: bool,
+    /// Ray-casting backend.
+    pub backend: String,
+}
+
+impl Default for GenerateConfig {
+    fn default() -> Self {
+        GenerateConfig {
+            scenes: 90,
+            pairs_per_scene: 400,
+            split: [60, 30],
+            width: 640,
+            height: 480,
+            spp: 16,
+            max_depth: 6,
+            seed: 0,
+            objects_from: "procedural".into(),
+            mode: Mode::Pairs,
+            recipe: RecipeConfig::default(),
+            pairs: PairConfig::default(),
+            sequence: SequenceConfig::default(),
+            min_overlap: 0.3,
+            max_tries_per_pair: 200,
+            lighting_change: 0.3,
+            normals: false,
+            instances: true,
+            backend: "embree".into(),
+        }
+    }
+}
+
+impl GenerateConfig {
+    /// SHA-256 of the canonical JSON of the config (hex, first 16 digits).
+    pub fn hash(&self) -> String {
+        let json = serde_json::to_vec(self).expect("serialisable");
+        let digest = sha2::Sha256::digest(&json);
+        digest.iter().take(8).map(|b| format!("{b:02x}")).collect()
+    }
+
+    /// The intrinsics of every frame: the PrimeSense 640x480 camera (fx = fy = 525)
+    /// scaled to the image size, principal point at the centre.
+    pub fn intrinsics(&self) -> Intrinsics {
+        let mut k = Intrinsics::PRIMESENSE_640X480.resized(self.width, self.height);
+        k.cx = f64::from(self.width) / 2.0 - 0.5;
+        k.cy = f64::from(self.height) / 2.0 - 0.5;
+        k
+    }
+
+    /// Frames per scene.
+    pub fn frames_per_scene(&self) -> u32 {
+        match self.mode {
+            Mode::Pairs => 2 * self.pairs_per_scene,
+            Mode::Sequence => self.sequence.frames,
+        }
+    }
+
+    /// The split of scene `i`: the first `round(n * train / (train + val))` are `train`.
+    pub fn split_of(&self, i: u32) -> &'static str {
+        let total = u64::from(self.split[0] + self.split[1]).max(1);
+        let train =
+            ((u64::from(self.scenes) * u64::from(self.split[0]) + total / 2) / total) as u32;
+        if i < train { "train" } else { "val" }
+    }
+
+    /// The ray-casting backend named by [`GenerateConfig::backend`].
+    pub(crate) fn backend(&self) -> Result<Backend, GenerateError> {
+        match self.backend.as_str() {
+            "embree" => Ok(Backend::Embree),
+            "obvhs" => Ok(Backend::Obvhs),
+            other => Err(GenerateError::Config(format!(
+                "unknown backend {other:?} (embree or obvhs)"
+            ))),
+        }
+    }
+
+    /// Checks ranges; the message names the option.
+    pub fn validate(&self) -> Result<(), GenerateError> {
+        let bad = |m: String| Err(GenerateError::Config(m));
+        if self.scenes == 0 {
+            return bad("--scenes must be at least 1".into());
+        }
+        if self.width < 8 || self.height < 8 {
+            return bad(format!(
+                "--width/--height {}x{} is too small (at least 8x8)",
+                self.width, self.height
+            ));
+        }
+        if self.spp == 0 || self.max_depth == 0 {
+            return bad("--spp and --max-depth must be at least 1".into());
+        }
+        if !(0.0..1.0).contains(&self.min_overlap) {
+            return bad(format!(
+                "--min-overlap {} must be in [0, 1)",
+                self.min_overlap
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.lighting_change) {
+            return bad(format!(
+                "--lighting-change {} must be in [0, 1]",
+                self.lighting_change
+            ));
+        }
+        if self.mode == Mode::Pairs && self.pairs_per_scene == 0 {
+            return bad("--pairs-per-scene must be at least 1".into());
+        }
+        if self.mode == Mode::Sequence && self.sequence.frames < 2 {
+            return bad("--sequence-frames must be at least 2".into());
+        }
+        let s = self.recipe.object_size_m;
+        if !(s[0] > 0.0 && s[0] <= s[1]) {
+            return bad(format!("--object-size-m {s:?} must be 0 < min <= max"));
+        }
+        self.backend().map(|_| ())
+    }
+}
+
+/// Why generation stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    /// Bad settings.
+    #[error("{0}")]
+    Config(String),
+    /// A file could not be read or written.
+    #[error(transparent)]
+    Io(#[from] rgbd::Error),
+    /// An object could not be loaded.
+    #[error(transparent)]
+    Object(#[from] crate::objects::LoadError),
+    /// The ray caster could not be built.
+    #[error(transparent)]
+    Accel(#[from] accel::AccelError),
+    /// Another process is writing the scene.
+    #[error(
+        "scene {scene} is being written by {holder} (it holds {}); skipped here, rerun when it is done",
+        lock.display()
+    )]
+    Busy {
+        /// Scene index.
+        scene: u32,
+        /// Who holds the lock.
+        holder: String,
+        /// The lock file.
+        lock: PathBuf,
+    },
+    /// No acceptable pair was found.
+    #[error(
+        "scene {scene}, pair {pair}: no candidate reached overlap > {min_overlap} in {tries} tries (best {best:.3}); lower --min-overlap or check the scene"
+    )]
+    NoPair {
+        /// Scene index.
+        scene: u32,
+        /// Pair index.
+        pair: u32,
+        /// The threshold.
+        min_overlap: f64,
+        /// Tries spent.
+        tries: u32,
+        /// Best overlap seen.
+        best: f64,
+    },
+}
+
+/// The provenance of a run with `config`: this program, [`GenerateConfig::hash`], the
+/// seed and the toolkit's git revision.
+pub fn provenance_of(config: &GenerateConfig) -> Provenance {
+    Provenance {
+        generator: Some(format!("simgen {}", env!("CARGO_PKG_VERSION"))),
+        config_hash: Some(config.hash()),
+        seed: Some(config.seed),
+        git_revision: Some(rgbd::provenance::git_revision().unwrap_or_else(|| "unknown".into())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn splits_follow_the_proportions_and_configs_hash_stably() {
+        let c = GenerateConfig::default();
+        assert_eq!((0..90).filter(|&i| c.split_of(i) == "train").count(), 60);
+        let small = GenerateConfig {
+            scenes: 2,
+            ..GenerateConfig::default()
+        };
+        assert_eq!((small.split_of(0), small.split_of(1)), ("train", "val"));
+        assert_eq!(c.hash(), GenerateConfig::default().hash());
+        assert_ne!(c.hash(), small.hash());
+        assert!(
+            GenerateConfig {
+                min_overlap: 1.5,
+                ..GenerateConfig::default()
+            }
+            .validate()
+            .is_err()
+        );
+    }
+}
