@@ -775,7 +775,7 @@ fn tiny_simgen_dataset(out: &Path) {
         spp: 1,
         max_depth: 2,
         mode: Mode::Sequence,
-        backend: "obvhs".into(),
+        backend: simgen::config::CasterBackend::Obvhs,
         ..GenerateConfig::default()
     };
     config.sequence.frames = 3;

@@ -9,11 +9,49 @@
 //! ```
 //!
 //! The line says the UTC time, since such logs carry none of their own.
+//!
+//! Libraries report through the [`Progress`] trait and never draw: a binary passes an
+//! `indicatif` bar from [`bar`] (which implements it), a test or a batch job passes
+//! [`Silent`].
 
 use std::io::IsTerminal as _;
 use std::time::{Duration, Instant};
 
 use indicatif::{HumanDuration, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+/// How long work reports its progress. Every method may be called from any thread.
+pub trait Progress: Sync {
+    /// `n` more units of the work are done.
+    fn advance(&self, n: u64);
+    /// What is being worked on now: a short status that replaces the previous one.
+    fn status(&self, _message: &str) {}
+    /// A line worth keeping (a finished item, a skipped one): printed above a bar, and
+    /// in logs.
+    fn note(&self, _line: &str) {}
+}
+
+/// Progress reported nowhere.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Silent;
+
+impl Progress for Silent {
+    fn advance(&self, _n: u64) {}
+}
+
+impl Progress for ProgressBar {
+    fn advance(&self, n: u64) {
+        self.inc(n);
+    }
+
+    fn status(&self, message: &str) {
+        self.set_message(message.to_string());
+    }
+
+    fn note(&self, line: &str) {
+        // Printed around the bar, and also when stderr is not a terminal (logs).
+        self.suspend(|| println!("{line}"));
+    }
+}
 
 /// The environment variable that sets the interval between progress lines, in seconds.
 pub const EVERY_S_VAR: &str = "F2M_PROGRESS_EVERY_S";

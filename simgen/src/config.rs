@@ -2,7 +2,7 @@
 //! ([`GenerateConfig`], hashed into every record it writes) with its checks, the
 //! provenance it records, and why a run stops ([`GenerateError`]).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use render::accel::{self, Backend};
 use rgbd::Intrinsics;
@@ -10,6 +10,7 @@ use rgbd::provenance::Provenance;
 use serde::{Deserialize, Serialize};
 use sha2::Digest;
 
+use crate::objects::source::ObjectSource;
 use crate::poses::{PairConfig, SequenceConfig};
 use crate::recipe::RecipeConfig;
 
@@ -23,8 +24,29 @@ pub enum Mode {
     Sequence,
 }
 
+/// The ray-casting backend of a run: one of the renderer's two fast ones.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CasterBackend {
+    /// Embree 3.
+    Embree,
+    /// obvhs (pure Rust).
+    Obvhs,
+}
+
+impl CasterBackend {
+    /// The renderer's backend.
+    pub fn backend(self) -> Backend {
+        match self {
+            CasterBackend::Embree => Backend::Embree,
+            CasterBackend::Obvhs => Backend::Obvhs,
+        }
+    }
+}
+
 /// Everything that determines a dataset's bytes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GenerateConfig {
     /// Number of scenes.
     pub scenes: u32,
@@ -42,8 +64,8 @@ pub struct GenerateConfig {
     pub max_depth: u32,
     /// The seed.
     pub seed: u64,
-    /// Object source as given on the command line (`procedural`, `shapenet:PATH`, ...).
-    pub objects_from: String,
+    /// Where the objects come from (written as given: `procedural`, `shapenet:PATH`, ...).
+    pub objects_from: ObjectSource,
     /// Pairs or sequences.
     pub mode: Mode,
     /// The recipe.
@@ -63,7 +85,7 @@ pub struct GenerateConfig {
     /// Write instance ids.
     pub instances: bool,
     /// Ray-casting backend.
-    pub backend: String,
+    pub backend: CasterBackend,
 }
 
 impl Default for GenerateConfig {
@@ -77,7 +99,9 @@ impl Default for GenerateConfig {
             spp: 16,
             max_depth: 6,
             seed: 0,
-            objects_from: "procedural".into(),
+            objects_from: ObjectSource::Procedural {
+                categories: Vec::new(),
+            },
             mode: Mode::Pairs,
             recipe: RecipeConfig::default(),
             pairs: PairConfig::default(),
@@ -87,12 +111,38 @@ impl Default for GenerateConfig {
             lighting_change: 0.3,
             normals: false,
             instances: true,
-            backend: "embree".into(),
+            backend: CasterBackend::Embree,
         }
     }
 }
 
 impl GenerateConfig {
+    /// The configuration in the JSON file `path`: a dataset's `simgen.json` (the
+    /// config beside its hash) or the config object alone. Every field must be there
+    /// and no other; errors name the file, line and field.
+    pub fn load(path: &Path) -> Result<GenerateConfig, GenerateError> {
+        let text = std::fs::read_to_string(path).map_err(|e| rgbd::Error::io(path, e))?;
+        // serde_json's messages end with the line and column.
+        let at = |e: serde_json::Error| rgbd::Error::invalid(path, e.to_string());
+        let value: serde_json::Value = serde_json::from_str(&text).map_err(at)?;
+        // Parsed from the text again, so that an error carries its line and column.
+        let config: GenerateConfig = if value.get("config_hash").is_some() {
+            /// A dataset's `simgen.json`.
+            #[derive(Deserialize)]
+            #[serde(deny_unknown_fields)]
+            struct Claim {
+                #[serde(rename = "config_hash")]
+                _hash: String,
+                config: GenerateConfig,
+            }
+            serde_json::from_str::<Claim>(&text).map_err(at)?.config
+        } else {
+            serde_json::from_str(&text).map_err(at)?
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
     /// SHA-256 of the canonical JSON of the config (hex, first 16 digits).
     pub fn hash(&self) -> String {
         let json = serde_json::to_vec(self).expect("serialisable");
@@ -123,17 +173,6 @@ impl GenerateConfig {
         let train =
             ((u64::from(self.scenes) * u64::from(self.split[0]) + total / 2) / total) as u32;
         if i < train { "train" } else { "val" }
-    }
-
-    /// The ray-casting backend named by [`GenerateConfig::backend`].
-    pub(crate) fn backend(&self) -> Result<Backend, GenerateError> {
-        match self.backend.as_str() {
-            "embree" => Ok(Backend::Embree),
-            "obvhs" => Ok(Backend::Obvhs),
-            other => Err(GenerateError::Config(format!(
-                "unknown backend {other:?} (embree or obvhs)"
-            ))),
-        }
     }
 
     /// Checks ranges; the message names the option.
@@ -173,7 +212,7 @@ impl GenerateConfig {
         if !(s[0] > 0.0 && s[0] <= s[1]) {
             return bad(format!("--object-size-m {s:?} must be 0 < min <= max"));
         }
-        self.backend().map(|_| ())
+        Ok(())
     }
 }
 
@@ -237,6 +276,52 @@ pub fn provenance_of(config: &GenerateConfig) -> Provenance {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn configs_load_from_a_claim_or_alone_and_bad_fields_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = GenerateConfig {
+            scenes: 3,
+            spp: 2,
+            objects_from: "procedural:chair".parse().unwrap(),
+            backend: CasterBackend::Obvhs,
+            ..GenerateConfig::default()
+        };
+        let claim = dir.path().join("simgen.json");
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "config_hash": c.hash(),
+            "config": c,
+        }))
+        .unwrap();
+        std::fs::write(&claim, &text).unwrap();
+        assert_eq!(GenerateConfig::load(&claim).unwrap(), c);
+        let alone = dir.path().join("config.json");
+        std::fs::write(&alone, serde_json::to_string_pretty(&c).unwrap()).unwrap();
+        assert_eq!(GenerateConfig::load(&alone).unwrap(), c);
+        // A misspelt field, a missing one and an out-of-range one are errors naming it.
+        let typo = text.replace("\"spp\"", "\"sppp\"");
+        std::fs::write(&claim, &typo).unwrap();
+        let e = GenerateConfig::load(&claim).unwrap_err().to_string();
+        assert!(
+            e.contains("sppp") && e.contains("simgen.json") && e.contains("line"),
+            "{e}"
+        );
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["config"]["recipe"]
+            .as_object_mut()
+            .unwrap()
+            .remove("objects");
+        std::fs::write(&claim, v.to_string()).unwrap();
+        let e = GenerateConfig::load(&claim).unwrap_err().to_string();
+        assert!(e.contains("objects"), "{e}");
+        let bad = GenerateConfig {
+            min_overlap: 1.5,
+            ..c.clone()
+        };
+        std::fs::write(&alone, serde_json::to_string(&bad).unwrap()).unwrap();
+        let e = GenerateConfig::load(&alone).unwrap_err().to_string();
+        assert!(e.contains("--min-overlap"), "{e}");
+    }
 
     #[test]
     fn splits_follow_the_proportions_and_configs_hash_stably() {

@@ -28,7 +28,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::ProgressBar;
 use render::accel::{self, RayCaster};
 use render::camera::PinholeCamera;
 use render::integrator::{RenderSettings, render};
@@ -36,11 +35,12 @@ use render::output;
 use render::sampler::hash64;
 use rgbd::formats::simple;
 use rgbd::io::FileLock;
+use rgbd::progress::Progress;
 use rgbd::{DepthImage, Pose};
 use serde::Serialize;
 
 use crate::config::{GenerateConfig, GenerateError, Mode};
-use crate::dataset::{SCENE_LOCK, remove_stale_temporaries};
+use crate::dataset::{SCENE_LOCK, claim_output, remove_stale_temporaries, write_manifest};
 use crate::manifest::{DEPTH_PNG_UNITS_PER_M, PairRecord, SceneRecord, scene_name};
 use crate::objects::ObjectLibrary;
 use crate::pair_search::{Frame, lit, search_pairs, sequence_frames};
@@ -232,20 +232,20 @@ pub fn generate_scene(
     out: &Path,
     index: u32,
     stats: &mut RunStats,
-    progress: &ProgressBar,
+    progress: &dyn Progress,
 ) -> Result<SceneRecord, GenerateError> {
     let dir = out.join("scenes").join(scene_name(index));
     let lock = match claim_scene(&dir, index)? {
         Claim::Done(record) => {
             stats.scenes_skipped += 1;
-            progress.inc(u64::from(record.frames));
+            progress.advance(u64::from(record.frames));
             return Ok(record);
         }
         Claim::Mine(lock) => lock,
     };
     let t0 = Instant::now();
     let setup = build_scene(&config.recipe, library, config.seed, index)?;
-    let base = accel::build(config.backend()?, &setup.scene.mesh)?;
+    let base = accel::build(config.backend.backend(), &setup.scene.mesh)?;
     stats.build_s += t0.elapsed().as_secs_f64();
     let (frames, pairs) = match config.mode {
         Mode::Pairs => {
@@ -278,7 +278,7 @@ pub fn generate_scene(
                 stats,
             )?;
         }
-        progress.inc(1);
+        progress.advance(1);
     }
     // Scene files, then the record that marks the scene complete.
     let t3 = Instant::now();
@@ -300,4 +300,62 @@ pub fn generate_scene(
     stats.write_s += t3.elapsed().as_secs_f64();
     stats.scenes_done += 1;
     Ok(record)
+}
+
+/// What [`run`] did.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct RunOutcome {
+    /// The run's counters.
+    pub stats: RunStats,
+    /// Scenes skipped because another process was writing them.
+    pub busy: u32,
+    /// Whether the dataset is complete: every scene of the configuration is there
+    /// (this run's, earlier runs', other shards').
+    pub complete: bool,
+    /// Wall time of the run, seconds.
+    pub seconds: f64,
+}
+
+/// Generates the scenes `scenes` (a shard's, or all) of the dataset that `config` and
+/// `library` make, in `out`: claims the folder (creating it; one configuration per
+/// folder), generates each scene unless it is complete already, skipping and counting
+/// a scene another process is writing, then rebuilds the manifest. `progress` counts
+/// frames, and notes each finished or skipped scene.
+pub fn run(
+    config: &GenerateConfig,
+    library: &dyn ObjectLibrary,
+    out: &Path,
+    scenes: &[u32],
+    progress: &dyn Progress,
+) -> Result<RunOutcome, GenerateError> {
+    config.validate()?;
+    std::fs::create_dir_all(out).map_err(|e| rgbd::Error::io(out, e))?;
+    claim_output(out, config)?;
+    let mut outcome = RunOutcome::default();
+    let t0 = Instant::now();
+    for &i in scenes {
+        progress.status(&format!("scene {i}"));
+        match generate_scene(config, library, out, i, &mut outcome.stats, progress) {
+            Ok(r) => progress.note(&format!(
+                "scene {i}: {} frames, {} pairs, {} objects{} -> {}",
+                r.frames,
+                r.pairs.len(),
+                r.objects.len(),
+                if r.skipped_objects.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({} skipped)", r.skipped_objects.len())
+                },
+                out.join("scenes").join(&r.name).display()
+            )),
+            Err(e @ GenerateError::Busy { .. }) => {
+                outcome.busy += 1;
+                progress.note(&e.to_string());
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    outcome.complete = write_manifest(out, config)?;
+    outcome.seconds = t0.elapsed().as_secs_f64();
+    Ok(outcome)
 }

@@ -3,7 +3,6 @@
 //! sample is spent, exceeds the threshold; its second frame gets the pair's lighting
 //! change. In sequence mode, one smooth trajectory.
 
-use indicatif::ProgressBar;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use render::accel::{self, Backend, Layered, RayCaster};
@@ -13,6 +12,7 @@ use render::sampler::hash64;
 use render::scene::Scene;
 use render::trace::SceneCaster;
 use rgbd::Pose;
+use rgbd::progress::Progress;
 
 use crate::config::{GenerateConfig, GenerateError};
 use crate::manifest::{LightChange, PairRecord};
@@ -86,7 +86,7 @@ pub(crate) fn search_pairs(
     setup: &SceneSetup,
     base: &dyn RayCaster,
     rejected_pairs: &mut u32,
-    progress: &ProgressBar,
+    progress: &dyn Progress,
 ) -> Result<(Vec<Frame>, Vec<PairRecord>), GenerateError> {
     let k = config.intrinsics();
     let (ref_scene, ref_caster) = lit(setup, base, &setup.lights);
@@ -174,7 +174,7 @@ pub(crate) fn search_pairs(
             rejected,
             lighting_change: changes,
         });
-        progress.set_message(format!(
+        progress.status(&format!(
             "scene {index}: pairs {}/{} found, {} rejected",
             p + 1,
             config.pairs_per_scene,

@@ -14,6 +14,7 @@ use crate::recipe::gauss;
 
 /// Pair-sampling parameters (the paper's values by default).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PairConfig {
     /// Pitch range, degrees.
     pub pitch_deg: [f64; 2],
@@ -69,6 +70,7 @@ pub fn sample_pair(config: &PairConfig, rng: &mut impl Rng) -> (Pose, Pose) {
 
 /// Sequence parameters.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SequenceConfig {
     /// Frames per sequence.
     pub frames: u32,

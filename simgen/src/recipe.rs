@@ -17,6 +17,7 @@ use crate::objects::{LoadError, ObjectLibrary};
 
 /// Recipe parameters.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RecipeConfig {
     /// Objects per scene (paper: 400).
     pub objects: u32,

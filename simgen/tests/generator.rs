@@ -84,6 +84,26 @@ fn same_seed_same_bytes_and_shards_merge_into_the_same_dataset() {
     assert!(text.contains("registry entry"), "{text}");
     run_ok(tiny(&b));
     assert_same(&a, &b);
+    // The dataset's own simgen.json makes it again, and refuses a flag beside it.
+    let c = dir.path().join("c");
+    let mut again = simgen();
+    again
+        .arg("--config")
+        .arg(a.join("simgen.json"))
+        .arg("--out")
+        .arg(&c);
+    run_ok(again);
+    assert_same(&a, &c);
+    let o = simgen()
+        .arg("--config")
+        .arg(a.join("simgen.json"))
+        .args(["--spp", "8", "--out"])
+        .arg(dir.path().join("d"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--spp"), "{err}");
+    assert!(!dir.path().join("d").exists());
     let mut s2 = tiny(&s);
     s2.args(["--shard", "2/2"]);
     let t = run_ok(s2);

@@ -5,16 +5,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
 use rgbd::cli::{fraction, fraction_below_one, positive_finite, positive_range, whole_pair};
-use simgen::config::{GenerateConfig, GenerateError, Mode};
+use simgen::config::{CasterBackend, GenerateConfig, Mode};
 use simgen::dataset::{claim_output, registry_entry, write_manifest};
 use simgen::export::layouts::{ExportOptions, Layout, export};
-use simgen::generate::{RunStats, generate_scene};
 use simgen::manifest::Manifest;
-use simgen::objects::{
-    FileLibrary, ObjectLibrary, gltf_files, obj, procedural::ProceduralLibrary, shapenet,
-};
+use simgen::objects::ObjectLibrary;
+use simgen::objects::source::ObjectSource;
 
 /// Sim-RGBD generator: rooms of ShapeNet-style clutter, camera pairs filtered by overlap
 /// on depth, path-traced colour, exact depth.
@@ -122,6 +120,11 @@ struct GenerateArgs {
     /// Output folder (created; a rerun with the same arguments resumes).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Take the whole configuration from FILE: a dataset's simgen.json (to make the
+    /// same dataset again, or resume it) or a config object of the same fields, every
+    /// one given. The flags that set the configuration are refused beside it.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
     /// Number of scenes.
     #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u32).range(1..))]
     scenes: u32,
@@ -151,7 +154,7 @@ struct GenerateArgs {
     seed: u64,
     /// Object source: procedural, procedural:chair,table,..., shapenet:PATH[:SYNSET,...], obj:PATH, gltf:PATH.
     #[arg(long, default_value = "procedural")]
-    objects_from: String,
+    objects_from: ObjectSource,
     /// Pairs (the paper's Sim-RGBD) or smooth sequences.
     #[arg(long, value_enum, default_value_t = Mode::Pairs)]
     mode: Mode,
@@ -207,52 +210,47 @@ struct GenerateArgs {
     name: Option<String>,
 }
 
-fn library(spec: &str) -> Result<Box<dyn ObjectLibrary>> {
-    let (kind, rest) = spec.split_once(':').unwrap_or((spec, ""));
-    Ok(match kind {
-        "procedural" if rest.is_empty() => Box::new(ProceduralLibrary::new()),
-        "procedural" => {
-            let names: Vec<String> = rest.split(',').map(str::to_string).collect();
-            Box::new(ProceduralLibrary::with_categories(&names).map_err(anyhow::Error::msg)?)
-        }
-        "shapenet" => {
-            // shapenet:PATH or shapenet:PATH:SYNSET,SYNSET
-            let (path, synsets) = match rest.rsplit_once(':') {
-                Some((p, s)) if !s.contains('/') && !Path::new(rest).exists() => {
-                    (p, s.split(',').map(str::to_string).collect::<Vec<_>>())
-                }
-                _ => (rest, Vec::new()),
-            };
-            Box::new(shapenet::library(Path::new(path), &synsets)?)
-        }
-        "obj" => {
-            let files = obj::find_obj_files(Path::new(rest))?;
-            Box::new(
-                FileLibrary::new(
-                    &format!("obj {rest}"),
-                    Path::new(rest),
-                    files,
-                    obj::load_plain,
-                )
-                .map_err(anyhow::Error::msg)?,
-            )
-        }
-        "gltf" => {
-            let files = gltf_files::find_files(Path::new(rest))?;
-            Box::new(
-                FileLibrary::new(
-                    &format!("gltf {rest}"),
-                    Path::new(rest),
-                    files,
-                    gltf_files::load,
-                )
-                .map_err(anyhow::Error::msg)?,
-            )
-        }
-        other => bail!(
-            "--objects-from {other:?}: expected procedural, shapenet:PATH, obj:PATH or gltf:PATH"
-        ),
-    })
+/// The flags that set the configuration, refused beside `--config`.
+const CONFIG_FLAGS: [&str; 20] = [
+    "scenes",
+    "pairs_per_scene",
+    "objects",
+    "split",
+    "width",
+    "height",
+    "spp",
+    "max_depth",
+    "seed",
+    "objects_from",
+    "mode",
+    "sequence_frames",
+    "sequence_speed",
+    "min_overlap",
+    "lighting_change",
+    "object_size_m",
+    "fail_on_bad_object",
+    "normals",
+    "no_instances",
+    "backend",
+];
+
+/// The run's configuration: `--config FILE`, or the flags. `matches` says which
+/// flags were given on the command line.
+fn configuration(a: &GenerateArgs, matches: &clap::ArgMatches) -> Result<GenerateConfig> {
+    let Some(path) = &a.config else {
+        return Ok(config_of(a));
+    };
+    if let Some(flag) = CONFIG_FLAGS
+        .iter()
+        .find(|id| matches.value_source(id) == Some(clap::parser::ValueSource::CommandLine))
+    {
+        bail!(
+            "--config {} holds the whole configuration, and --{} is given too: edit the file, or drop --config",
+            path.display(),
+            flag.replace('_', "-")
+        );
+    }
+    Ok(GenerateConfig::load(path)?)
 }
 
 fn config_of(a: &GenerateArgs) -> GenerateConfig {
@@ -271,7 +269,11 @@ fn config_of(a: &GenerateArgs) -> GenerateConfig {
         lighting_change: a.lighting_change,
         normals: a.normals,
         instances: !a.no_instances,
-        backend: a.backend.clone(),
+        backend: if a.backend == "obvhs" {
+            CasterBackend::Obvhs
+        } else {
+            CasterBackend::Embree
+        },
         ..GenerateConfig::default()
     };
     c.recipe.objects = a.objects;
@@ -334,12 +336,7 @@ fn measure(config: &GenerateConfig, lib: &dyn ObjectLibrary) -> Result<Measured>
     let t0 = Instant::now();
     let setup = simgen::recipe::build_scene(&config.recipe, lib, config.seed, 0)?;
     let scene = simgen::recipe::with_lights(&setup.scene, &setup.lights);
-    let backend = if config.backend == "obvhs" {
-        render::accel::Backend::Obvhs
-    } else {
-        render::accel::Backend::Embree
-    };
-    let caster = render::accel::build(backend, &scene.mesh)?;
+    let caster = render::accel::build(config.backend.backend(), &scene.mesh)?;
     let (world_from_src, _) = simgen::poses::sample_pair(
         &config.pairs,
         &mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1),
@@ -412,8 +409,10 @@ fn estimate(config: &GenerateConfig, lib: &dyn ObjectLibrary, scenes: u32) -> Re
 
 /// `simgen slurm`: the job array's scripts for a generation.
 fn run_slurm(a: SlurmArgs) -> Result<()> {
-    let cli = Cli::try_parse_from(std::iter::once("simgen".to_string()).chain(a.generate.clone()))
+    let matches = Cli::command()
+        .try_get_matches_from(std::iter::once("simgen".to_string()).chain(a.generate.clone()))
         .context("the generation arguments after --")?;
+    let cli = Cli::from_arg_matches(&matches).context("the generation arguments after --")?;
     if cli.command.is_some() {
         bail!("after --, give the generation's arguments, not a subcommand");
     }
@@ -427,7 +426,7 @@ fn run_slurm(a: SlurmArgs) -> Result<()> {
         .out
         .clone()
         .context("the generation arguments need --out DIR (where the dataset goes)")?;
-    let config = config_of(&g);
+    let config = configuration(&g, &matches)?;
     config.validate()?;
     let tasks = a.tasks.unwrap_or(config.scenes);
     if tasks == 0 || tasks > config.scenes {
@@ -436,7 +435,7 @@ fn run_slurm(a: SlurmArgs) -> Result<()> {
             config.scenes
         );
     }
-    let lib = library(&g.objects_from)?;
+    let lib = config.objects_from.open()?;
     let m = measure(&config, lib.as_ref())?;
     let largest = config.scenes.div_ceil(tasks);
     let [render_s, filter_s, build_s] = m.seconds(&config, largest, a.cpus_per_task as usize);
@@ -534,14 +533,14 @@ fn run_slurm(a: SlurmArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_generate(a: GenerateArgs) -> Result<()> {
+fn run_generate(a: GenerateArgs, matches: &clap::ArgMatches) -> Result<()> {
     let out = a
         .out
         .clone()
         .context("--out DIR is required (where the dataset goes)")?;
-    let config = config_of(&a);
+    let config = configuration(&a, matches)?;
     config.validate()?;
-    let lib = library(&a.objects_from)?;
+    let lib = config.objects_from.open()?;
     let env = |k: &str| std::env::var(k).ok();
     let shard = rgbd::shard::resolve(a.shard, &env)?;
     if a.shard.is_none() && rgbd::shard::in_slurm_array(&env) {
@@ -603,8 +602,6 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
         );
         return register_or_print(&a, &out, &config);
     }
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    claim_output(&out, &config)?;
     let total = mine.len() as u64 * u64::from(config.frames_per_scene());
     let progress = rgbd::progress::bar(
         total,
@@ -612,38 +609,14 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
         "simgen",
         "frames",
     );
-    let mut stats = RunStats::default();
-    let mut busy = 0u32;
-    let t0 = Instant::now();
-    for &i in &mine {
-        progress.set_message(format!("scene {i}"));
-        let r = match generate_scene(&config, lib.as_ref(), &out, i, &mut stats, &progress) {
-            Ok(r) => r,
-            Err(e @ GenerateError::Busy { .. }) => {
-                busy += 1;
-                progress.suspend(|| println!("{e}"));
-                continue;
-            }
-            Err(e) => return Err(e.into()),
-        };
-        let line = format!(
-            "scene {i}: {} frames, {} pairs, {} objects{} -> {}",
-            r.frames,
-            r.pairs.len(),
-            r.objects.len(),
-            if r.skipped_objects.is_empty() {
-                String::new()
-            } else {
-                format!(" ({} skipped)", r.skipped_objects.len())
-            },
-            out.join("scenes").join(&r.name).display()
-        );
-        // Printed around the bar, and also when stdout is not a terminal (logs).
-        progress.suspend(|| println!("{line}"));
-    }
+    let outcome = simgen::generate::run(&config, lib.as_ref(), &out, &mine, &progress)?;
     progress.finish_and_clear();
-    let complete = write_manifest(&out, &config)?;
-    let secs = t0.elapsed().as_secs_f64();
+    let (stats, busy, complete, secs) = (
+        &outcome.stats,
+        outcome.busy,
+        outcome.complete,
+        outcome.seconds,
+    );
     println!(
         "done in {secs:.1} s: {} scenes generated, {} already there, {busy} being written by another process; {} frames rendered ({:.2} s each), {} candidate pairs rejected",
         stats.scenes_done,
@@ -736,7 +709,8 @@ fn register_or_print(a: &GenerateArgs, out: &Path, config: &GenerateConfig) -> R
 
 fn main() -> Result<()> {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
-    let cli = Cli::parse();
+    let matches = Cli::command().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     match cli.command {
         Some(Command::Export(a)) => {
             let options = ExportOptions {
@@ -768,7 +742,7 @@ fn main() -> Result<()> {
             Ok(())
         }
         Some(Command::Slurm(a)) => run_slurm(a),
-        None => run_generate(cli.generate),
+        None => run_generate(cli.generate, &matches),
     }
 }
 

@@ -1,6 +1,7 @@
 //! Objects for Sim-RGBD scenes and where they come from: the built-in procedural
 //! library of ShapeNet-style objects ([`procedural`]), ShapeNetCore.v2 ([`shapenet`]),
-//! any folder of OBJ+MTL ([`obj`]) and glTF/GLB files ([`gltf_files`]).
+//! any folder of OBJ+MTL ([`obj`]) and glTF/GLB files ([`gltf_files`]), chosen by an
+//! [`source::ObjectSource`].
 //!
 //! An [`Object`] is in object space with z up, metres, its bounding box centred on the
 //! origin; the scene recipe scales it to a sampled size and places it. Loaders turn
@@ -12,6 +13,7 @@ pub mod obj;
 pub mod procedural;
 pub mod shapenet;
 pub mod shapes;
+pub mod source;
 
 use std::path::{Path, PathBuf};
 
