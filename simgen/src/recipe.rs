@@ -152,6 +152,20 @@ pub fn build_scene(
 ) -> Result<SceneSetup, LoadError> {
     let mut rng = ChaCha8Rng::seed_from_u64(hash64(&[seed, 0x726f6f6d, u64::from(index)]));
     let mut scene = Scene::default();
+    build_room(config, &mut rng, &mut scene);
+    let (objects, skipped) = place_objects(config, library, seed, index, &mut scene)?;
+    let lights = ceiling_lights(config, &mut rng);
+    Ok(SceneSetup {
+        scene,
+        lights,
+        objects,
+        skipped,
+    })
+}
+
+/// The room: floor, ceiling and four walls facing inwards (0-2 windows in all), and
+/// the dim environment seen through the windows.
+fn build_room(config: &RecipeConfig, rng: &mut ChaCha8Rng, scene: &mut Scene) {
     let [hx, hy, hz] = config.outer_half_m;
     let (nx, ny, nz) = (
         (2.0 * hx).round() as u32,
@@ -160,7 +174,7 @@ pub fn build_scene(
     );
     let id = Matrix4::identity();
     // Floor (z = -hz, facing up), ceiling (facing down).
-    let floor = room_material(&mut rng, &mut scene, "floor", 0.1, 0.7);
+    let floor = room_material(rng, scene, "floor", 0.1, 0.7);
     let f = grid_face(
         [-hx, -hy, -hz],
         [1.0, 0.0, 0.0],
@@ -170,7 +184,7 @@ pub fn build_scene(
         &[],
     );
     scene.add_instance(&f, &id, floor, 1);
-    let ceiling = Material::diffuse(random_color(&mut rng, 0.6, 0.9));
+    let ceiling = Material::diffuse(random_color(rng, 0.6, 0.9));
     let c = grid_face(
         [-hx, -hy, hz],
         [0.0, 1.0, 0.0],
@@ -181,7 +195,7 @@ pub fn build_scene(
     );
     scene.add_instance(&c, &id, ceiling, 3);
     // Walls, each facing inwards, with 0-2 windows (2 x 1 m) in all.
-    let wall = room_material(&mut rng, &mut scene, "wall", 0.3, 0.85);
+    let wall = room_material(rng, scene, "wall", 0.3, 0.85);
     let windows = rng.random_range(0..3u32);
     let window_walls: Vec<u32> = (0..windows).map(|_| rng.random_range(0..4u32)).collect();
     // (origin, up, along, cells along) of each wall.
@@ -204,10 +218,22 @@ pub fn build_scene(
         let g = grid_face(*o, *du, *dv, nz, *n, &holes);
         scene.add_instance(&g, &id, wall, 2);
     }
-    let tint = random_color(&mut rng, 0.8, 1.0);
+    let tint = random_color(rng, 0.8, 1.0);
     let dim = rng.random_range(0.02f32..0.1);
     scene.environment = tint.map(|t| t * dim);
-    // Objects.
+}
+
+/// Draws `config.objects` objects from `library` (a draw that fails to load is skipped,
+/// and recorded once per message, when the recipe allows it) and places each at a
+/// uniform position between the boxes, rotated and scaled. Returns the placed objects
+/// and the skipped messages.
+fn place_objects(
+    config: &RecipeConfig,
+    library: &dyn ObjectLibrary,
+    seed: u64,
+    index: u32,
+    scene: &mut Scene,
+) -> Result<(Vec<PlacedObject>, Vec<String>), LoadError> {
     let mut objects = Vec::new();
     let mut skipped = Vec::new();
     let mut draw = 0u32;
@@ -277,7 +303,12 @@ pub fn build_scene(
             size_m: size,
         });
     }
-    // Lights.
+    Ok((objects, skipped))
+}
+
+/// The scene's 1-4 ceiling lights, their total power shared among them.
+fn ceiling_lights(config: &RecipeConfig, rng: &mut ChaCha8Rng) -> Vec<CeilingLight> {
+    let [hx, hy, hz] = config.outer_half_m;
     let count = rng.random_range(1..5u32);
     let mut lights = Vec::new();
     for _ in 0..count {
@@ -296,12 +327,7 @@ pub fn build_scene(
             radiance: color.map(|c| c * intensity),
         });
     }
-    Ok(SceneSetup {
-        scene,
-        lights,
-        objects,
-        skipped,
-    })
+    lights
 }
 
 /// A standard normal number (Box-Muller).

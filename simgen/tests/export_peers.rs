@@ -186,11 +186,31 @@ fn scannet_and_3dmatch_rgbd_exports_load_as_the_peers_load_them() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("seq");
     run_ok(sequences(&data));
-
-    // --- ScanNet, as create_scannet_dict.py + VideoDataset read it (UR&R, BYOC, LLT;
-    // PointMBF adds depth/<id>_complete.png).
     let scannet = dir.path().join("scannet");
-    let text = run_ok(export(&data, "scannet", &scannet));
+    scannet_loads_as_the_peers_load_it(&data, &scannet);
+    threedmatch_rgbd_loads_as_the_peers_load_it(&data, &dir.path().join("3dmatch-rgbd"));
+    // --- Bad input: a second export into a folder holding something else is refused;
+    // the same export again is a no-op; an interrupted one never looks complete.
+    let (ok, text) = run(export(&data, "threedmatch-rgbd", &scannet));
+    assert!(!ok && text.contains("another export"), "{text}");
+    let again = run_ok(export(&data, "scannet", &scannet));
+    assert!(again.contains("nothing written"), "{again}");
+    let other = dir.path().join("other");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("notes.txt"), "mine").unwrap();
+    let (ok, text) = run(export(&data, "scannet", &other));
+    assert!(!ok && text.contains("not a simgen export"), "{text}");
+    assert_eq!(
+        std::fs::read_to_string(other.join("notes.txt")).unwrap(),
+        "mine"
+    );
+}
+
+/// Exports `data` to `scannet` and reads it back as the peers do.
+fn scannet_loads_as_the_peers_load_it(data: &Path, scannet: &Path) {
+    // ScanNet, as create_scannet_dict.py + VideoDataset read it (UR&R, BYOC, LLT;
+    // PointMBF adds depth/<id>_complete.png).
+    let text = run_ok(export(data, "scannet", scannet));
     assert!(text.contains("export.json"), "{text}");
     for (split, strided, expected_scene) in [
         ("train", false, "scene_0000"),
@@ -250,10 +270,12 @@ fn scannet_and_3dmatch_rgbd_exports_load_as_the_peers_load_them() {
         std::fs::read(scannet.join("valid/scans/scene_0001/depth/7.png")).unwrap(),
         std::fs::read(scannet.join("test/scans/scene_0001/depth/7.png")).unwrap()
     );
+}
 
-    // --- 3DMatch RGB-D, as create_3dmatch_rgbd_dict.py + VideoDataset read it.
-    let rgbd = dir.path().join("3dmatch-rgbd");
-    run_ok(export(&data, "threedmatch-rgbd", &rgbd));
+/// Exports `data` to `rgbd` and reads it back as the peers do.
+fn threedmatch_rgbd_loads_as_the_peers_load_it(data: &Path, rgbd: &Path) {
+    // 3DMatch RGB-D, as create_3dmatch_rgbd_dict.py + VideoDataset read it.
+    run_ok(export(data, "threedmatch-rgbd", rgbd));
     let split_file = std::fs::read_to_string(rgbd.join("3dmatch_splits.txt")).unwrap();
     let splits: Vec<(String, String)> = split_file
         .lines()
@@ -318,21 +340,6 @@ fn scannet_and_3dmatch_rgbd_exports_load_as_the_peers_load_them() {
         };
         assert_pairs_align(&frames, &pairs);
     }
-    // --- Bad input: a second export into a folder holding something else is refused;
-    // the same export again is a no-op; an interrupted one never looks complete.
-    let (ok, text) = run(export(&data, "threedmatch-rgbd", &scannet));
-    assert!(!ok && text.contains("another export"), "{text}");
-    let again = run_ok(export(&data, "scannet", &scannet));
-    assert!(again.contains("nothing written"), "{again}");
-    let other = dir.path().join("other");
-    std::fs::create_dir(&other).unwrap();
-    std::fs::write(other.join("notes.txt"), "mine").unwrap();
-    let (ok, text) = run(export(&data, "scannet", &other));
-    assert!(!ok && text.contains("not a simgen export"), "{text}");
-    assert_eq!(
-        std::fs::read_to_string(other.join("notes.txt")).unwrap(),
-        "mine"
-    );
 }
 
 /// Reads a binary little-endian PLY of `x y z` floats (and optional colours), as

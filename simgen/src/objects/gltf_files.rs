@@ -156,91 +156,11 @@ fn load_unguarded(path: &Path, category: &str, root: &Path) -> Result<Object, Lo
                 log::warn!("{}: skipping a non-triangle primitive", path.display());
                 continue;
             }
-            let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
-            let Some(positions) = reader.read_positions() else {
+            let Some(sm) = primitive_mesh(path, &mesh, &prim, &buffers)? else {
                 continue;
             };
-            let mut sm = ShadedMesh::default();
-            sm.mesh.positions = positions.collect();
-            if let Some(n) = reader.read_normals() {
-                sm.normals = n.collect();
-            }
-            if let Some(t) = reader.read_tex_coords(0) {
-                sm.uvs = t.into_f32().collect();
-            }
-            let indices: Vec<u32> = match reader.read_indices() {
-                Some(i) => i.into_u32().collect(),
-                None => (0..sm.mesh.positions.len() as u32).collect(),
-            };
-            let vertices = sm.mesh.positions.len();
-            if let Some(bad) = indices.iter().find(|&&i| i as usize >= vertices) {
-                return Err(LoadError::new(
-                    path,
-                    format!(
-                        "mesh {} primitive {}: index {bad} is out of range ({vertices} vertices)",
-                        mesh.index(),
-                        prim.index()
-                    ),
-                ));
-            }
-            for (what, count) in [("NORMAL", sm.normals.len()), ("TEXCOORD_0", sm.uvs.len())] {
-                if count != 0 && count != vertices {
-                    return Err(LoadError::new(
-                        path,
-                        format!(
-                            "mesh {} primitive {}: {count} {what} values for {vertices} vertices",
-                            mesh.index(),
-                            prim.index()
-                        ),
-                    ));
-                }
-            }
-            sm.mesh.triangles = indices
-                .chunks_exact(3)
-                .map(|t| [t[0], t[1], t[2]])
-                .collect();
-            let m = prim.material();
-            let pbr = m.pbr_metallic_roughness();
-            let f = pbr.base_color_factor();
-            let (metallic, roughness) = (pbr.metallic_factor(), pbr.roughness_factor());
-            let alpha = (roughness * roughness).clamp(0.02, 1.0);
-            let bsdf = if metallic > 0.5 {
-                Bsdf::RoughConductor { alpha }
-            } else if roughness < 0.6 {
-                Bsdf::RoughPlastic { alpha, ior: 1.5 }
-            } else {
-                Bsdf::Diffuse
-            };
-            let mut material = Material {
-                bsdf,
-                color: [f[0], f[1], f[2]].map(|c| c.clamp(0.0, 1.0)),
-                color_map: None,
-                alpha_map: None,
-            };
-            let cutoff = matches!(m.alpha_mode(), gltf::material::AlphaMode::Mask)
-                .then(|| m.alpha_cutoff().unwrap_or(0.5));
-            if let Some(info) = pbr.base_color_texture() {
-                let idx = info.texture().source().index();
-                let key = (idx, cutoff.map_or(u32::MAX, f32::to_bits));
-                let slot = match texture_slot.get(&key) {
-                    Some(s) => *s,
-                    None => {
-                        let img = images.get(idx).ok_or_else(|| {
-                            LoadError::new(path, format!("image {idx} is missing"))
-                        })?;
-                        let t = texture_of(img, &format!("{}#image{idx}", path.display()), cutoff)
-                            .map_err(|e| LoadError::new(path, e))?;
-                        textures.push(t);
-                        let s = (textures.len() - 1) as u32;
-                        texture_slot.insert(key, s);
-                        s
-                    }
-                };
-                material.color_map = Some(slot);
-                if cutoff.is_some() {
-                    material.alpha_map = Some(slot);
-                }
-            }
+            let material =
+                primitive_material(path, &prim, &images, &mut textures, &mut texture_slot)?;
             let mut placed = ShadedMesh::default();
             super::shapes::append(&mut placed, &sm, &world);
             parts.push(Part {
@@ -258,6 +178,115 @@ fn load_unguarded(path: &Path, category: &str, root: &Path) -> Result<Object, Lo
         parts,
         textures,
     })
+}
+
+/// The geometry of triangle primitive `prim` of `mesh` (`None` without positions);
+/// an index out of range, or normals or UVs of another count, is an error.
+fn primitive_mesh(
+    path: &Path,
+    mesh: &gltf::Mesh,
+    prim: &gltf::Primitive,
+    buffers: &[gltf::buffer::Data],
+) -> Result<Option<ShadedMesh>, LoadError> {
+    let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+    let Some(positions) = reader.read_positions() else {
+        return Ok(None);
+    };
+    let mut sm = ShadedMesh::default();
+    sm.mesh.positions = positions.collect();
+    if let Some(n) = reader.read_normals() {
+        sm.normals = n.collect();
+    }
+    if let Some(t) = reader.read_tex_coords(0) {
+        sm.uvs = t.into_f32().collect();
+    }
+    let indices: Vec<u32> = match reader.read_indices() {
+        Some(i) => i.into_u32().collect(),
+        None => (0..sm.mesh.positions.len() as u32).collect(),
+    };
+    let vertices = sm.mesh.positions.len();
+    if let Some(bad) = indices.iter().find(|&&i| i as usize >= vertices) {
+        return Err(LoadError::new(
+            path,
+            format!(
+                "mesh {} primitive {}: index {bad} is out of range ({vertices} vertices)",
+                mesh.index(),
+                prim.index()
+            ),
+        ));
+    }
+    for (what, count) in [("NORMAL", sm.normals.len()), ("TEXCOORD_0", sm.uvs.len())] {
+        if count != 0 && count != vertices {
+            return Err(LoadError::new(
+                path,
+                format!(
+                    "mesh {} primitive {}: {count} {what} values for {vertices} vertices",
+                    mesh.index(),
+                    prim.index()
+                ),
+            ));
+        }
+    }
+    sm.mesh.triangles = indices
+        .chunks_exact(3)
+        .map(|t| [t[0], t[1], t[2]])
+        .collect();
+    Ok(Some(sm))
+}
+
+/// The material of primitive `prim`: metallic is a rough conductor, smooth a plastic,
+/// else diffuse; its base-colour texture (with the mask cut-off when the material is
+/// masked) is loaded once per (image, cut-off) into `textures`, indexed by `slots`.
+fn primitive_material(
+    path: &Path,
+    prim: &gltf::Primitive,
+    images: &[gltf::image::Data],
+    textures: &mut Vec<Texture>,
+    slots: &mut std::collections::HashMap<(usize, u32), u32>,
+) -> Result<Material, LoadError> {
+    let m = prim.material();
+    let pbr = m.pbr_metallic_roughness();
+    let f = pbr.base_color_factor();
+    let (metallic, roughness) = (pbr.metallic_factor(), pbr.roughness_factor());
+    let alpha = (roughness * roughness).clamp(0.02, 1.0);
+    let bsdf = if metallic > 0.5 {
+        Bsdf::RoughConductor { alpha }
+    } else if roughness < 0.6 {
+        Bsdf::RoughPlastic { alpha, ior: 1.5 }
+    } else {
+        Bsdf::Diffuse
+    };
+    let mut material = Material {
+        bsdf,
+        color: [f[0], f[1], f[2]].map(|c| c.clamp(0.0, 1.0)),
+        color_map: None,
+        alpha_map: None,
+    };
+    let cutoff = matches!(m.alpha_mode(), gltf::material::AlphaMode::Mask)
+        .then(|| m.alpha_cutoff().unwrap_or(0.5));
+    if let Some(info) = pbr.base_color_texture() {
+        let idx = info.texture().source().index();
+        let key = (idx, cutoff.map_or(u32::MAX, f32::to_bits));
+        let slot = match slots.get(&key) {
+            Some(s) => *s,
+            None => {
+                let img = images
+                    .get(idx)
+                    .ok_or_else(|| LoadError::new(path, format!("image {idx} is missing")))?;
+                let t = texture_of(img, &format!("{}#image{idx}", path.display()), cutoff)
+                    .map_err(|e| LoadError::new(path, e))?;
+                textures.push(t);
+                let s = (textures.len() - 1) as u32;
+                slots.insert(key, s);
+                s
+            }
+        };
+        material.color_map = Some(slot);
+        if cutoff.is_some() {
+            material.alpha_map = Some(slot);
+        }
+    }
+    Ok(material)
 }
 
 #[cfg(test)]

@@ -52,8 +52,33 @@ fn load_unguarded(
     root: &Path,
 ) -> Result<Object, LoadError> {
     let allowed = AllowedRoot::new(root);
+    allowed
+        .check(path)
+        .map_err(|e| LoadError::new(path, e.to_string()))?;
+    let (models, materials) = read_obj(path, &allowed)?;
+    let (materials, textures) = convert_materials(path, &materials, &allowed, options)?;
+    let parts: Vec<Part> = models
+        .iter()
+        .filter_map(|model| part_of(&model.mesh, &materials))
+        .collect();
+    if parts.is_empty() {
+        return Err(LoadError::new(path, "no triangles"));
+    }
+    Ok(Object {
+        category: category.into(),
+        source: path.display().to_string(),
+        parts,
+        textures,
+    })
+}
+
+/// The models and MTL materials of the OBJ file `path`, every file it names kept
+/// inside `allowed`.
+fn read_obj(
+    path: &Path,
+    allowed: &AllowedRoot,
+) -> Result<(Vec<tobj::Model>, Vec<tobj::Material>), LoadError> {
     let escaped = |e: Escape| LoadError::new(path, e.to_string());
-    allowed.check(path).map_err(escaped)?;
     let text = std::fs::read_to_string(path).map_err(|e| LoadError::new(path, e.to_string()))?;
     let dir = path.parent().unwrap_or(Path::new("."));
     let mtl_escape = std::cell::RefCell::new(None);
@@ -87,10 +112,24 @@ fn load_unguarded(
         }
         Err(_) => Vec::new(),
     };
+    Ok((models, materials))
+}
+
+/// The OBJ file `path`'s MTL materials as ours (Kd diffuse, or a plastic when Ks is
+/// bright, its roughness from Ns), with the textures they load. A texture that is
+/// missing is a warning; one outside `allowed` an error.
+fn convert_materials(
+    path: &Path,
+    materials: &[tobj::Material],
+    allowed: &AllowedRoot,
+    options: ObjOptions,
+) -> Result<(Vec<Material>, Vec<Texture>), LoadError> {
+    let escaped = |e: Escape| LoadError::new(path, e.to_string());
+    let dir = path.parent().unwrap_or(Path::new("."));
     let mut textures: Vec<Texture> = Vec::new();
     let mut warnings = Vec::new();
     let mut converted: Vec<Material> = Vec::new();
-    for m in &materials {
+    for m in materials {
         let kd = m.diffuse.unwrap_or([0.8; 3]).map(|c| c.clamp(0.0, 1.0));
         let ks = m.specular.unwrap_or([0.0; 3]);
         let mut material = if ks.iter().fold(0.0f32, |a, b| a.max(*b)) > 0.1 {
@@ -134,54 +173,47 @@ fn load_unguarded(
     for w in &warnings {
         log::warn!("{w}");
     }
-    let mut parts = Vec::new();
-    for model in &models {
-        let mesh = &model.mesh;
-        let n = mesh.positions.len() / 3;
-        let mut sm = ShadedMesh::default();
-        // y-up to z-up: (x, y, z) -> (x, -z, y).
-        sm.mesh.positions = (0..n)
+    Ok((converted, textures))
+}
+
+/// One OBJ model's mesh as a part: y-up to z-up, flipped v, its material (or grey);
+/// `None` when it has no triangles.
+fn part_of(mesh: &tobj::Mesh, materials: &[Material]) -> Option<Part> {
+    let n = mesh.positions.len() / 3;
+    let mut sm = ShadedMesh::default();
+    // y-up to z-up: (x, y, z) -> (x, -z, y).
+    sm.mesh.positions = (0..n)
+        .map(|i| {
+            let p = &mesh.positions[3 * i..3 * i + 3];
+            [p[0], -p[2], p[1]]
+        })
+        .collect();
+    if mesh.normals.len() == 3 * n {
+        sm.normals = (0..n)
             .map(|i| {
-                let p = &mesh.positions[3 * i..3 * i + 3];
-                [p[0], -p[2], p[1]]
+                let q = &mesh.normals[3 * i..3 * i + 3];
+                [q[0], -q[2], q[1]]
             })
             .collect();
-        if mesh.normals.len() == 3 * n {
-            sm.normals = (0..n)
-                .map(|i| {
-                    let q = &mesh.normals[3 * i..3 * i + 3];
-                    [q[0], -q[2], q[1]]
-                })
-                .collect();
-        }
-        if mesh.texcoords.len() == 2 * n {
-            sm.uvs = (0..n)
-                .map(|i| [mesh.texcoords[2 * i], 1.0 - mesh.texcoords[2 * i + 1]])
-                .collect();
-        }
-        sm.mesh.triangles = mesh
-            .indices
-            .chunks_exact(3)
-            .map(|t| [t[0], t[1], t[2]])
+    }
+    if mesh.texcoords.len() == 2 * n {
+        sm.uvs = (0..n)
+            .map(|i| [mesh.texcoords[2 * i], 1.0 - mesh.texcoords[2 * i + 1]])
             .collect();
-        if sm.mesh.triangles.is_empty() {
-            continue;
-        }
-        let material = mesh
-            .material_id
-            .and_then(|i| converted.get(i).copied())
-            .unwrap_or_else(|| Material::diffuse([0.8; 3]));
-        parts.push(Part { mesh: sm, material });
     }
-    if parts.is_empty() {
-        return Err(LoadError::new(path, "no triangles"));
+    sm.mesh.triangles = mesh
+        .indices
+        .chunks_exact(3)
+        .map(|t| [t[0], t[1], t[2]])
+        .collect();
+    if sm.mesh.triangles.is_empty() {
+        return None;
     }
-    Ok(Object {
-        category: category.into(),
-        source: path.display().to_string(),
-        parts,
-        textures,
-    })
+    let material = mesh
+        .material_id
+        .and_then(|i| materials.get(i).copied())
+        .unwrap_or_else(|| Material::diffuse([0.8; 3]));
+    Some(Part { mesh: sm, material })
 }
 
 /// [`load`] with plain OBJ conventions, its files kept inside the library's `root`

@@ -2,7 +2,6 @@
 //! dataset to other layouts (`simgen export`).
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
@@ -11,8 +10,13 @@ use simgen::config::{CasterBackend, GenerateConfig, Mode};
 use simgen::dataset::{claim_output, registry_entry, write_manifest};
 use simgen::export::layouts::{ExportOptions, Layout, export};
 use simgen::manifest::Manifest;
-use simgen::objects::ObjectLibrary;
 use simgen::objects::source::ObjectSource;
+
+mod dry_run;
+mod slurm_job;
+
+use dry_run::{estimate, measure};
+use slurm_job::run_slurm;
 
 /// Sim-RGBD generator: rooms of ShapeNet-style clutter, camera pairs filtered by overlap
 /// on depth, path-traced colour, exact depth.
@@ -284,255 +288,6 @@ fn config_of(a: &GenerateArgs) -> GenerateConfig {
     c
 }
 
-/// Renders a 48x36 image of scene 0 (after a warm-up) to measure this machine's speed, for --dry-run.
-/// What the dry run measures here on scene 0.
-struct Measured {
-    /// Seconds to build one scene (objects, BVHs, material tables).
-    build_s: f64,
-    /// Path samples per second on this machine's cores.
-    samples_per_s: f64,
-    /// Cores used for that.
-    cores: usize,
-    /// Peak resident memory of the process after building and rendering scene 0, MiB.
-    peak_mib: Option<f64>,
-    triangles: usize,
-    objects: usize,
-    lights: usize,
-}
-
-impl Measured {
-    /// Seconds of rendering and filtering for `scenes` scenes on `cores` cores like
-    /// these (rendering scales with cores; scene builds are counted single-threaded).
-    fn seconds(&self, config: &GenerateConfig, scenes: u32, cores: usize) -> [f64; 3] {
-        let speed = self.samples_per_s * cores as f64 / self.cores.max(1) as f64;
-        let frames = f64::from(scenes) * f64::from(config.frames_per_scene());
-        let pixels = f64::from(config.width * config.height);
-        let render_s = frames * pixels * f64::from(config.spp) / speed;
-        // The overlap filter casts two depth images per candidate; about 1.5 candidates
-        // per kept pair.
-        let filter_s = if config.mode == Mode::Pairs {
-            frames * 1.5 * pixels / 5e6 * self.cores.max(1) as f64 / cores as f64
-        } else {
-            0.0
-        };
-        [render_s, filter_s, self.build_s * f64::from(scenes)]
-    }
-}
-
-/// The process's peak resident memory (VmHWM), MiB.
-fn peak_rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let kib: f64 = status
-        .lines()
-        .find(|l| l.starts_with("VmHWM:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()?;
-    Some(kib / 1024.0)
-}
-
-fn measure(config: &GenerateConfig, lib: &dyn ObjectLibrary) -> Result<Measured> {
-    let t0 = Instant::now();
-    let setup = simgen::recipe::build_scene(&config.recipe, lib, config.seed, 0)?;
-    let scene = simgen::recipe::with_lights(&setup.scene, &setup.lights);
-    let caster = render::accel::build(config.backend.backend(), &scene.mesh)?;
-    let (world_from_src, _) = simgen::poses::sample_pair(
-        &config.pairs,
-        &mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1),
-    );
-    let camera = render::camera::PinholeCamera {
-        intrinsics: config.intrinsics().resized(48, 36),
-        world_from_camera: world_from_src,
-    };
-    let settings = render::integrator::RenderSettings {
-        spp: config.spp,
-        max_depth: config.max_depth,
-        rr_depth: 5,
-        seed: 0,
-    };
-    // A first render prepares the per-material tables and the path tracer's BVH
-    // (once per scene in a real run).
-    let warm = render::camera::PinholeCamera {
-        intrinsics: config.intrinsics().resized(8, 6),
-        ..camera
-    };
-    render::integrator::render(&scene, caster.as_ref(), &warm, &settings);
-    // Per-scene setup: objects, the BVHs (Embree builds its fast path-tracing scene on
-    // the first render) and the material tables.
-    let build_s = t0.elapsed().as_secs_f64();
-    let t1 = Instant::now();
-    render::integrator::render(&scene, caster.as_ref(), &camera, &settings);
-    let samples_per_s = f64::from(48 * 36 * config.spp) / t1.elapsed().as_secs_f64();
-    Ok(Measured {
-        build_s,
-        samples_per_s,
-        cores: rayon::current_num_threads(),
-        peak_mib: peak_rss_mib(),
-        triangles: scene.mesh.triangles.len(),
-        objects: setup.objects.len(),
-        lights: setup.lights.len(),
-    })
-}
-
-fn estimate(config: &GenerateConfig, lib: &dyn ObjectLibrary, scenes: u32) -> Result<()> {
-    let m = measure(config, lib)?;
-    let [render_s, filter_s, build_s] = m.seconds(config, scenes, m.cores);
-    let total = render_s + filter_s + build_s;
-    let frames = f64::from(scenes) * f64::from(config.frames_per_scene());
-    println!(
-        "scene 0: {} triangles, {} objects, {} lights; built in {:.2} s",
-        m.triangles, m.objects, m.lights, m.build_s
-    );
-    println!(
-        "measured {:.2} Msamples/s here ({} threads){}",
-        m.samples_per_s / 1e6,
-        m.cores,
-        m.peak_mib
-            .map_or(String::new(), |p| format!(", peak memory {p:.0} MiB"))
-    );
-    println!(
-        "estimate: {:.1} h in all ({:.1} h colour, {:.1} h depth filter, {:.2} h scene builds); {:.2} s per frame",
-        total / 3600.0,
-        render_s / 3600.0,
-        filter_s / 3600.0,
-        build_s / 3600.0,
-        total / frames.max(1.0)
-    );
-    println!(
-        "cost: {:.1} core-hours ({:.0} core-seconds per frame, rendering scaling with cores)",
-        (render_s + filter_s) * m.cores as f64 / 3600.0 + build_s / 3600.0,
-        (render_s + filter_s) * m.cores as f64 / frames.max(1.0)
-    );
-    Ok(())
-}
-
-/// `simgen slurm`: the job array's scripts for a generation.
-fn run_slurm(a: SlurmArgs) -> Result<()> {
-    let matches = Cli::command()
-        .try_get_matches_from(std::iter::once("simgen".to_string()).chain(a.generate.clone()))
-        .context("the generation arguments after --")?;
-    let cli = Cli::from_arg_matches(&matches).context("the generation arguments after --")?;
-    if cli.command.is_some() {
-        bail!("after --, give the generation's arguments, not a subcommand");
-    }
-    let g = cli.generate;
-    if g.shard.is_some() || g.dry_run || g.finish {
-        bail!(
-            "after --, give a plain run's arguments: the scripts add --shard and --finish themselves"
-        );
-    }
-    let out = g
-        .out
-        .clone()
-        .context("the generation arguments need --out DIR (where the dataset goes)")?;
-    let config = configuration(&g, &matches)?;
-    config.validate()?;
-    let tasks = a.tasks.unwrap_or(config.scenes);
-    if tasks == 0 || tasks > config.scenes {
-        bail!(
-            "--tasks {tasks}: need 1 ..= {} (one scene at least per task)",
-            config.scenes
-        );
-    }
-    let lib = config.objects_from.open()?;
-    let m = measure(&config, lib.as_ref())?;
-    let largest = config.scenes.div_ceil(tasks);
-    let [render_s, filter_s, build_s] = m.seconds(&config, largest, a.cpus_per_task as usize);
-    let task_s = render_s + filter_s + build_s;
-    let time = match &a.time {
-        Some(t) => t.clone(),
-        None => simgen::slurm::slurm_time(3.0 * task_s + 600.0),
-    };
-    let peak = m.peak_mib.unwrap_or(2048.0);
-    // Output images and the frame buffers come on top of the scene.
-    let frame_mib = f64::from(config.width * config.height) * 64.0 / (1024.0 * 1024.0);
-    let mem_mib = a
-        .mem_mib
-        .unwrap_or_else(|| ((1.5 * peak + 4.0 * frame_mib + 512.0) / 256.0).ceil() as u64 * 256);
-    let here = std::env::current_dir()?;
-    let absolute = |p: &Path| {
-        if p.is_absolute() {
-            p.to_path_buf()
-        } else {
-            here.join(p)
-        }
-    };
-    let script_dir = absolute(&a.script_dir);
-    let simgen = match &a.simgen {
-        Some(p) => absolute(p),
-        None => std::env::current_exe()?,
-    };
-    // Job names are single words in squeue's columns and in #SBATCH lines.
-    let name = format!(
-        "simgen-{}",
-        out.file_name()
-            .map_or("sim".into(), |n| n.to_string_lossy().into_owned())
-            .replace(
-                |c: char| !(c.is_ascii_alphanumeric() || "._-".contains(c)),
-                "_"
-            )
-    );
-    let job = simgen::slurm::SlurmJob {
-        name,
-        tasks,
-        max_running: a.max_running,
-        cpus_per_task: a.cpus_per_task,
-        mem_mib,
-        time: time.clone(),
-        partition: a.partition.clone(),
-        account: a.account.clone(),
-        chdir: here,
-        log_dir: script_dir.join("logs"),
-    };
-    let made_by = format!(
-        "Written by {} at revision {} on {}, {} UTC.",
-        rgbd::provenance::shell_words(&std::env::args().collect::<Vec<_>>()),
-        rgbd::provenance::git_revision().unwrap_or_else(|| "unknown".into()),
-        rgbd::provenance::machine(),
-        rgbd::provenance::utc_now()
-    );
-    let scripts = simgen::slurm::scripts(&job, &simgen, &a.generate, &made_by);
-    std::fs::create_dir_all(script_dir.join("logs"))
-        .with_context(|| format!("creating {}", script_dir.display()))?;
-    for (file, text) in [
-        ("generate.sbatch", &scripts.generate),
-        ("finish.sbatch", &scripts.finish),
-        ("submit.sh", &scripts.submit),
-    ] {
-        let path = script_dir.join(file);
-        rgbd::io::atomic_write_bytes(&path, text.as_bytes())?;
-        use std::os::unix::fs::PermissionsExt as _;
-        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755))
-            .with_context(|| format!("making {} executable", path.display()))?;
-    }
-    println!(
-        "{} tasks of at most {largest} scenes, {} CPUs and {mem_mib} MiB each, time limit {time}{}",
-        tasks,
-        a.cpus_per_task,
-        if a.time.is_none() {
-            format!(
-                " (3x the {} estimated per task from {:.2} Msamples/s on {} threads here, plus 10 min)",
-                if task_s < 7200.0 {
-                    format!("{:.0} min", task_s / 60.0)
-                } else {
-                    format!("{:.1} h", task_s / 3600.0)
-                },
-                m.samples_per_s / 1e6,
-                m.cores
-            )
-        } else {
-            String::new()
-        }
-    );
-    println!(
-        "wrote {}/{{generate.sbatch,finish.sbatch,submit.sh}}; submit with: {}",
-        script_dir.display(),
-        rgbd::provenance::shell_words(&[script_dir.join("submit.sh").display().to_string()])
-    );
-    Ok(())
-}
-
 fn run_generate(a: GenerateArgs, matches: &clap::ArgMatches) -> Result<()> {
     let out = a
         .out
@@ -578,29 +333,7 @@ fn run_generate(a: GenerateArgs, matches: &clap::ArgMatches) -> Result<()> {
         return estimate(&config, lib.as_ref(), mine.len() as u32);
     }
     if a.finish {
-        if !out.join("simgen.json").is_file() {
-            bail!(
-                "--finish: {} holds no simgen dataset (no simgen.json); generate it first",
-                out.display()
-            );
-        }
-        claim_output(&out, &config)?;
-        if !write_manifest(&out, &config)? {
-            let missing = Manifest::read(&out.join("manifest.json"))?.missing_scenes;
-            bail!(
-                "{} is incomplete: {} of {} scenes missing ({}); rerun the tasks of their shards (scene k is shard k mod N + 1), finished scenes are kept",
-                out.display(),
-                missing.len(),
-                config.scenes,
-                missing.join(", ")
-            );
-        }
-        println!(
-            "dataset: {} is complete ({} scenes; manifest.json, scenes/, splits/)",
-            out.display(),
-            config.scenes
-        );
-        return register_or_print(&a, &out, &config);
+        return finish(&a, &out, &config);
     }
     let total = mine.len() as u64 * u64::from(config.frames_per_scene());
     let progress = rgbd::progress::bar(
@@ -655,6 +388,34 @@ fn run_generate(a: GenerateArgs, matches: &clap::ArgMatches) -> Result<()> {
         return Ok(());
     }
     register_or_print(&a, &out, &config)
+}
+
+/// `--finish`: rebuilds the manifest from the scenes the shards finished, then
+/// registers or prints the dataset; an error names the missing scenes.
+fn finish(a: &GenerateArgs, out: &Path, config: &GenerateConfig) -> Result<()> {
+    if !out.join("simgen.json").is_file() {
+        bail!(
+            "--finish: {} holds no simgen dataset (no simgen.json); generate it first",
+            out.display()
+        );
+    }
+    claim_output(out, config)?;
+    if !write_manifest(out, config)? {
+        let missing = Manifest::read(&out.join("manifest.json"))?.missing_scenes;
+        bail!(
+            "{} is incomplete: {} of {} scenes missing ({}); rerun the tasks of their shards (scene k is shard k mod N + 1), finished scenes are kept",
+            out.display(),
+            missing.len(),
+            config.scenes,
+            missing.join(", ")
+        );
+    }
+    println!(
+        "dataset: {} is complete ({} scenes; manifest.json, scenes/, splits/)",
+        out.display(),
+        config.scenes
+    );
+    register_or_print(a, out, config)
 }
 
 /// The finished dataset's registry entry: appended to the registry with --register (an
