@@ -156,27 +156,7 @@ fn main() {
         t0.elapsed().as_secs_f64(),
         primary.len()
     );
-    let mut backends = vec![Backend::Obvhs];
-    if cfg!(feature = "embree") {
-        backends.insert(0, Backend::Embree);
-    }
-    let mut casters = Vec::new();
-    for b in backends {
-        let t = Instant::now();
-        let c = build(b, &mesh).expect("build");
-        let built = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        c.intersect_batch(&primary[..1], &mut [None], Traversal::Fast);
-        let why = match b {
-            Backend::Embree => " (Embree builds its fast scene then)",
-            _ => "",
-        };
-        println!(
-            "{b}: build {built:.2} s, first fast batch {:.2} s{why}",
-            t.elapsed().as_secs_f64()
-        );
-        casters.push(c);
-    }
+    let casters = build_casters(&mesh, &primary);
     let (bounce, shadow) = secondary(&mesh, &primary, casters[0].as_ref());
     println!("{} bounce and shadow rays", bounce.len());
     println!("| backend | primary Mrays/s | bounce Mrays/s | shadow Mrays/s |");
@@ -204,63 +184,10 @@ fn main() {
         let soa = SoaRays::new(rays);
         let soa = &soa;
         let shadows = k == 2;
-        let mut fns: Vec<Box<Query>> = Vec::new();
-        for c in &casters {
-            let c: &dyn RayCaster = c.as_ref();
-            fns.push(Box::new(move |range: Range<usize>| {
-                let rs = &rays[range];
-                if shadows {
-                    rs.iter().filter(|r| c.occluded(r)).count()
-                } else {
-                    rs.iter().filter(|r| c.intersect(r).is_some()).count()
-                }
-            }));
-        }
-        for traversal in [Traversal::Fast, Traversal::FastCoherent] {
-            for c in &casters {
-                let c: &dyn RayCaster = c.as_ref();
-                fns.push(Box::new(move |range: Range<usize>| {
-                    let rs = &rays[range];
-                    if shadows {
-                        let mut o = vec![false; rs.len()];
-                        c.occluded_batch(rs, &mut o, traversal);
-                        o.iter().filter(|x| **x).count()
-                    } else {
-                        let mut h = vec![None; rs.len()];
-                        c.intersect_batch(rs, &mut h, traversal);
-                        h.iter().filter(|x| x.is_some()).count()
-                    }
-                }));
-            }
-        }
-        for c in &casters {
-            let c: &dyn RayCaster = c.as_ref();
-            fns.push(Box::new(move |range: Range<usize>| {
-                let lanes = soa.lanes(range);
-                if shadows {
-                    let mut o = vec![false; lanes.len()];
-                    c.occluded_lanes(lanes, &mut o, Traversal::Fast);
-                    o.iter().filter(|x| **x).count()
-                } else {
-                    let mut h = vec![None; lanes.len()];
-                    c.intersect_lanes(lanes, &mut h, Traversal::Fast);
-                    h.iter().filter(|x| x.is_some()).count()
-                }
-            }));
-        }
         #[cfg(feature = "embree")]
-        {
-            let raw = &raw;
-            fns.push(Box::new(move |range: Range<usize>| {
-                raw.calls(&rays[range], shadows)
-            }));
-            fns.push(Box::new(move |range: Range<usize>| {
-                raw.packets8(soa.lanes(range), shadows)
-            }));
-            fns.push(Box::new(move |range: Range<usize>| {
-                raw.packets16(soa.lanes(range), shadows)
-            }));
-        }
+        let fns = queries(&casters, rays, soa, shadows, &raw);
+        #[cfg(not(feature = "embree"))]
+        let fns = queries(&casters, rays, soa, shadows);
         let refs: Vec<&Query> = fns.iter().map(|f| f.as_ref()).collect();
         for (row, v) in rows.iter_mut().zip(best_of(rays.len(), &refs)) {
             row.1[k] = v;
@@ -270,29 +197,129 @@ fn main() {
         println!("| {name} | {:.2} | {:.2} | {:.2} |", v[0], v[1], v[2]);
     }
     #[cfg(feature = "embree")]
-    {
-        let row = |name: &str| rows.iter().find(|r| r.0 == name).expect("a row").1;
-        let width = render::accel::embree::PacketWidth::from_environment().lanes();
-        println!("embree's fast batches and lanes use packets of {width} lanes");
-        let packets = format!("raw embree3 packets, {width} lanes");
-        for (ours, reference) in [
-            ("embree", "raw embree3 calls"),
-            ("embree fast batches", packets.as_str()),
-            ("embree fast lanes", packets.as_str()),
-            ("embree fast coherent batches", "embree fast batches"),
-            (
-                "raw embree3 packets, 8 lanes",
-                "raw embree3 packets, 16 lanes",
-            ),
-        ] {
-            let (a, b) = (row(ours), row(reference));
-            println!(
-                "{ours} / {reference}: primary {:.2}, bounce {:.2}, shadow {:.2}",
-                a[0] / b[0],
-                a[1] / b[1],
-                a[2] / b[2]
-            );
+    print_ratios(&rows);
+}
+
+/// Every backend built on `mesh` (Embree first when there), each with its build time
+/// and first fast batch printed.
+fn build_casters(mesh: &TriangleMesh, primary: &[Ray]) -> Vec<Box<dyn RayCaster>> {
+    let mut backends = vec![Backend::Obvhs];
+    if cfg!(feature = "embree") {
+        backends.insert(0, Backend::Embree);
+    }
+    let mut casters = Vec::new();
+    for b in backends {
+        let t = Instant::now();
+        let c = build(b, mesh).expect("build");
+        let built = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        c.intersect_batch(&primary[..1], &mut [None], Traversal::Fast);
+        let why = match b {
+            Backend::Embree => " (Embree builds its fast scene then)",
+            _ => "",
+        };
+        println!(
+            "{b}: build {built:.2} s, first fast batch {:.2} s{why}",
+            t.elapsed().as_secs_f64()
+        );
+        casters.push(c);
+    }
+    casters
+}
+
+/// One query per row of the table, in its order, over `rays` (occlusion when
+/// `shadows`): each backend's single queries, fast batches, fast coherent batches and
+/// fast lanes, then the raw Embree references.
+fn queries<'a>(
+    casters: &'a [Box<dyn RayCaster>],
+    rays: &'a [Ray],
+    soa: &'a SoaRays,
+    shadows: bool,
+    #[cfg(feature = "embree")] raw: &'a RawEmbree,
+) -> Vec<Box<Query<'a>>> {
+    let mut fns: Vec<Box<Query>> = Vec::new();
+    for c in casters {
+        let c: &dyn RayCaster = c.as_ref();
+        fns.push(Box::new(move |range: Range<usize>| {
+            let rs = &rays[range];
+            if shadows {
+                rs.iter().filter(|r| c.occluded(r)).count()
+            } else {
+                rs.iter().filter(|r| c.intersect(r).is_some()).count()
+            }
+        }));
+    }
+    for traversal in [Traversal::Fast, Traversal::FastCoherent] {
+        for c in casters {
+            let c: &dyn RayCaster = c.as_ref();
+            fns.push(Box::new(move |range: Range<usize>| {
+                let rs = &rays[range];
+                if shadows {
+                    let mut o = vec![false; rs.len()];
+                    c.occluded_batch(rs, &mut o, traversal);
+                    o.iter().filter(|x| **x).count()
+                } else {
+                    let mut h = vec![None; rs.len()];
+                    c.intersect_batch(rs, &mut h, traversal);
+                    h.iter().filter(|x| x.is_some()).count()
+                }
+            }));
         }
+    }
+    for c in casters {
+        let c: &dyn RayCaster = c.as_ref();
+        fns.push(Box::new(move |range: Range<usize>| {
+            let lanes = soa.lanes(range);
+            if shadows {
+                let mut o = vec![false; lanes.len()];
+                c.occluded_lanes(lanes, &mut o, Traversal::Fast);
+                o.iter().filter(|x| **x).count()
+            } else {
+                let mut h = vec![None; lanes.len()];
+                c.intersect_lanes(lanes, &mut h, Traversal::Fast);
+                h.iter().filter(|x| x.is_some()).count()
+            }
+        }));
+    }
+    #[cfg(feature = "embree")]
+    {
+        fns.push(Box::new(move |range: Range<usize>| {
+            raw.calls(&rays[range], shadows)
+        }));
+        fns.push(Box::new(move |range: Range<usize>| {
+            raw.packets8(soa.lanes(range), shadows)
+        }));
+        fns.push(Box::new(move |range: Range<usize>| {
+            raw.packets16(soa.lanes(range), shadows)
+        }));
+    }
+    fns
+}
+
+/// Embree's rows against their references.
+#[cfg(feature = "embree")]
+fn print_ratios(rows: &[(String, [f64; 3])]) {
+    let row = |name: &str| rows.iter().find(|r| r.0 == name).expect("a row").1;
+    let width = render::accel::embree::PacketWidth::from_environment().lanes();
+    println!("embree's fast batches and lanes use packets of {width} lanes");
+    let packets = format!("raw embree3 packets, {width} lanes");
+    for (ours, reference) in [
+        ("embree", "raw embree3 calls"),
+        ("embree fast batches", packets.as_str()),
+        ("embree fast lanes", packets.as_str()),
+        ("embree fast coherent batches", "embree fast batches"),
+        (
+            "raw embree3 packets, 8 lanes",
+            "raw embree3 packets, 16 lanes",
+        ),
+    ] {
+        let (a, b) = (row(ours), row(reference));
+        println!(
+            "{ours} / {reference}: primary {:.2}, bounce {:.2}, shadow {:.2}",
+            a[0] / b[0],
+            a[1] / b[1],
+            a[2] / b[2]
+        );
     }
 }
 
