@@ -13,6 +13,7 @@
 //! [`metrics`] holds the one implementation of every metric; [`splits`] the bins.
 //! Methods are reached only through `rgbd::RegistrationMethod` ([`methods`],
 //! [`external`]), each behind the per-pair [`watchdog`], so no tensor type appears here.
+//! [`job`] composes the stages of one benchmark job from its typed configuration.
 //! [`inspect`] is `bench datasets`.
 //!
 //! Conventions are `rgbd`'s: estimates are `est_ref_from_src`; units are in names
@@ -23,6 +24,7 @@
 pub mod eval;
 pub mod external;
 pub mod inspect;
+pub mod job;
 pub mod methods;
 pub mod metrics;
 pub mod pairs;

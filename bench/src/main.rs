@@ -4,22 +4,19 @@
 //! the three stages (run, eval, report); `bench run|eval|report ...` runs one;
 //! `bench datasets list|check` inspects the registry.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Instant;
+use std::sync::Mutex;
 
 use anyhow::{Context, Result, bail};
-use bench::methods::MethodSpec;
-use bench::metrics::psnr3d::{PsnrConvention, PsnrParams};
-use bench::pairs::{PAIR_LIST_VERSION, PairList, PairListKey, PairSource, build_pair_list};
-use bench::protocol::Protocol;
-use bench::report::Setup;
+use bench::job::{JobConfig, ProtocolKind, Stages};
+use bench::metrics::psnr3d::PsnrConvention;
 use bench::splits::SplitKind;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::ProgressBar;
 use rgbd::Registry;
 use rgbd::cli::{at_least, positive_finite};
-use rgbd::geometry::overlap::OverlapParams;
+use rgbd::progress::Progress;
 
 /// Benchmark RGB-D registration methods on dataset pairs, and inspect datasets.
 #[derive(Parser, Debug)]
@@ -78,8 +75,9 @@ enum DatasetsCommand {
     },
 }
 
+/// `--protocol`, as the command line names it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-enum ProtocolKind {
+enum ProtocolArg {
     /// UR&R's test protocol: frames[::S], consecutive pairs, last pair dropped.
     Strided,
     /// Every (i, i+S), for every k-th i (--every).
@@ -88,11 +86,28 @@ enum ProtocolKind {
     Defined,
 }
 
+impl From<ProtocolArg> for ProtocolKind {
+    fn from(p: ProtocolArg) -> Self {
+        match p {
+            ProtocolArg::Strided => ProtocolKind::Strided,
+            ProtocolArg::All => ProtocolKind::All,
+            ProtocolArg::Defined => ProtocolKind::Defined,
+        }
+    }
+}
+
 #[derive(Args, Debug, Clone)]
 struct JobArgs {
+    /// Take what the job measures from FILE (a report's bench.json, or the same fields
+    /// by hand); only --out and --shard may be given beside it.
+    #[arg(long, value_name = "FILE", conflicts_with_all = [
+        "dataset", "dataset_split", "setting", "protocol", "every", "split", "methods",
+        "external", "timeout_s", "psnr_convention", "limit",
+    ])]
+    config: Option<PathBuf>,
     /// Dataset name, as in the registry.
-    #[arg(long)]
-    dataset: String,
+    #[arg(long, required_unless_present = "config")]
+    dataset: Option<String>,
     /// Dataset split to draw pairs from (default: every split).
     #[arg(long)]
     dataset_split: Option<String>,
@@ -100,8 +115,8 @@ struct JobArgs {
     #[arg(long, value_delimiter = ',', default_value = "20", value_parser = at_least::<1>)]
     setting: Vec<usize>,
     /// Pair protocol.
-    #[arg(long, value_enum, default_value_t = ProtocolKind::Strided)]
-    protocol: ProtocolKind,
+    #[arg(long, value_enum, default_value_t = ProtocolArg::Strided)]
+    protocol: ProtocolArg,
     /// With --protocol all: take every k-th start frame.
     #[arg(long, default_value_t = 1, value_parser = at_least::<1>)]
     every: usize,
@@ -139,15 +154,6 @@ struct JobArgs {
     /// Report folder (e.g. reports/NAME).
     #[arg(long)]
     out: PathBuf,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Stages {
-    All,
-    Run,
-    Eval,
-    Report,
-    Export,
 }
 
 #[global_allocator]
@@ -201,13 +207,72 @@ fn bar(len: usize, what: &str, unit: &str) -> ProgressBar {
     )
 }
 
-fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitCode> {
-    if !(job.timeout_s > 0.0 && job.timeout_s.is_finite()) {
-        anyhow::bail!(
-            "--timeout-s must be a positive number of seconds, not {}",
-            job.timeout_s
-        );
+/// A job's progress on the command line: a bar per stage, cleared when it is full or
+/// the next stage begins.
+#[derive(Default)]
+struct Bars(Mutex<Option<ProgressBar>>);
+
+impl Bars {
+    fn clear(&self) {
+        if let Some(b) = self.0.lock().expect("not poisoned").take() {
+            b.finish_and_clear();
+        }
     }
+}
+
+impl Progress for Bars {
+    fn stage(&self, what: &str, unit: &str, len: u64) {
+        self.clear();
+        *self.0.lock().expect("not poisoned") = Some(bar(len as usize, what, unit));
+    }
+
+    fn advance(&self, n: u64) {
+        let mut current = self.0.lock().expect("not poisoned");
+        if let Some(b) = current.as_ref() {
+            b.inc(n);
+            if b.length().is_some_and(|len| b.position() >= len) {
+                b.finish_and_clear();
+                *current = None;
+            }
+        }
+    }
+
+    fn status(&self, message: &str) {
+        if let Some(b) = self.0.lock().expect("not poisoned").as_ref() {
+            b.set_message(message.to_string());
+        }
+    }
+
+    fn note(&self, line: &str) {
+        match self.0.lock().expect("not poisoned").as_ref() {
+            Some(b) => b.suspend(|| println!("{line}")),
+            None => println!("{line}"),
+        }
+    }
+}
+
+/// The job's configuration: `--config FILE`, or the flags.
+fn job_config(job: &JobArgs) -> Result<JobConfig> {
+    if let Some(path) = &job.config {
+        return Ok(JobConfig::load(path)?);
+    }
+    Ok(JobConfig {
+        dataset: job.dataset.clone().context("--dataset NAME is required")?,
+        dataset_split: job.dataset_split.clone(),
+        settings: job.setting.clone(),
+        protocol: job.protocol.into(),
+        every: job.every,
+        splits: job.split.clone(),
+        methods: job.methods.clone(),
+        externals: job.external.clone(),
+        timeout_s: job.timeout_s,
+        psnr_convention: job.psnr_convention,
+        limit: job.limit,
+    })
+}
+
+fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitCode> {
+    let config = job_config(job)?;
     if job.shard.is_some() && stages != Stages::Run {
         bail!(
             "--shard is for `bench run` only: run the shards with `bench run ... --shard I/N`, then `bench eval` and `bench report` once (eval merges the shards)"
@@ -220,240 +285,12 @@ fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitC
             "this is a Slurm array task but no --shard was given: it runs every pair (give --shard auto to split them)"
         );
     }
-    let entry = registry.get(&job.dataset)?;
-    let externals = job
-        .external
-        .iter()
-        .map(|e| MethodSpec::external(e, job.timeout_s))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(anyhow::Error::msg)?;
-    let mut specs = job
-        .methods
-        .iter()
-        .filter(|m| !m.is_empty())
-        .map(|m| MethodSpec::parse(m, &externals))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(anyhow::Error::msg)?;
-    specs.extend(externals);
-    let mut seen = std::collections::BTreeSet::new();
-    for s in &specs {
-        if !seen.insert(s.name().to_string()) {
-            anyhow::bail!(
-                "method {} is listed twice (in --methods or --external)",
-                s.name()
-            );
-        }
-    }
-    let names: Vec<String> = specs.iter().map(|s| s.name().to_string()).collect();
-    let source = PairSource::open(entry, job.dataset_split.as_deref())
-        .with_context(|| format!("opening dataset {}", job.dataset))?;
-    let mut setup = Setup {
-        command: rgbd::provenance::shell_words(&std::env::args().collect::<Vec<_>>()),
-        ..Default::default()
-    };
-    let mut configs = Vec::new();
-    for &spacing in &job.setting {
-        let protocol = match job.protocol {
-            ProtocolKind::Strided => Protocol::Strided { spacing },
-            ProtocolKind::All => Protocol::AllPairs {
-                spacing,
-                every: job.every,
-            },
-            ProtocolKind::Defined => Protocol::Defined,
-        };
-        let key = PairListKey {
-            version: PAIR_LIST_VERSION,
-            dataset: job.dataset.clone(),
-            split: job.dataset_split.clone(),
-            protocol,
-            preprocessing: "urr-128".into(),
-            overlap: OverlapParams::default(),
-            psnr: PsnrParams {
-                convention: job.psnr_convention,
-                ..Default::default()
-            },
-        };
-        let dir = job.out.join(protocol.label());
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let t0 = Instant::now();
-        let list = pair_list(&source, key.clone(), &dir.join("pairs.json"), job.limit)?;
-        setup.timings.push((
-            format!("{}: pairs ({})", protocol.label(), list.pairs.len()),
-            t0.elapsed().as_secs_f64(),
-        ));
-        if list.pairs.is_empty() {
-            bail!(
-                "{}: protocol {} gives no pairs",
-                job.dataset,
-                protocol.label()
-            );
-        }
-        let run_dir = dir.join("runs");
-        if stages == Stages::Export {
-            let pb = bar(list.pairs.len(), "exporting", "pairs");
-            let path =
-                bench::external::export_pairs(&list, &source, &dir.join("frames"), &|| pb.inc(1))?;
-            pb.finish_and_clear();
-            println!("{}", path.display());
-            continue;
-        }
-        if matches!(stages, Stages::All | Stages::Run) {
-            let mine = (0..list.pairs.len())
-                .filter(|&k| shard.owns(k as u64))
-                .count();
-            if shard != rgbd::shard::Shard::ALL {
-                log::info!(
-                    "{}: shard {shard}: {mine} of {} pairs",
-                    protocol.label(),
-                    list.pairs.len()
-                );
-            }
-            let pb = bar(mine * specs.len(), "running", "estimates");
-            let timeout = std::time::Duration::from_secs_f64(job.timeout_s);
-            let on_done = |m: &str| {
-                pb.set_message(m.to_string());
-                pb.inc(1);
-            };
-            let summary = bench::runner::run_shard(
-                &list, &source, &specs, &run_dir, timeout, shard, &on_done,
-            )?;
-            pb.finish_and_clear();
-            for (m, s) in &summary.wall_s {
-                setup
-                    .timings
-                    .push((format!("{}: run {m}", protocol.label()), *s));
-                if let Some((total, own)) = bench::report::median_pair_seconds(&run_dir, m) {
-                    setup
-                        .method_seconds
-                        .push((protocol.label(), m.clone(), total, own));
-                }
-                let resumed = summary.resumed[m];
-                if resumed > 0 {
-                    setup.notes.push(format!(
-                        "{}: {m}: {resumed} pairs resumed from an earlier run",
-                        protocol.label()
-                    ));
-                }
-            }
-            log::info!(
-                "{}: {} pairs x {} methods run into {}",
-                protocol.label(),
-                list.pairs.len(),
-                specs.len(),
-                run_dir.display()
-            );
-        }
-        if matches!(stages, Stages::All | Stages::Eval) {
-            let t0 = Instant::now();
-            for m in bench::runner::merge_shards(&list, &names, &run_dir)? {
-                log::info!(
-                    "{}: {}: merged {} shards, {} pairs",
-                    protocol.label(),
-                    m.method,
-                    m.shards,
-                    m.pairs
-                );
-            }
-            let pb = bar(list.pairs.len(), "evaluating", "pairs");
-            let eval = bench::eval::evaluate(&list, &source, &names, &run_dir, &|| pb.inc(1))?;
-            pb.finish_and_clear();
-            bench::eval::write_evaluation(&eval, &list, &dir)?;
-            setup.timings.push((
-                format!("{}: eval", protocol.label()),
-                t0.elapsed().as_secs_f64(),
-            ));
-            for (name, s) in &eval.splits["all"][0].methods {
-                log::info!(
-                    "{} {name}: rotation acc@5 {:.1} %, translation acc@5 {:.1} %, chamfer acc@1 {:.1} %, {} of {} failed",
-                    protocol.label(),
-                    s.get(bench::metrics::Metric::RotationDeg).accuracy_pct[0],
-                    s.get(bench::metrics::Metric::TranslationCm).accuracy_pct[0],
-                    s.get(bench::metrics::Metric::Chamfer).accuracy_pct[0],
-                    s.failures,
-                    s.pairs
-                );
-            }
-        }
-        if matches!(stages, Stages::All | Stages::Report) {
-            let eval = read_eval(&dir)?;
-            let title = format!("{} {}", job.dataset, protocol.label());
-            for w in bench::report::write_tables_and_plots(&eval, &job.split, &dir, &title)? {
-                log::warn!("{w}");
-                setup.notes.push(w);
-            }
-            println!(
-                "{}",
-                std::fs::read_to_string(dir.join(format!(
-                    "table_{}.md",
-                    job.split.first().map_or("all", |s| s.name())
-                )))?
-            );
-        }
-        configs.push(serde_json::json!({
-            "pairs": key,
-            "methods": names,
-            "externals": job.external,
-            "timeout_s": job.timeout_s,
-            "classic": registration::classic::ClassicConfig::default(),
-            "limit": job.limit,
-        }));
-    }
-    if matches!(stages, Stages::All | Stages::Report) {
-        setup.config_json = serde_json::to_string_pretty(&configs)?;
-        bench::report::write_setup(&job.out, &setup)?;
-        println!("report written to {}", job.out.display());
-    }
+    let command = rgbd::provenance::shell_words(&std::env::args().collect::<Vec<_>>());
+    let bars = Bars::default();
+    let done = bench::job::run(registry, &config, &job.out, stages, shard, command, &bars);
+    bars.clear();
+    done.with_context(|| format!("dataset {}", config.dataset))?;
     Ok(ExitCode::SUCCESS)
-}
-
-fn read_eval(dir: &Path) -> Result<bench::eval::Evaluation> {
-    let p = dir.join("summary.json");
-    let text = std::fs::read_to_string(&p)
-        .with_context(|| format!("{} (run `bench eval` first)", p.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
-}
-
-/// The cached pair list when its key matches, else a freshly built one.
-fn pair_list(
-    source: &PairSource,
-    key: PairListKey,
-    path: &Path,
-    limit: Option<usize>,
-) -> Result<PairList> {
-    // Shards started together build the list once: the others wait, then read it.
-    // (Removing the lock file is safe: whoever holds a lock reads the cache first.)
-    let lock = rgbd::io::FileLock::acquire(&path.with_extension("lock"))?;
-    let built = match PairList::read(path) {
-        Ok(cached) if cached.key == key => {
-            log::info!("pairs: reusing {}", path.display());
-            Ok(cached)
-        }
-        _ => {
-            let n: usize = source
-                .sequences()
-                .map(|s| bench::pairs::sequence_pairs(s, &key.protocol).len())
-                .sum();
-            let pb = bar(n, "measuring pairs", "pairs");
-            let built = build_pair_list(source, key, &|| pb.inc(1))
-                .map_err(anyhow::Error::from)
-                .and_then(|list| {
-                    list.write(path)?;
-                    Ok(list)
-                });
-            pb.finish_and_clear();
-            if let Ok(list) = &built {
-                log::info!("pairs: {} written to {}", list.pairs.len(), path.display());
-            }
-            built
-        }
-    };
-    // Released whether or not the list could be built: a failed run leaves no lock.
-    lock.remove()?;
-    let mut list = built?;
-    if let Some(n) = limit {
-        list.pairs.truncate(n);
-    }
-    Ok(list)
 }
 
 fn list(registry: &Registry) -> Result<ExitCode> {

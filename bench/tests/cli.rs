@@ -625,3 +625,78 @@ fn bench_run_killed_five_times_ends_with_the_bytes_of_one_run() {
         assert!(b[k] == *v, "{} differs after the kills", k.display());
     }
 }
+
+#[test]
+fn a_jobs_own_bench_json_runs_it_again_and_refuses_flags_beside_it() {
+    let registry = checkout_registry();
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a");
+    let o = bench(&[
+        "--datasets",
+        &registry,
+        "--dataset",
+        "iclnuim_livingroom1_clean_211",
+        "--setting",
+        "20",
+        "--protocol",
+        "all",
+        "--every",
+        "60",
+        "--split",
+        "all",
+        "--methods",
+        "identity",
+        "--out",
+        &a.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    // The same job into another folder, from the first one's configuration.
+    let b = dir.path().join("b");
+    let own = a.join("bench.json");
+    let mut config: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&own).unwrap()).unwrap();
+    assert_eq!(config["methods"][0], "identity");
+    let o = bench(&[
+        "--datasets",
+        &registry,
+        "--config",
+        &own.display().to_string(),
+        "--out",
+        &b.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    for f in ["pairs.json", "errors.csv", "summary.json", "table_all.md"] {
+        assert_eq!(
+            std::fs::read(a.join("all-20-every-60").join(f)).unwrap(),
+            std::fs::read(b.join("all-20-every-60").join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    // A flag beside --config, and a misspelt field in the file, are refused by name.
+    let file = dir.path().join("job.json");
+    let path = file.display().to_string();
+    let c = dir.path().join("c").display().to_string();
+    let o = bench(&[
+        "--datasets",
+        &registry,
+        "--config",
+        &path,
+        "--methods",
+        "icp",
+        "--out",
+        &c,
+    ]);
+    assert!(
+        !o.status.success() && text(&o).contains("--methods"),
+        "{}",
+        text(&o)
+    );
+    config["methodz"] = config["methods"].clone();
+    std::fs::write(&file, config.to_string()).unwrap();
+    let o = bench(&["--datasets", &registry, "--config", &path, "--out", &c]);
+    assert!(
+        !o.status.success() && text(&o).contains("methodz"),
+        "{}",
+        text(&o)
+    );
+}

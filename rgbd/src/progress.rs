@@ -28,6 +28,9 @@ pub trait Progress: Sync {
     /// A line worth keeping (a finished item, a skipped one): printed above a bar, and
     /// in logs.
     fn note(&self, _line: &str) {}
+    /// A new step of the work begins: `len` units of `unit` ("pairs") doing `what`
+    /// ("evaluating"). Work of one step only (a single bar) never calls it.
+    fn stage(&self, _what: &str, _unit: &str, _len: u64) {}
 }
 
 /// Progress reported nowhere.
