@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 use rgbd::cli::{fraction, fraction_below_one, positive_finite, positive_range, whole_pair};
 use simgen::config::{CasterBackend, GenerateConfig, Mode};
 use simgen::dataset::{claim_output, registry_entry, write_manifest};
@@ -127,7 +127,12 @@ struct GenerateArgs {
     /// Take the whole configuration from FILE: a dataset's simgen.json (to make the
     /// same dataset again, or resume it) or a config object of the same fields, every
     /// one given. The flags that set the configuration are refused beside it.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with_all = [
+        "scenes", "pairs_per_scene", "objects", "split", "width", "height", "spp",
+        "max_depth", "seed", "objects_from", "mode", "sequence_frames", "sequence_speed",
+        "min_overlap", "lighting_change", "object_size_m", "fail_on_bad_object", "normals",
+        "no_instances", "backend",
+    ])]
     config: Option<PathBuf>,
     /// Number of scenes.
     #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u32).range(1..))]
@@ -214,47 +219,12 @@ struct GenerateArgs {
     name: Option<String>,
 }
 
-/// The flags that set the configuration, refused beside `--config`.
-const CONFIG_FLAGS: [&str; 20] = [
-    "scenes",
-    "pairs_per_scene",
-    "objects",
-    "split",
-    "width",
-    "height",
-    "spp",
-    "max_depth",
-    "seed",
-    "objects_from",
-    "mode",
-    "sequence_frames",
-    "sequence_speed",
-    "min_overlap",
-    "lighting_change",
-    "object_size_m",
-    "fail_on_bad_object",
-    "normals",
-    "no_instances",
-    "backend",
-];
-
-/// The run's configuration: `--config FILE`, or the flags. `matches` says which
-/// flags were given on the command line.
-fn configuration(a: &GenerateArgs, matches: &clap::ArgMatches) -> Result<GenerateConfig> {
-    let Some(path) = &a.config else {
-        return Ok(config_of(a));
-    };
-    if let Some(flag) = CONFIG_FLAGS
-        .iter()
-        .find(|id| matches.value_source(id) == Some(clap::parser::ValueSource::CommandLine))
-    {
-        bail!(
-            "--config {} holds the whole configuration, and --{} is given too: edit the file, or drop --config",
-            path.display(),
-            flag.replace('_', "-")
-        );
+/// The run's configuration: `--config FILE`, or the flags.
+fn configuration(a: &GenerateArgs) -> Result<GenerateConfig> {
+    match &a.config {
+        Some(path) => Ok(GenerateConfig::load(path)?),
+        None => Ok(config_of(a)),
     }
-    Ok(GenerateConfig::load(path)?)
 }
 
 fn config_of(a: &GenerateArgs) -> GenerateConfig {
@@ -288,12 +258,12 @@ fn config_of(a: &GenerateArgs) -> GenerateConfig {
     c
 }
 
-fn run_generate(a: GenerateArgs, matches: &clap::ArgMatches) -> Result<()> {
+fn run_generate(a: GenerateArgs) -> Result<()> {
     let out = a
         .out
         .clone()
         .context("--out DIR is required (where the dataset goes)")?;
-    let config = configuration(&a, matches)?;
+    let config = configuration(&a)?;
     config.validate()?;
     let lib = config.objects_from.open()?;
     let env = |k: &str| std::env::var(k).ok();
@@ -470,8 +440,7 @@ fn register_or_print(a: &GenerateArgs, out: &Path, config: &GenerateConfig) -> R
 
 fn main() -> Result<()> {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
-    let matches = Cli::command().get_matches();
-    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    let cli = Cli::parse();
     match cli.command {
         Some(Command::Export(a)) => {
             let options = ExportOptions {
@@ -503,7 +472,7 @@ fn main() -> Result<()> {
             Ok(())
         }
         Some(Command::Slurm(a)) => run_slurm(a),
-        None => run_generate(cli.generate, &matches),
+        None => run_generate(cli.generate),
     }
 }
 

@@ -22,10 +22,8 @@ fn write_scripts(script_dir: &Path, scripts: &simgen::slurm::Scripts) -> Result<
 
 /// `simgen slurm`: the job array's scripts for a generation.
 pub(crate) fn run_slurm(a: SlurmArgs) -> Result<()> {
-    let matches = Cli::command()
-        .try_get_matches_from(std::iter::once("simgen".to_string()).chain(a.generate.clone()))
+    let cli = Cli::try_parse_from(std::iter::once("simgen".to_string()).chain(a.generate.clone()))
         .context("the generation arguments after --")?;
-    let cli = Cli::from_arg_matches(&matches).context("the generation arguments after --")?;
     if cli.command.is_some() {
         bail!("after --, give the generation's arguments, not a subcommand");
     }
@@ -39,7 +37,7 @@ pub(crate) fn run_slurm(a: SlurmArgs) -> Result<()> {
         .out
         .clone()
         .context("the generation arguments need --out DIR (where the dataset goes)")?;
-    let config = configuration(&g, &matches)?;
+    let config = configuration(&g)?;
     config.validate()?;
     let tasks = a.tasks.unwrap_or(config.scenes);
     if tasks == 0 || tasks > config.scenes {
