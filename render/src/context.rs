@@ -1,17 +1,14 @@
 //! What every path of a render shares: the settings, the scene with its ray caster,
-//! surface and light tables, and each material's precomputed BSDF data; and the
+//! surface and light tables, and the table of prepared materials; and the
 //! environment's radiance. The integrator builds it once per render, and the
 //! wavefront reads it in every pass.
-
-use std::sync::Arc;
 
 use nalgebra::Vector3;
 
 use crate::accel::RayCaster;
-use crate::bsdf::{Coating, CoatingCache};
-use crate::glossy_lanes::GlossyMaterial;
 use crate::lights::Lights;
-use crate::scene::{Bsdf, Scene};
+use crate::materials::table::Table;
+use crate::scene::Scene;
 use crate::trace::{SceneCaster, SurfaceTables};
 
 /// Integrator settings.
@@ -57,10 +54,8 @@ pub(crate) struct Context<'a> {
     pub(crate) caster: SceneCaster<'a>,
     pub(crate) surfaces: SurfaceTables,
     pub(crate) lights: Lights,
-    /// The coating of each material (plastics only), looked up once per render.
-    pub(crate) coatings: Vec<Option<Arc<Coating>>>,
-    /// Each material's BSDF as the glossy lanes read it (None: Lambertian).
-    pub(crate) glossy_materials: Vec<Option<GlossyMaterial>>,
+    /// Each material prepared for this render.
+    pub(crate) materials: Table,
     pub(crate) settings: RenderSettings,
 }
 
@@ -70,47 +65,12 @@ impl Context<'_> {
         caster: &'a dyn RayCaster,
         settings: &RenderSettings,
     ) -> Context<'a> {
-        let mut coatings = CoatingCache::default();
-        let plastics: Vec<(f32, f32)> = scene
-            .materials
-            .iter()
-            .filter_map(|m| match m.bsdf {
-                Bsdf::RoughPlastic { alpha, ior } => Some((alpha, ior)),
-                _ => None,
-            })
-            .collect();
-        coatings.prepare(&plastics);
-        let coatings: Vec<Option<Arc<Coating>>> = scene
-            .materials
-            .iter()
-            .map(|m| match m.bsdf {
-                Bsdf::RoughPlastic { alpha, ior } => {
-                    Some(Arc::clone(coatings.computed(alpha, ior)))
-                }
-                _ => None,
-            })
-            .collect();
-        let mut color_means = Vec::with_capacity(scene.materials.len());
-        for m in &scene.materials {
-            let tex = m
-                .color_map
-                .map_or([1.0; 3], |t| scene.textures[t as usize].mean_rgb());
-            color_means.push((0..3).map(|k| f64::from(m.color[k] * tex[k])).sum::<f64>() / 3.0);
-        }
-        let glossy_materials = scene
-            .materials
-            .iter()
-            .zip(&coatings)
-            .zip(&color_means)
-            .map(|((m, c), mean)| GlossyMaterial::new(&m.bsdf, *mean, c.as_deref()))
-            .collect();
         Context {
             scene,
             caster: SceneCaster::new(scene, caster),
             surfaces: SurfaceTables::new(scene),
             lights: Lights::new(scene),
-            coatings,
-            glossy_materials,
+            materials: Table::new(scene),
             settings: RenderSettings {
                 max_depth: settings.max_depth.max(1),
                 spp: settings.spp.max(1),

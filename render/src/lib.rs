@@ -14,26 +14,26 @@
 //! Map: ray casting ([`accel`]); the OpenCV pinhole camera and exact z-depth
 //! ([`camera`], [`depth`]); unit meshes ([`primitives`]); the scene with materials,
 //! textures, cut-outs, instances, lights and environments ([`scene`], [`texture`],
-//! [`trace`], [`lights`]); the path tracer ([`integrator`]: the per-render context in the
-//! private `context` module, its wavefront of SIMD lanes in `wavefront`, the glossy BSDFs'
-//! lanes in `glossy_lanes` and the block helpers in `lanes`; [`bsdf`], [`sampler`], cache
-//! hints from [`prefetch`]); image files ([`output`]); the Mitsuba exporter
+//! [`trace`], [`lights`]); the materials, one file each, with their double-precision lobes, SIMD
+//! lanes, precomputation and Mitsuba export ([`materials`]); the path tracer
+//! ([`integrator`]: the per-render context in the private `context` module, its
+//! wavefront of SIMD lanes in `wavefront` and the block helpers in `lanes`; [`sampler`],
+//! cache hints from [`prefetch`]); image files ([`output`]); the Mitsuba exporter
 //! ([`mitsuba`]). The scenes of tests, benches and the Mitsuba checks are in
 //! [`fixtures`], behind the `fixtures` feature.
 
 #![deny(missing_docs)]
 
 pub mod accel;
-pub mod bsdf;
 pub mod camera;
 mod context;
 pub mod depth;
 #[cfg(any(test, feature = "fixtures"))]
 pub mod fixtures;
-mod glossy_lanes;
 pub mod integrator;
 mod lanes;
 pub mod lights;
+pub mod materials;
 pub mod mitsuba;
 pub mod output;
 pub mod prefetch;

@@ -16,7 +16,7 @@ use crate::accel::TriangleMesh;
 use crate::camera::PinholeCamera;
 use crate::integrator::RenderSettings;
 use crate::output::write_color_exr;
-use crate::scene::{Bsdf, Scene};
+use crate::scene::Scene;
 use crate::texture::Texture;
 
 /// Writes `mesh` as little-endian binary PLY (float x y z; uchar-int faces).
@@ -207,15 +207,7 @@ pub fn export_scene(
                 serde_json::json!({ "bitmap": tex })
             }
         };
-        let bsdf = match m.bsdf {
-            Bsdf::Diffuse => serde_json::json!({ "type": "diffuse", "color": color }),
-            Bsdf::RoughConductor { alpha } => {
-                serde_json::json!({ "type": "roughconductor", "color": color, "alpha": alpha })
-            }
-            Bsdf::RoughPlastic { alpha, ior } => {
-                serde_json::json!({ "type": "roughplastic", "color": color, "alpha": alpha, "ior": ior })
-            }
-        };
+        let bsdf = m.bsdf.model().mitsuba(color);
         meshes.push(serde_json::json!({
             "file": file,
             "bsdf": bsdf,

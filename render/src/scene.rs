@@ -13,28 +13,8 @@
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
 use crate::accel::TriangleMesh;
+use crate::materials::{Bsdf, RoughConductor, RoughPlastic};
 use crate::texture::Texture;
-
-/// The reflection model of a material.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Bsdf {
-    /// Lambertian reflection of the base colour.
-    Diffuse,
-    /// A GGX rough conductor with Fresnel 1 tinted by the base colour (Mitsuba's
-    /// `roughconductor`, `material = none`).
-    RoughConductor {
-        /// GGX roughness, in [1e-3, 1].
-        alpha: f32,
-    },
-    /// A diffuse base (the base colour) under a GGX rough dielectric coating (Mitsuba's
-    /// `roughplastic`, linear mode).
-    RoughPlastic {
-        /// GGX roughness of the coating, in [1e-3, 1].
-        alpha: f32,
-        /// Index of refraction of the coating (relative to the outside), above 1.
-        ior: f32,
-    },
-}
 
 /// A surface material: a BSDF, its base colour (a constant, optionally multiplied by
 /// an image texture) and an optional alpha cut-out map.
@@ -65,7 +45,7 @@ impl Material {
     /// A GGX rough conductor of reflectance `color`.
     pub fn conductor(color: [f32; 3], alpha: f32) -> Self {
         Material {
-            bsdf: Bsdf::RoughConductor { alpha },
+            bsdf: Bsdf::RoughConductor(RoughConductor { alpha }),
             ..Material::diffuse(color)
         }
     }
@@ -73,7 +53,7 @@ impl Material {
     /// A rough plastic (coating IOR 1.5) with diffuse colour `color`.
     pub fn plastic(color: [f32; 3], alpha: f32) -> Self {
         Material {
-            bsdf: Bsdf::RoughPlastic { alpha, ior: 1.5 },
+            bsdf: Bsdf::RoughPlastic(RoughPlastic { alpha, ior: 1.5 }),
             ..Material::diffuse(color)
         }
     }
@@ -370,22 +350,8 @@ impl Scene {
             if !texture_ok(m.color_map) || !texture_ok(m.alpha_map) {
                 return Err(format!("material {i} names a texture that does not exist"));
             }
-            let alpha = match m.bsdf {
-                Bsdf::Diffuse => None,
-                Bsdf::RoughConductor { alpha } => Some(alpha),
-                Bsdf::RoughPlastic { alpha, ior } => {
-                    if !(ior > 1.0 && ior < 4.0) {
-                        return Err(format!("material {i} has IOR {ior} outside (1, 4)"));
-                    }
-                    Some(alpha)
-                }
-            };
-            if let Some(alpha) = alpha
-                && !(1e-3..=1.0).contains(&alpha)
-            {
-                return Err(format!(
-                    "material {i} has roughness {alpha} outside [1e-3, 1]"
-                ));
+            if let Err(e) = m.bsdf.model().check() {
+                return Err(format!("material {i} {e}"));
             }
         }
         for (i, t) in self.textures.iter().enumerate() {

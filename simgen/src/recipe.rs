@@ -9,8 +9,9 @@ use nalgebra::{Matrix4, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use render::accel::TriangleMesh;
+use render::materials::{Bsdf, RoughPlastic};
 use render::sampler::hash64;
-use render::scene::{Bsdf, Material, Scene};
+use render::scene::{Material, Scene};
 
 use crate::objects::materials::{random_color, random_texture};
 use crate::objects::{LoadError, ObjectLibrary};
@@ -99,10 +100,10 @@ fn room_material(
         let m = Material::diffuse([1.0; 3]).with_color_map(id);
         if rng.random::<f32>() < 0.3 {
             Material {
-                bsdf: Bsdf::RoughPlastic {
+                bsdf: Bsdf::RoughPlastic(RoughPlastic {
                     alpha: rng.random_range(0.15..0.5),
                     ior: 1.5,
-                },
+                }),
                 ..m
             }
         } else {

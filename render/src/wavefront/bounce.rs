@@ -5,9 +5,9 @@
 use std::f32::consts::FRAC_1_PI;
 
 use super::{Wavefront, offset_scale};
-use crate::bsdf;
 use crate::context::Context;
 use crate::lanes::{W, dot, frame, lanes_mut, load, load3, padded, resize3, set, store, store3};
+use crate::materials::unit_circle_f32;
 
 impl Wavefront {
     /// BSDF sampling: cosine-weighted directions on Lambertian lanes, the scalar code
@@ -29,7 +29,7 @@ impl Wavefront {
             for j in 0..W {
                 let nj = [nn[0][j], nn[1][j], nn[2][j]];
                 let (t, bt) = frame(nj);
-                let (r, (sin, cos)) = (a[j].sqrt(), bsdf::unit_circle_f32(azimuth[j]));
+                let (r, (sin, cos)) = (a[j].sqrt(), unit_circle_f32(azimuth[j]));
                 let l = [r * cos, r * sin, (1.0 - a[j]).max(0.0).sqrt()];
                 pdf[j] = l[2] * FRAC_1_PI;
                 for k in 0..3 {
@@ -50,7 +50,7 @@ impl Wavefront {
                 u.extend(g.lane.iter().map(|&i| from[i as usize]));
                 u.resize(padded(g.len()), 0.0);
             }
-            g.sample([&u[0], &u[1], &u[2]], &ctx.coatings);
+            g.sample([&u[0], &u[1], &u[2]], &ctx.materials);
             let (mut wi, mut weight) = (lanes_mut(&mut self.wi), lanes_mut(&mut self.weight));
             for (gi, &i) in g.lane.iter().enumerate() {
                 let i = i as usize;

@@ -27,13 +27,12 @@ use std::ops::Range;
 use crate::accel::{Hit, RayCaster, RayLanes, Traversal};
 use crate::camera::RayGenerator;
 use crate::context::{Context, environment_radiance};
-use crate::glossy_lanes::GlossyLanes;
 use crate::lanes::{
     Lanes3, W, at, dot, lanes, lanes_mut, load, load3, padded, resize3, set, store3, sub,
 };
 use crate::lights::EmitterRecord;
+use crate::materials::lanes::GlossyLanes;
 use crate::sampler::SamplerLanes;
-use crate::scene::Bsdf;
 use crate::trace::{TriangleShading, ray_point, single};
 
 mod bounce;
@@ -396,9 +395,13 @@ impl Wavefront {
             if !hit {
                 continue;
             }
-            let material = &ctx.scene.materials[s.material[i] as usize];
-            set(&mut color, i, material.color_at(&ctx.scene.textures, *uv));
-            if material.bsdf != Bsdf::Diffuse {
+            let m = s.material[i] as usize;
+            set(
+                &mut color,
+                i,
+                ctx.scene.materials[m].color_at(&ctx.scene.textures, *uv),
+            );
+            if ctx.materials.lanes[m].is_some() {
                 s.glossy.push(i as u32);
             }
         }

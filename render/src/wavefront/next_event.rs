@@ -63,8 +63,7 @@ impl Wavefront {
             &self.dir,
             &s.color,
             &s.material,
-            &ctx.glossy_materials,
-            &ctx.coatings,
+            &ctx.materials,
         );
     }
 
@@ -190,7 +189,7 @@ impl Wavefront {
                 set(&mut lanes_mut(&mut g.wi), gi, geometry.wi);
                 lights.push((light, geometry));
             }
-            g.eval(&ctx.coatings);
+            g.eval(&ctx.materials);
             let (geometric_normal, beta) = (lanes(&s.geometric_normal), lanes(&self.beta));
             let (mut o, mut d, mut c) = (
                 lanes_mut(&mut self.shadow_origin),

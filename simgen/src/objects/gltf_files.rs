@@ -14,7 +14,8 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix4;
-use render::scene::{Bsdf, Material, ShadedMesh};
+use render::materials::{Bsdf, RoughConductor, RoughPlastic};
+use render::scene::{Material, ShadedMesh};
 use render::texture::Texture;
 use rgbd::containment::AllowedRoot;
 
@@ -250,9 +251,9 @@ fn primitive_material(
     let (metallic, roughness) = (pbr.metallic_factor(), pbr.roughness_factor());
     let alpha = (roughness * roughness).clamp(0.02, 1.0);
     let bsdf = if metallic > 0.5 {
-        Bsdf::RoughConductor { alpha }
+        Bsdf::RoughConductor(RoughConductor { alpha })
     } else if roughness < 0.6 {
-        Bsdf::RoughPlastic { alpha, ior: 1.5 }
+        Bsdf::RoughPlastic(RoughPlastic { alpha, ior: 1.5 })
     } else {
         Bsdf::Diffuse
     };

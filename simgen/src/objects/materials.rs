@@ -3,6 +3,7 @@
 //! glossy plastic and metal.
 
 use rand::Rng;
+use render::materials::{Bsdf, RoughPlastic};
 use render::scene::Material;
 use render::texture::Texture;
 
@@ -101,10 +102,10 @@ pub fn random_material(rng: &mut impl Rng, textures: &mut Vec<Texture>, label: &
         if rng.random::<f32>() < 0.3 {
             // Some textured surfaces are varnished.
             Material {
-                bsdf: render::scene::Bsdf::RoughPlastic {
+                bsdf: Bsdf::RoughPlastic(RoughPlastic {
                     alpha: rng.random_range(0.1..0.5),
                     ior: 1.5,
-                },
+                }),
                 ..base
             }
         } else {

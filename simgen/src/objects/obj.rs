@@ -284,7 +284,7 @@ mod tests {
             .find(|p| p.material.color_map.is_none())
             .unwrap();
         assert!(
-            matches!(red.material.bsdf, render::scene::Bsdf::RoughPlastic { alpha, .. } if (alpha - 0.1414).abs() < 1e-3)
+            matches!(red.material.bsdf, render::materials::Bsdf::RoughPlastic(p) if (p.alpha - 0.1414).abs() < 1e-3)
         );
         let tex = o
             .parts

@@ -1,6 +1,16 @@
-//! Checks of the BSDFs: sampling against evaluation, Fresnel against closed forms,
-//! the coating tables, and the unit-circle helpers.
+//! Checks of the materials' double-precision lobes: sampling against evaluation,
+//! Fresnel against closed forms, the coating tables, the unit-circle helpers, and the
+//! parameter checks and Mitsuba dictionaries of the list.
 
+use std::f64::consts::PI;
+
+use nalgebra::Vector3;
+
+use super::conductor::ConductorLobe;
+use super::diffuse::DiffuseLobe;
+use super::frame::{unit_circle, unit_circle_f32};
+use super::ggx::fresnel_dielectric;
+use super::plastic::PlasticLobe;
 use super::*;
 
 #[test]
@@ -47,7 +57,7 @@ use crate::sampler::PixelSampler;
 /// The directional albedo two ways: importance sampling (E[f cos / pdf]) and
 /// uniform hemisphere sampling (E[2 pi f cos]); they must agree, which checks that
 /// sample, eval and pdf are consistent.
-fn albedo_two_ways(lobe: &Lobe, wo: &Vector3<f64>) -> (f64, f64) {
+fn albedo_two_ways(lobe: &dyn Lobe, wo: &Vector3<f64>) -> (f64, f64) {
     let n = Vector3::z();
     let count = 400_000u32;
     let (mut is, mut uni) = (0.0, 0.0);
@@ -55,9 +65,9 @@ fn albedo_two_ways(lobe: &Lobe, wo: &Vector3<f64>) -> (f64, f64) {
         let mut s = PixelSampler::new(5, i, 0, 0);
         let pick = s.next_1d();
         let (a, b) = s.next_2d();
-        if let Some(x) = sample(lobe, &n, wo, [pick, a, b]) {
+        if let Some(x) = lobe.sample(&n, wo, [pick, a, b]) {
             is += x.weight[0];
-            let (f, pdf) = eval(lobe, &n, wo, &x.wi);
+            let (f, pdf) = lobe.eval(&n, wo, &x.wi);
             assert!(
                 (pdf - x.pdf).abs() <= 1e-9 * pdf.max(1.0),
                 "pdf {pdf} vs {}",
@@ -70,7 +80,7 @@ fn albedo_two_ways(lobe: &Lobe, wo: &Vector3<f64>) -> (f64, f64) {
         let r = (1.0 - z * z).max(0.0).sqrt();
         let phi = 2.0 * PI * f64::from(d);
         let wi = Vector3::new(r * phi.cos(), r * phi.sin(), z);
-        uni += eval(lobe, &n, wo, &wi).0[0] * z * 2.0 * PI;
+        uni += lobe.eval(&n, wo, &wi).0[0] * z * 2.0 * PI;
     }
     (is / f64::from(count), uni / f64::from(count))
 }
@@ -79,23 +89,24 @@ fn albedo_two_ways(lobe: &Lobe, wo: &Vector3<f64>) -> (f64, f64) {
 fn sampling_and_evaluation_agree() {
     let wo = Vector3::new(0.4, -0.2, 0.89).normalize();
     let coat = Coating::new(0.2, 1.5);
-    for lobe in [
-        Lobe::Diffuse { color: [0.7; 3] },
-        Lobe::Conductor {
+    let lobes: [&dyn Lobe; 4] = [
+        &DiffuseLobe { color: [0.7; 3] },
+        &ConductorLobe {
             color: [0.9; 3],
             alpha: 0.3,
         },
-        Lobe::Conductor {
+        &ConductorLobe {
             color: [1.0; 3],
             alpha: 0.7,
         },
-        Lobe::Plastic {
+        &PlasticLobe {
             color: [0.6; 3],
             coat: &coat,
             specular_weight: 1.0 / 1.6,
         },
-    ] {
-        let (is, uni) = albedo_two_ways(&lobe, &wo);
+    ];
+    for lobe in lobes {
+        let (is, uni) = albedo_two_ways(lobe, &wo);
         assert!(
             (is - uni).abs() < 0.01 * uni,
             "{lobe:?}: importance {is} vs uniform {uni}"
@@ -141,4 +152,64 @@ fn coating_tables_are_physical() {
         "{}",
         smooth.internal_reflectance()
     );
+}
+
+#[test]
+fn the_parameter_checks_name_the_problem() {
+    let plastic = |alpha, ior| Bsdf::RoughPlastic(RoughPlastic { alpha, ior });
+    assert_eq!(Bsdf::Diffuse.model().check(), Ok(()));
+    assert_eq!(plastic(0.2, 1.5).model().check(), Ok(()));
+    assert_eq!(
+        plastic(0.2, 5.0).model().check(),
+        Err("has IOR 5 outside (1, 4)".to_string())
+    );
+    // The IOR is checked before the roughness.
+    assert_eq!(
+        plastic(2.0, 1.0).model().check(),
+        Err("has IOR 1 outside (1, 4)".to_string())
+    );
+    assert_eq!(
+        Bsdf::RoughConductor(RoughConductor { alpha: 0.0 })
+            .model()
+            .check(),
+        Err("has roughness 0 outside [1e-3, 1]".to_string())
+    );
+}
+
+#[test]
+fn each_material_exports_its_mitsuba_dictionary() {
+    let color = serde_json::json!({ "rgb": [0.5, 0.5, 0.5] });
+    let of = |b: Bsdf| b.model().mitsuba(color.clone());
+    assert_eq!(
+        of(Bsdf::Diffuse),
+        serde_json::json!({ "type": "diffuse", "color": color })
+    );
+    assert_eq!(
+        of(Bsdf::RoughConductor(RoughConductor { alpha: 0.25 })),
+        serde_json::json!({ "type": "roughconductor", "color": color, "alpha": 0.25 })
+    );
+    assert_eq!(
+        of(Bsdf::RoughPlastic(RoughPlastic {
+            alpha: 0.25,
+            ior: 1.5
+        })),
+        serde_json::json!({ "type": "roughplastic", "color": color, "alpha": 0.25, "ior": 1.5 })
+    );
+}
+
+#[test]
+fn a_plastic_shares_its_coating_and_gets_lanes() {
+    let b = RoughPlastic {
+        alpha: 0.3,
+        ior: 1.5,
+    };
+    let (p, q) = (b.prepare(0.5), b.prepare(0.2));
+    let (c, d) = (p.coating.expect("coating"), q.coating.expect("coating"));
+    assert!(Arc::ptr_eq(&c, &d), "the coating is computed once");
+    assert!((c.alpha() - 0.3f32 as f64).abs() < 1e-12 && c.eta() == 1.5);
+    let (l, m) = (p.lanes.expect("lanes"), q.lanes.expect("lanes"));
+    assert_eq!(l.specular_weight, (1.0f64 / 1.5) as f32);
+    assert_eq!(m.specular_weight, (1.0f64 / 1.2) as f32);
+    assert!(Diffuse.prepare(0.5).lanes.is_none());
+    assert!(RoughConductor { alpha: 0.3 }.prepare(0.5).lanes.is_some());
 }

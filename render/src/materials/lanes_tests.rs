@@ -1,8 +1,8 @@
 //! The glossy lanes against the double-precision BSDFs, in evaluation and sampling.
 
 use super::*;
-use crate::bsdf::{self, CoatingCache};
 use crate::lanes::{lanes_mut, set};
+use crate::materials::{Bsdf, Lobe, Prepared, RoughConductor, RoughPlastic};
 use crate::trace;
 use nalgebra::Vector3;
 
@@ -30,9 +30,9 @@ fn close(a: f64, b: f64, rel: f64) -> bool {
 /// normal's side and light directions, and evaluated.
 struct Fixture {
     bsdfs: [Bsdf; 4],
-    coatings: Vec<Option<std::sync::Arc<Coating>>>,
+    prepared: Vec<Prepared>,
+    table: Table,
     color: [f32; 3],
-    color_mean: f64,
     count: usize,
     n: [Vec<f32>; 3],
     dir: [Vec<f32>; 3],
@@ -44,32 +44,26 @@ struct Fixture {
 impl Fixture {
     fn new() -> Fixture {
         let bsdfs = [
-            Bsdf::RoughConductor { alpha: 0.2 },
-            Bsdf::RoughPlastic {
+            Bsdf::RoughConductor(RoughConductor { alpha: 0.2 }),
+            Bsdf::RoughPlastic(RoughPlastic {
                 alpha: 0.15,
                 ior: 1.5,
-            },
-            Bsdf::RoughConductor { alpha: 0.6 },
-            Bsdf::RoughPlastic {
+            }),
+            Bsdf::RoughConductor(RoughConductor { alpha: 0.6 }),
+            Bsdf::RoughPlastic(RoughPlastic {
                 alpha: 0.4,
                 ior: 1.45,
-            },
+            }),
         ];
-        let mut cache = CoatingCache::default();
-        cache.prepare(&[(0.15, 1.5), (0.4, 1.45)]);
-        let coatings: Vec<Option<std::sync::Arc<Coating>>> = bsdfs
-            .iter()
-            .map(|b| match *b {
-                Bsdf::RoughPlastic { alpha, ior } => Some(cache.computed(alpha, ior).clone()),
-                _ => None,
-            })
-            .collect();
         let color_mean = 0.45;
-        let materials: Vec<_> = bsdfs
+        let prepared: Vec<Prepared> = bsdfs
             .iter()
-            .zip(&coatings)
-            .map(|(b, c)| GlossyMaterial::new(b, color_mean, c.as_deref()))
+            .map(|b| b.model().prepare(color_mean))
             .collect();
+        let table = Table {
+            coatings: prepared.iter().map(|p| p.coating.clone()).collect(),
+            lanes: prepared.iter().map(|p| p.lanes).collect(),
+        };
         let count = 4000;
         let (normals, views, lights) = (directions(count), directions(count), directions(count));
         let color = [0.8f32, 0.5, 0.2];
@@ -92,24 +86,16 @@ impl Fixture {
         }
         let lanes: Vec<u32> = (0..count as u32).collect();
         let mut g = GlossyLanes::default();
-        g.load(
-            &lanes,
-            &n,
-            &dir,
-            &colors,
-            &material_of,
-            &materials,
-            &coatings,
-        );
+        g.load(&lanes, &n, &dir, &colors, &material_of, &table);
         for (i, l) in lights.iter().enumerate() {
             set(&mut lanes_mut(&mut g.wi), i, trace::single(*l));
         }
-        g.eval(&coatings);
+        g.eval(&table);
         Fixture {
             bsdfs,
-            coatings,
+            prepared,
+            table,
             color,
-            color_mean,
             count,
             n,
             dir,
@@ -120,14 +106,11 @@ impl Fixture {
     }
 
     /// Lane `i`'s lobe, as the double-precision code builds it.
-    fn lobe_of(&self, i: usize) -> bsdf::Lobe<'_> {
+    fn lobe_of(&self, i: usize) -> Box<dyn Lobe + '_> {
         let m = self.material_of[i] as usize;
-        bsdf::lobe(
-            &self.bsdfs[m],
-            self.color,
-            self.color_mean,
-            self.coatings[m].as_deref(),
-        )
+        self.bsdfs[m]
+            .model()
+            .lobe(self.color.map(f64::from), &self.prepared[m])
     }
 
     /// Lane `i`'s normal and view direction, from the lanes' single precision.
@@ -159,7 +142,7 @@ fn the_lanes_evaluate_as_the_scalar_bsdfs() {
         if nn.dot(&wo) < 0.05 || nn.dot(&wi).abs() < 0.05 {
             continue;
         }
-        let (f, pdf) = bsdf::eval(&fx.lobe_of(i), &nn, &wo, &wi);
+        let (f, pdf) = fx.lobe_of(i).eval(&nn, &wo, &wi);
         for (lane, f) in g.f.iter().zip(f) {
             worst = worst.max((f64::from(lane[i]) - f).abs() / f.abs().max(1e-3));
         }
@@ -184,7 +167,7 @@ fn the_lanes_sample_as_the_scalar_bsdfs() {
             .map(|i| ((i * 7 + d * 3) as f32 * 0.618_034 + 0.1 * d as f32).fract())
             .collect()
     });
-    fx.g.sample([&u[0], &u[1], &u[2]], &fx.coatings);
+    fx.g.sample([&u[0], &u[1], &u[2]], &fx.table);
     let g = &fx.g;
     let (mut sampled, mut elsewhere) = (0, 0);
     // Lane i indexes the numbers, the lanes' outputs and the fixture alike.
@@ -194,7 +177,7 @@ fn the_lanes_sample_as_the_scalar_bsdfs() {
         if nn.dot(&wo) < 0.05 {
             continue;
         }
-        let reference = bsdf::sample(&fx.lobe_of(i), &nn, &wo, [u[0][i], u[1][i], u[2][i]]);
+        let reference = fx.lobe_of(i).sample(&nn, &wo, [u[0][i], u[1][i], u[2][i]]);
         let Some(r) = reference else {
             continue;
         };

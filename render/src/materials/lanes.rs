@@ -1,6 +1,7 @@
-//! The glossy BSDFs, GGX rough conductor and rough plastic, on SIMD lanes in single
-//! precision: [`crate::bsdf`]'s formulas (its double-precision code is the reference
-//! the tests compare with), for the wavefront's glossy lanes.
+//! The glossy materials on SIMD lanes in single precision, for the wavefront's glossy
+//! lanes: the formulas of [`super::conductor`] and [`super::plastic`] (their
+//! double-precision lobes are the reference the tests compare with), each material
+//! entering as its [`GlossyMaterial`] parameters.
 //!
 //! The lanes are the glossy paths of a round, packed densely ([`GlossyLanes::load`]):
 //! a pass over them is a loop over blocks of [`W`] lanes without branches (both
@@ -16,50 +17,24 @@
 
 use std::f32::consts::{FRAC_1_PI, PI};
 
-use crate::bsdf::{Coating, unit_circle_f32};
+use super::frame::unit_circle_f32;
+use super::table::Table;
 use crate::lanes::{Lanes3, W, column, dot, frame, load, load3, padded, set_column, store, store3};
-use crate::scene::Bsdf;
 
 /// One glossy material as the lanes read it.
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct GlossyMaterial {
-    alpha: f32,
-    /// 1 for a plastic, 0 for a conductor.
-    plastic: f32,
-    eta: f32,
+    /// GGX roughness.
+    pub(super) alpha: f32,
+    /// 1 for a plastic (a dielectric's Fresnel factor and a coated diffuse base), 0
+    /// for a conductor (the specular lobe alone, tinted, Fresnel 1).
+    pub(super) plastic: f32,
+    /// The coating's relative IOR.
+    pub(super) eta: f32,
     /// The plastic's diffuse factor `1 / (pi eta^2 (1 - R_internal))`.
-    diffuse_scale: f32,
-    specular_weight: f32,
-}
-
-impl GlossyMaterial {
-    /// The lanes' form of `bsdf` (None for a Lambertian one); `color_mean` balances a
-    /// plastic's lobes and `coating` is its coating.
-    pub(crate) fn new(bsdf: &Bsdf, color_mean: f64, coating: Option<&Coating>) -> Option<Self> {
-        match *bsdf {
-            Bsdf::Diffuse => None,
-            Bsdf::RoughConductor { alpha } => Some(GlossyMaterial {
-                alpha,
-                plastic: 0.0,
-                eta: 1.0,
-                diffuse_scale: 0.0,
-                specular_weight: 1.0,
-            }),
-            Bsdf::RoughPlastic { .. } => {
-                let coat = coating.expect("the plastic's coating");
-                let eta = coat.eta();
-                Some(GlossyMaterial {
-                    alpha: coat.alpha() as f32,
-                    plastic: 1.0,
-                    eta: eta as f32,
-                    diffuse_scale: (1.0
-                        / (std::f64::consts::PI * eta * eta * (1.0 - coat.internal_reflectance())))
-                        as f32,
-                    specular_weight: (1.0 / (1.0 + color_mean)) as f32,
-                })
-            }
-        }
-    }
+    pub(super) diffuse_scale: f32,
+    /// The specular lobe's probability weight before the transmittance factor.
+    pub(super) specular_weight: f32,
 }
 
 /// The glossy lanes of one round and their per-lane arrays (reused round to round).
@@ -90,7 +65,7 @@ pub(crate) struct GlossyLanes {
     pub(crate) wi: Lanes3,
 }
 
-/// Unpolarised Fresnel reflectance of the coating ([`bsdf::fresnel_dielectric`]).
+/// Unpolarised Fresnel reflectance of the coating ([`super::ggx::fresnel_dielectric`]).
 #[inline(always)]
 fn fresnel_dielectric(cos_i: f32, eta: f32) -> f32 {
     let sin_t2 = (1.0 - cos_i * cos_i).max(0.0) / (eta * eta);
@@ -112,7 +87,7 @@ fn smith_g1(c: f32, a2: f32) -> f32 {
     2.0 / (1.0 + (1.0 + a2 * tan2).sqrt())
 }
 
-/// The probability of a plastic's specular lobe ([`bsdf`]'s).
+/// The probability of a plastic's specular lobe ([`super::plastic`]'s).
 #[inline(always)]
 fn specular_probability(t_o: f32, specular_weight: f32) -> f32 {
     let s = (1.0 - t_o) * specular_weight;
@@ -159,7 +134,8 @@ struct Lobe {
 }
 
 /// `f` (without the cosine) and the density of local directions `wo`, `wi` with the
-/// incident transmittance `t_i`: [`bsdf`]'s `eval_local`.
+/// incident transmittance `t_i`: the lobes' `eval_local` of [`super::conductor`] and
+/// [`super::plastic`].
 #[inline(always)]
 fn eval_local(l: &Lobe, wo: [f32; 3], wi: [f32; 3], t_i: f32) -> ([f32; 3], f32) {
     let a2 = l.alpha * l.alpha;
@@ -197,8 +173,7 @@ fn eval_local(l: &Lobe, wo: [f32; 3], wi: [f32; 3], t_i: f32) -> ([f32; 3], f32)
 impl GlossyLanes {
     /// Packs the glossy lanes `lanes` of the wavefront: their view-facing normals `n`,
     /// ray directions `dir` (towards the surface), base colours and materials
-    /// (`materials[k]` is material k's lanes form, `coatings[k]` its coating).
-    #[allow(clippy::too_many_arguments)]
+    /// (`material_of`, indices into the prepared `table`).
     #[inline(always)]
     pub(crate) fn load(
         &mut self,
@@ -207,8 +182,7 @@ impl GlossyLanes {
         dir: &Lanes3,
         color: &Lanes3,
         material_of: &[u32],
-        materials: &[Option<GlossyMaterial>],
-        coatings: &[Option<std::sync::Arc<Coating>>],
+        table: &Table,
     ) {
         let count = lanes.len();
         let p = padded(count);
@@ -249,7 +223,7 @@ impl GlossyLanes {
                 self.wo_local[k][g] = -dir[k][i];
                 self.color[k][g] = color[k][i];
             }
-            let m = materials[material_of[i] as usize].unwrap_or_default();
+            let m = table.lanes[material_of[i] as usize].unwrap_or_default();
             self.alpha[g] = m.alpha;
             self.plastic[g] = m.plastic;
             self.eta[g] = m.eta;
@@ -277,7 +251,7 @@ impl GlossyLanes {
         }
         // The view side's transmittance (scalar: table lookups).
         for g in 0..count {
-            if let Some(coat) = &coatings[self.material[g] as usize] {
+            if let Some(coat) = &table.coatings[self.material[g] as usize] {
                 self.t_o[g] = coat.transmittance(f64::from(self.wo_local[2][g])) as f32;
             }
         }
@@ -291,9 +265,9 @@ impl GlossyLanes {
 
     /// The incident directions' transmittances (scalar: table lookups).
     #[inline(always)]
-    fn incident_transmittance(&mut self, coatings: &[Option<std::sync::Arc<Coating>>]) {
+    fn incident_transmittance(&mut self, table: &Table) {
         for g in 0..self.len() {
-            self.t_i[g] = match &coatings[self.material[g] as usize] {
+            self.t_i[g] = match &table.coatings[self.material[g] as usize] {
                 Some(coat) => coat.transmittance(f64::from(self.wi_local[2][g])) as f32,
                 None => 0.0,
             };
@@ -329,7 +303,7 @@ impl GlossyLanes {
     /// `f` and the density of incident world directions `wi` (one per glossy lane, in
     /// [`GlossyLanes::wi`]), into [`GlossyLanes::f`] and [`GlossyLanes::pdf`].
     #[inline(always)]
-    pub(crate) fn eval(&mut self, coatings: &[Option<std::sync::Arc<Coating>>]) {
+    pub(crate) fn eval(&mut self, table: &Table) {
         let blocks = self.len().div_ceil(W);
         for b in 0..blocks {
             let (t, bt, nn, wi) = (
@@ -350,7 +324,7 @@ impl GlossyLanes {
             }
             store3(&mut self.wi_local, b, local);
         }
-        self.incident_transmittance(coatings);
+        self.incident_transmittance(table);
         for b in 0..blocks {
             let (wo, wi, t_i) = (
                 load3(&self.wo_local, b),
@@ -376,7 +350,7 @@ impl GlossyLanes {
     /// into [`GlossyLanes::wi`], the weight `f cos / pdf` into [`GlossyLanes::f`] and
     /// the density into [`GlossyLanes::pdf`] (0 where no direction was sampled).
     #[inline(always)]
-    pub(crate) fn sample(&mut self, u: [&[f32]; 3], coatings: &[Option<std::sync::Arc<Coating>>]) {
+    pub(crate) fn sample(&mut self, u: [&[f32]; 3], table: &Table) {
         let blocks = self.len().div_ceil(W);
         for b in 0..blocks {
             let (wo, pick, u1, u2) = (
@@ -413,7 +387,7 @@ impl GlossyLanes {
             }
             store3(&mut self.wi_local, b, local);
         }
-        self.incident_transmittance(coatings);
+        self.incident_transmittance(table);
         for b in 0..blocks {
             let (t, bt, nn) = (
                 load3(&self.frame[0], b),
@@ -446,5 +420,5 @@ impl GlossyLanes {
 }
 
 #[cfg(test)]
-#[path = "glossy_lanes_tests.rs"]
+#[path = "lanes_tests.rs"]
 mod tests;
