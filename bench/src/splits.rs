@@ -5,14 +5,15 @@ use serde::{Deserialize, Serialize};
 use crate::pairs::PairRecord;
 
 /// A way of binning pairs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum SplitKind {
     /// One bin with every pair.
     All,
     /// Overlap ratio: <= 0.25, (0.25, 0.5], (0.5, 0.75], > 0.75.
     Overlap,
     /// 3D-PSNR: <= 2, (2, 4], (4, 6], > 6 dB.
-    #[value(name = "3dpsnr")]
+    #[cfg_attr(feature = "cli", value(name = "3dpsnr"))]
     #[serde(rename = "3dpsnr")]
     Psnr3d,
 }

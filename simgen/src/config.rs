@@ -15,7 +15,8 @@ use crate::poses::{PairConfig, SequenceConfig};
 use crate::recipe::RecipeConfig;
 
 /// Pairs of frames, or smooth sequences.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Camera pairs filtered by overlap (the paper's Sim-RGBD).

@@ -13,7 +13,8 @@ use rgbd::{Pose, RgbdFrame};
 use serde::{Deserialize, Serialize};
 
 /// Colour range and MSE form of the PSNR.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum PsnrConvention {
     /// Colours in [0, 1], MSE over points x channels.
     A,

@@ -45,7 +45,8 @@ use crate::config::Mode;
 use crate::manifest::{Manifest, SceneRecord};
 
 /// The export formats.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Layout {
     /// ScanNet (SensReader export) under `<split>/scans/<scene>/` (UR&R, BYOC, LLT,

@@ -1,4 +1,5 @@
-//! Progress of the toolkit's long commands, for people at a terminal and for log files.
+//! The terminal side of progress (feature `cli`), for people at a terminal and for log
+//! files.
 //!
 //! On a terminal, an `indicatif` bar on standard error. Anywhere else (a Slurm output
 //! file, `nohup`, a pipe) a bar draws nothing, so the same bar is reported as a line on
@@ -10,36 +11,15 @@
 //!
 //! The line says the UTC time, since such logs carry none of their own.
 //!
-//! Libraries report through the [`Progress`] trait and never draw: a binary passes an
-//! `indicatif` bar from [`bar`] (which implements it), a test or a batch job passes
-//! [`Silent`].
+//! A binary passes an `indicatif` bar from [`bar`] (which implements [`Progress`]) to
+//! the libraries; a test or a batch job passes [`super::Silent`].
 
 use std::io::IsTerminal as _;
 use std::time::{Duration, Instant};
 
 use indicatif::{HumanDuration, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-/// How long work reports its progress. Every method may be called from any thread.
-pub trait Progress: Sync {
-    /// `n` more units of the work are done.
-    fn advance(&self, n: u64);
-    /// What is being worked on now: a short status that replaces the previous one.
-    fn status(&self, _message: &str) {}
-    /// A line worth keeping (a finished item, a skipped one): printed above a bar, and
-    /// in logs.
-    fn note(&self, _line: &str) {}
-    /// A new step of the work begins: `len` units of `unit` ("pairs") doing `what`
-    /// ("evaluating"). Work of one step only (a single bar) never calls it.
-    fn stage(&self, _what: &str, _unit: &str, _len: u64) {}
-}
-
-/// Progress reported nowhere.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Silent;
-
-impl Progress for Silent {
-    fn advance(&self, _n: u64) {}
-}
+use super::Progress;
 
 impl Progress for ProgressBar {
     fn advance(&self, n: u64) {
@@ -53,6 +33,12 @@ impl Progress for ProgressBar {
     fn note(&self, line: &str) {
         // Printed around the bar, and also when stderr is not a terminal (logs).
         self.suspend(|| println!("{line}"));
+    }
+
+    /// One bar for every stage: it starts again, `len` long.
+    fn stage(&self, _what: &str, _unit: &str, len: u64) {
+        self.set_length(len);
+        self.set_position(0);
     }
 }
 
