@@ -1,0 +1,170 @@
+//! Mapping: the field and the poses (and exposures) of the current batch's members
+//! optimised together, with pose gradients accumulated over several iterations.
+
+use burn::optim::GradientsParams;
+use burn::tensor::Tensor;
+use rand_chacha::ChaCha8Rng;
+use rgbd::Pose;
+
+use super::objective::{
+    Accumulated, Batch, FieldOptimisers, Objective, adam, exposure_tensor, scalar,
+};
+use super::session::{FrameToModel, Mapped};
+use crate::exposure::{Affine, Exposure};
+use crate::model::Field;
+use crate::pose::{PoseDeltas, pose_tensors};
+use crate::rays::RaySet;
+
+impl FrameToModel {
+    /// Mapping: the field and the poses (and exposures) of `batch[1..]` together.
+    pub(super) fn map(&mut self, iters: usize, rng: &mut ChaCha8Rng) -> Mapped {
+        let config = self.config.clone();
+        let device = self.device.clone();
+        let objective = Objective {
+            config: &config,
+            device: &device,
+        };
+        let batch = self.batch.clone();
+        let bases: Vec<Pose> = batch[1..].iter().map(|&i| self.poses[i]).collect();
+        let mut deltas = PoseDeltas::identity(bases.len(), &device);
+        let starts: Vec<Affine> = batch[1..].iter().map(|&i| self.exposures[i]).collect();
+        let mut exposure = Exposure::new(&starts, &device);
+        let (mut opt_r, mut opt_t, mut opt_e) = (adam(), adam(), adam());
+        let mut pending = Accumulated::default();
+        let mut out = Mapped {
+            last: f64::NAN,
+            note: None,
+        };
+        let mut field = self.field.clone();
+        // The state whose loss was last finite, to return to if a step breaks it.
+        let mut good = (field.clone(), deltas.clone(), exposure.clone());
+        for it in 0..iters {
+            let loss = self.mapping_loss(&objective, &field, &deltas, &exposure, &bases, rng);
+            let value = scalar(&loss);
+            if !value.is_finite() {
+                out.note = Some(format!(
+                    "mapping stopped at iteration {it} of {iters}: loss {value}; the field and poses of the last finite loss are kept"
+                ));
+                (field, deltas, exposure) = good.clone();
+                // Adam's moments saw the broken step: start them afresh.
+                self.optimisers = FieldOptimisers::new();
+                break;
+            }
+            good = (field.clone(), deltas.clone(), exposure.clone());
+            out.last = value;
+            let mut grads = loss.backward();
+            let g_grid = GradientsParams::from_module(&mut grads, &field.grid);
+            let g_dec = GradientsParams::from_module(&mut grads, &field.decoders);
+            if !bases.is_empty() {
+                let (rid, tid) = deltas.ids();
+                let gr = GradientsParams::from_params(&mut grads, &deltas, &[rid]);
+                let gt = GradientsParams::from_params(&mut grads, &deltas, &[tid]);
+                pending.add(rid, &gr);
+                pending.add(tid, &gt);
+                if config.exposure {
+                    let ge = GradientsParams::from_module(&mut grads, &exposure);
+                    pending.add(exposure.values.id, &ge);
+                }
+            }
+            field.grid = self
+                .optimisers
+                .grid
+                .step(config.lr_field, field.grid, g_grid);
+            field.decoders = self
+                .optimisers
+                .decoders
+                .step(config.lr_field, field.decoders, g_dec);
+            if !bases.is_empty() && ((it + 1) % config.mapping_pose_every == 0 || it + 1 == iters) {
+                let (rid, tid) = deltas.ids();
+                let eid = exposure.values.id;
+                deltas = opt_r.step(config.lr_rotation, deltas, pending.take(rid));
+                deltas = opt_t.step(config.lr_translation, deltas, pending.take(tid));
+                if config.exposure {
+                    exposure = opt_e.step(config.lr_exposure, exposure, pending.take(eid));
+                }
+            }
+        }
+        // The last step's result has no loss yet: check it is finite before keeping it.
+        // In the graph's own single precision: a quaternion can overflow there and still
+        // normalise to a finite rotation in double precision on the host.
+        let finite = |f: &Field, d: &PoseDeltas, e: &Exposure| {
+            let mut sum = f.grid.table.val().sum() + f.decoders.weight_sum();
+            if !bases.is_empty() {
+                let (r, t) = d.compose(&bases);
+                sum = sum + r.sum() + t.sum() + e.values.val().sum();
+            }
+            scalar(&sum).is_finite()
+        };
+        if out.note.is_none() && !finite(&field, &deltas, &exposure) {
+            out.note = Some(format!(
+                "mapping's last step (iteration {iters}) left non-finite values; the field and poses of the last finite loss are kept"
+            ));
+            (field, deltas, exposure) = good;
+            self.optimisers = FieldOptimisers::new();
+        }
+        self.keep(field, &deltas, &exposure, &bases);
+        out
+    }
+
+    /// The loss of one mapping iteration: fresh rays from every batch member (the
+    /// anchor at its fixed pose and exposure, the others at `deltas` on `bases` with
+    /// `exposure`), plus the smoothness term.
+    fn mapping_loss(
+        &self,
+        objective: &Objective,
+        field: &Field,
+        deltas: &PoseDeltas,
+        exposure: &Exposure,
+        bases: &[Pose],
+        rng: &mut ChaCha8Rng,
+    ) -> Tensor<1> {
+        let config = objective.config;
+        let device = objective.device;
+        let batch = &self.batch;
+        let anchor = [self.poses[batch[0]]];
+        let anchor_exposure = exposure_tensor(&[self.exposures[batch[0]]], device);
+        let rays: Vec<RaySet> = batch
+            .iter()
+            .map(|&i| {
+                self.pixels[i]
+                    .as_ref()
+                    .expect("batch members have pixels")
+                    .sample(config.rays_per_keyframe, rng)
+            })
+            .collect();
+        let ray_batch = Batch::new(rays, &config.sampling, rng);
+        let (ra, ta) = pose_tensors(&anchor, device);
+        let (r, t, e) = if bases.is_empty() {
+            (ra, ta, anchor_exposure)
+        } else {
+            let (rb, tb) = deltas.compose(bases);
+            (
+                Tensor::cat(vec![ra, rb], 0),
+                Tensor::cat(vec![ta, tb], 0),
+                Tensor::cat(vec![anchor_exposure, exposure.values.val()], 0),
+            )
+        };
+        let mut loss = objective.ray_loss(field, &ray_batch, r, t, config.exposure.then_some(e));
+        if config.losses.smoothness > 0.0 {
+            loss = loss
+                + objective
+                    .smoothness(field, rng)
+                    .mul_scalar(config.losses.smoothness);
+        }
+        loss
+    }
+
+    /// Keeps the mapped field, and the poses and exposures of the batch's members.
+    fn keep(&mut self, field: Field, deltas: &PoseDeltas, exposure: &Exposure, bases: &[Pose]) {
+        let batch = &self.batch;
+        self.field = field;
+        for (slot, pose) in deltas.apply(bases).into_iter().enumerate() {
+            self.poses[batch[slot + 1]] = pose;
+        }
+        if self.config.exposure {
+            for (slot, value) in exposure.host().into_iter().enumerate() {
+                self.exposures[batch[slot + 1]] = value;
+            }
+        }
+    }
+}
