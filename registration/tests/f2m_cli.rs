@@ -74,6 +74,44 @@ fn optimize_poses_writes_a_tum_trajectory_a_table_and_a_record() {
     assert!(record["errors"]["refined"]["rre_deg"].is_array());
     // ICL's entry declares no auto-exposure: none is modelled.
     assert_eq!(record["config"]["exposure"], serde_json::json!(false));
+    assert_eq!(record["refine"]["init"], serde_json::json!("icp"));
+    assert_eq!(record["refine"]["field"], record["config"]);
+    // The record runs the same job again, to the same poses.
+    let again = dir.path().join("again.txt");
+    let registry = registry();
+    let o = f2m(&[
+        "--datasets",
+        registry.as_str(),
+        "optimize-poses",
+        "--config",
+        out.with_extension("json").to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(
+        std::fs::read(&again).unwrap(),
+        std::fs::read(&out).unwrap(),
+        "the rerun from the record gives the same trajectory"
+    );
+    // A job flag beside --config is refused, naming both.
+    let o = f2m(&[
+        "--datasets",
+        registry.as_str(),
+        "optimize-poses",
+        "--config",
+        out.with_extension("json").to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+        "--seed",
+        "3",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("--config") && text(&o).contains("--seed"),
+        "{}",
+        text(&o)
+    );
 }
 
 #[test]

@@ -1,6 +1,7 @@
-//! Keyframe selection, initial poses and the evaluation of refined poses for
-//! `f2m optimize-poses`: the glue between a registry sequence, the frame-to-frame
-//! baselines (chained registration) and `field::optimize_poses`.
+//! `f2m optimize-poses` as a library: keyframe selection, initial poses and the
+//! evaluation of refined poses, the glue between a registry sequence, the
+//! frame-to-frame baselines (chained registration) and `field::optimize_poses`. The
+//! run itself, with its typed configuration, is [`run`]; its report is `report`.
 //!
 //! Relative keyframe poses are `prev_from_this = world_from_prev^-1 world_from_this`;
 //! errors compare them with the ground truth's (METHOD.md §8, pose quality).
@@ -10,6 +11,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rgbd::geometry::pose_error::{rotation_error_deg, translation_error_m};
 use rgbd::{FramePair, Pose, RegistrationMethod, RgbdFrame};
+
+mod report;
+pub mod run;
+
+pub use run::{InitialPoses, RefineConfig, RefineError, Refined, open_sequence, run};
 
 /// Ground-truth poses perturbed like a registration model's errors: every relative
 /// keyframe pose is multiplied by a rotation of exactly `rotation_deg` about a uniformly

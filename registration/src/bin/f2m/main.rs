@@ -1,0 +1,141 @@
+//! The `f2m` command line.
+//!
+//! `f2m train --stage warmup --dataset NAME --out CKPT_DIR` trains the registration
+//! model on a Sim-RGBD dataset with ground-truth correspondences (resumable: rerun the
+//! same command); `f2m register --checkpoint CKPT_DIR --dataset NAME --ref ID --src ID`
+//! registers two frames with a checkpoint and prints `ref_from_src`.
+//!
+//! `f2m train --stage f2m|f2f --dataset NAME [--init-checkpoint CKPT] --out CKPT_DIR`
+//! fine-tunes the model on a dataset's unposed sequences, frame-to-model (poses refined
+//! against a neural field) or frame-to-frame (its own chained registrations), resumable
+//! per subsequence; the checkpoint gets `pose_quality.csv` and `report.md`, the only
+//! places the dataset's ground truth is read.
+//!
+//! `f2m optimize-poses --dataset NAME --init gt-noise --out poses.txt` refines the
+//! keyframe poses of one registry sequence by frame-to-model optimisation
+//! (`field::optimize_poses`) and writes them as a TUM trajectory (what evo reads), with a
+//! JSON record of the run beside it and, when the sequence has ground truth, a Markdown
+//! table of relative keyframe pose errors before and after.
+
+mod optimize;
+mod register;
+mod train;
+mod unsupervised;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use rgbd::Registry;
+
+use optimize::{OptimizeArgs, run_optimize};
+use register::{RegisterArgs, run_register};
+use train::{TrainArgs, run_train};
+
+/// The F2M registration model and frame-to-model pose optimisation.
+#[derive(Parser, Debug)]
+#[command(name = "f2m", version, about)]
+struct Cli {
+    /// Dataset registry (default: $F2M_DATASETS, else the nearest datasets.toml).
+    #[arg(long, global = true, value_name = "FILE")]
+    datasets: Option<PathBuf>,
+
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Train the registration model (resumable: rerun the same command to continue).
+    Train(TrainArgs),
+    /// Register two frames with a trained checkpoint.
+    Register(RegisterArgs),
+    /// Refine the keyframe poses of a sequence against a neural implicit field.
+    OptimizePoses(OptimizeArgs),
+}
+
+fn main() -> ExitCode {
+    registration::process::keep_freed_memory();
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Train(args) => run_train(cli.datasets.as_deref(), args),
+        Command::Register(args) => run_register(cli.datasets.as_deref(), args),
+        Command::OptimizePoses(args) => run_optimize(cli.datasets.as_deref(), args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The sequence `name` of registry dataset `dataset` (its first when `None`).
+pub(crate) fn open_sequence(
+    datasets: Option<&Path>,
+    dataset: &str,
+    name: Option<&str>,
+) -> Result<rgbd::Sequence> {
+    Ok(open_sequence_of_entry(datasets, dataset, name)?.0)
+}
+
+/// [`open_sequence`], with whether its registry entry declares `auto_exposure`.
+pub(crate) fn open_sequence_of_entry(
+    datasets: Option<&Path>,
+    dataset: &str,
+    name: Option<&str>,
+) -> Result<(rgbd::Sequence, bool)> {
+    let registry = Registry::open(datasets)?;
+    let entry = registry.get(dataset)?;
+    let auto_exposure = entry.auto_exposure.unwrap_or(false);
+    let sequences = entry.sequences(None)?;
+    let sequence = match name {
+        Some(name) => sequences
+            .into_iter()
+            .find(|s| s.name == name)
+            .with_context(|| format!("dataset {dataset} has no sequence {name}")),
+        None => sequences
+            .into_iter()
+            .next()
+            .with_context(|| format!("dataset {dataset} has no sequence")),
+    }?;
+    Ok((sequence, auto_exposure))
+}
+
+#[cfg(test)]
+mod flag_audit {
+    use clap::CommandFactory;
+    use rgbd::cli::{Accepts, audit_numeric_flags};
+
+    #[test]
+    fn every_number_flag_refuses_values_out_of_its_range_when_parsed() {
+        let audit = audit_numeric_flags(
+            &super::Cli::command(),
+            &[
+                ("train --seed", Accepts::Zero),
+                ("optimize-poses --seed", Accepts::Zero),
+                // The field evaluates the start pose and takes no step.
+                ("train --tracking-iters", Accepts::Zero),
+                ("optimize-poses --tracking-iters", Accepts::Zero),
+                // Off switches and origins.
+                ("optimize-poses --start", Accepts::Zero),
+                ("optimize-poses --noise-deg", Accepts::Zero),
+                ("optimize-poses --noise-cm", Accepts::Zero),
+                ("optimize-poses --color-edge-px", Accepts::Zero),
+                (
+                    "optimize-poses --tracking-min-depth-agreement",
+                    Accepts::Zero,
+                ),
+                ("optimize-poses --rgb-weight", Accepts::Zero),
+            ],
+        );
+        assert!(audit.problems.is_empty(), "{}", audit.problems.join("\n"));
+        assert!(audit.numeric.len() >= 35, "{:?}", audit.numeric);
+    }
+}

@@ -1,0 +1,93 @@
+//! `f2m register`: two frames registered with a checkpoint.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use rgbd::RgbdFrame;
+
+use crate::open_sequence;
+
+#[derive(Args, Debug)]
+pub(crate) struct RegisterArgs {
+    /// Checkpoint directory written by `f2m train`.
+    #[arg(long, value_name = "CKPT_DIR")]
+    pub(crate) checkpoint: PathBuf,
+    /// Registry dataset the frames come from.
+    #[arg(long)]
+    pub(crate) dataset: String,
+    /// Sequence of the dataset (default: its first).
+    #[arg(long)]
+    pub(crate) sequence: Option<String>,
+    /// Reference frame id.
+    #[arg(long = "ref", value_name = "FRAME")]
+    pub(crate) reference: String,
+    /// Source frame id.
+    #[arg(long, value_name = "FRAME")]
+    pub(crate) src: String,
+    /// Write `ref.ply` and `src_in_ref.ply` (the source moved by the estimate) here.
+    #[arg(long, value_name = "DIR")]
+    pub(crate) ply: Option<PathBuf>,
+}
+
+pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Result<()> {
+    use registration::learned::LearnedMethod;
+    let sequence = open_sequence(datasets, &args.dataset, args.sequence.as_deref())?;
+    let load = |id: &str| -> Result<RgbdFrame> {
+        let i = sequence
+            .index_of(id)
+            .with_context(|| format!("sequence {} has no frame {id}", sequence.name))?;
+        Ok(rgbd::preprocess::preprocess_urr(&sequence.load(i)?))
+    };
+    let pair = rgbd::FramePair::new(load(&args.reference)?, load(&args.src)?);
+    let method = LearnedMethod::load(
+        "f2m",
+        &args.checkpoint,
+        &registration::process::compute_device(),
+    )?;
+    let (pose, correspondences, timings) = method
+        .estimate(&pair)
+        .map_err(|e| anyhow::anyhow!("registration failed: {e}"))?;
+    let m = pose.ref_from_src.matrix();
+    println!("ref_from_src (row-major 4x4; maps source-camera points into the reference camera):");
+    for r in 0..4 {
+        println!(
+            "{:.6} {:.6} {:.6} {:.6}",
+            m[(r, 0)],
+            m[(r, 1)],
+            m[(r, 2)],
+            m[(r, 3)]
+        );
+    }
+    let t: Vec<String> = timings
+        .iter()
+        .map(|(n, d)| format!("{n} {:.3} s", d.as_secs_f64()))
+        .collect();
+    log::info!(
+        "{} correspondences, weighted residual {:.4} m; {}",
+        correspondences.len(),
+        pose.residual,
+        t.join(", ")
+    );
+    if let Some(gt) = pair.gt_ref_from_src {
+        log::info!(
+            "against the ground truth: rotation error {:.2} deg, translation error {:.1} cm",
+            rgbd::geometry::pose_error::rotation_error_deg(&pose.ref_from_src, &gt),
+            100.0 * rgbd::geometry::pose_error::translation_error_m(&pose.ref_from_src, &gt)
+        );
+    }
+    if let Some(dir) = &args.ply {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        pair.ref_frame
+            .point_cloud()
+            .write_ply(&dir.join("ref.ply"))?;
+        let mut src = pair.src_frame.point_cloud();
+        for p in &mut src.positions {
+            *p = pose.ref_from_src.transform_point_f32(p);
+        }
+        src.normals = None;
+        src.write_ply(&dir.join("src_in_ref.ply"))?;
+        log::info!("wrote {}/ref.ply and src_in_ref.ply", dir.display());
+    }
+    Ok(())
+}
