@@ -29,6 +29,12 @@ fn metrics(c: &mut Criterion) {
         .and_then(|e| e.sequences(None))
         .expect("the ICL-NUIM sample (../shared/data)")
         .remove(0);
+    one_pair(c, &seq);
+    ci_job(c, &seq);
+}
+
+/// Each metric on one 128 x 128 pair of ICL-NUIM (frames 0 and 20).
+fn one_pair(c: &mut Criterion, seq: &rgbd::Sequence) {
     let pair = FramePair::new(
         preprocess_urr(&seq.load(0).unwrap()),
         preprocess_urr(&seq.load(20).unwrap()),
@@ -78,7 +84,11 @@ fn metrics(c: &mut Criterion) {
         })
     });
     g.finish();
+}
 
+/// The CI job's evaluation: every pair (i, i + 20) of ICL-NUIM with six estimates, with
+/// prepared metrics and from the definition.
+fn ci_job(c: &mut Criterion, seq: &rgbd::Sequence) {
     // The CI job's pairs, with six estimates each at the spread of real methods' errors.
     let offsets = [
         (0.0, 0.0),

@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::methods::MethodSpec;
 use crate::metrics::inlier_ratio;
-use crate::pairs::{PairList, PairSource};
+use crate::pairs::{PairList, PairRecord, PairSource};
 use crate::watchdog::{Factory, Watched};
 
 /// One pair's result for one method.
@@ -175,38 +175,7 @@ pub fn run_shard(
         let factory: Factory = Arc::new(move || spec_.build(&dir));
         let register_one = |method: &mut Watched, i: usize| -> rgbd::Result<()> {
             let record = &list.pairs[i];
-            let loaded = source.load(record);
-            let t0 = Instant::now();
-            let result = loaded.map(|pair| method.register(pair));
-            let elapsed = t0.elapsed().as_secs_f64();
-            let (line, stages) = match result {
-                Err(e) => (
-                    failed(&record.pair_id, format!("loading the pair: {e}")),
-                    String::new(),
-                ),
-                Ok(Err(e)) => (failed(&record.pair_id, e.to_string()), String::new()),
-                Ok(Ok(est)) => {
-                    let stages = est
-                        .timings
-                        .iter()
-                        .map(|(k, d)| format!("{k}={:.4}", d.as_secs_f64()))
-                        .collect::<Vec<_>>()
-                        .join(";");
-                    (
-                        EstimateRecord {
-                            pair_id: record.pair_id.clone(),
-                            status: Status::Ok,
-                            est_ref_from_src: Some(est.est_ref_from_src),
-                            error: None,
-                            inlier_ratio: est
-                                .correspondences
-                                .as_deref()
-                                .and_then(|c| inlier_ratio(c, &record.gt_ref_from_src)),
-                        },
-                        stages,
-                    )
-                }
-            };
+            let (line, stages, elapsed) = estimate(method, source, record);
             let json = serde_json::to_string(&line).expect("serialisable");
             let mut w = writer.lock().expect("writer lock");
             writeln!(w.0, "{json}")
@@ -255,6 +224,49 @@ pub fn run_shard(
         append_timings(&timings_path, &timings)?;
     }
     Ok(summary)
+}
+
+/// One pair registered by `method`: its record line (a failure, with its reason, when
+/// the pair does not load or the method fails), the method's stage timings
+/// (`stage=seconds;...`) and the wall time of the registration.
+fn estimate(
+    method: &mut Watched,
+    source: &PairSource,
+    record: &PairRecord,
+) -> (EstimateRecord, String, f64) {
+    let loaded = source.load(record);
+    let t0 = Instant::now();
+    let result = loaded.map(|pair| method.register(pair));
+    let elapsed = t0.elapsed().as_secs_f64();
+    let (line, stages) = match result {
+        Err(e) => (
+            failed(&record.pair_id, format!("loading the pair: {e}")),
+            String::new(),
+        ),
+        Ok(Err(e)) => (failed(&record.pair_id, e.to_string()), String::new()),
+        Ok(Ok(est)) => {
+            let stages = est
+                .timings
+                .iter()
+                .map(|(k, d)| format!("{k}={:.4}", d.as_secs_f64()))
+                .collect::<Vec<_>>()
+                .join(";");
+            (
+                EstimateRecord {
+                    pair_id: record.pair_id.clone(),
+                    status: Status::Ok,
+                    est_ref_from_src: Some(est.est_ref_from_src),
+                    error: None,
+                    inlier_ratio: est
+                        .correspondences
+                        .as_deref()
+                        .and_then(|c| inlier_ratio(c, &record.gt_ref_from_src)),
+                },
+                stages,
+            )
+        }
+    };
+    (line, stages, elapsed)
 }
 
 /// What [`merge_shards`] found for one method.
