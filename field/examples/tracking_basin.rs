@@ -106,8 +106,44 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "field optimum (300 iterations from the reference): {r:.2} deg / {t:.2} cm from the reference, loss {:.4}, depth agreement {:.2}",
         optimum.loss_best, optimum.depth_agreement
     );
-    // Starts: the reference perturbed by exactly deg / cm in random directions, in the
-    // camera frame of the tracked keyframe.
+    let perturbed = perturbed_starts(&truth[n], starts, deg, cm);
+    let variants = trackers(
+        arg(&args, "--trackers").unwrap_or("co-slam,1:1,3:0.1,10:0.1,10:0.3,3:0.1:fresh"),
+    )?;
+    println!(
+        "| tracker ({starts} starts at {deg} deg / {cm} cm) | to optimum: rotation mean / max (deg) | translation mean / max (cm) | to reference (deg / cm) | loss | best iteration |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for (label, config) in &variants {
+        let outs: Vec<_> = perturbed
+            .iter()
+            .enumerate()
+            .map(|(k, start)| session.track_only(target, *start, config, 1 + k as u64))
+            .collect();
+        let to_opt: Vec<(f64, f64)> = outs.iter().map(|o| err(&o.pose, &optimum.pose)).collect();
+        let to_ref: Vec<(f64, f64)> = outs.iter().map(|o| err(&o.pose, &truth[n])).collect();
+        let mean = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| {
+            v.iter().map(f).sum::<f64>() / v.len() as f64
+        };
+        let max = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| v.iter().map(f).fold(0.0, f64::max);
+        println!(
+            "| {label} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.4} | {:.0} |",
+            mean(&to_opt, |e| e.0),
+            max(&to_opt, |e| e.0),
+            mean(&to_opt, |e| e.1),
+            max(&to_opt, |e| e.1),
+            mean(&to_ref, |e| e.0),
+            mean(&to_ref, |e| e.1),
+            outs.iter().map(|o| o.loss_best).sum::<f64>() / outs.len() as f64,
+            outs.iter().map(|o| o.best_iter as f64).sum::<f64>() / outs.len() as f64,
+        );
+    }
+    Ok(())
+}
+
+/// `starts` starts: `reference` perturbed by exactly `deg` and `cm` in random
+/// directions, in the camera frame of the tracked keyframe.
+fn perturbed_starts(reference: &Pose, starts: usize, deg: f64, cm: f64) -> Vec<Pose> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let unit = |rng: &mut rand_chacha::ChaCha8Rng| loop {
         let v = Vector3::new(
@@ -119,18 +155,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             return v.normalize();
         }
     };
-    let perturbed: Vec<Pose> = (0..starts)
+    (0..starts)
         .map(|_| {
             let axis = Unit::new_normalize(unit(&mut rng));
             let noise = Pose::from_parts(
                 UnitQuaternion::from_axis_angle(&axis, deg.to_radians()),
                 unit(&mut rng) * cm / 100.0,
             );
-            Pose(truth[n].0 * noise.0)
+            Pose(reference.0 * noise.0)
         })
-        .collect();
-    // Trackers: `co-slam`, or `START:END[:fresh][:ITERS]` (learning-rate factors).
-    let spec = arg(&args, "--trackers").unwrap_or("co-slam,1:1,3:0.1,10:0.1,10:0.3,3:0.1:fresh");
+        .collect()
+}
+
+/// The trackers of `spec`: `co-slam`, or `START:END[:fresh|resample][:ITERS]`
+/// (learning-rate factors), comma-separated.
+fn trackers(spec: &str) -> Result<Vec<(String, OptimizeConfig)>, Box<dyn std::error::Error>> {
     let mut variants: Vec<(String, OptimizeConfig)> = Vec::new();
     for item in spec.split(',') {
         if item == "co-slam" {
@@ -170,33 +209,5 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             c,
         ));
     }
-    println!(
-        "| tracker ({starts} starts at {deg} deg / {cm} cm) | to optimum: rotation mean / max (deg) | translation mean / max (cm) | to reference (deg / cm) | loss | best iteration |"
-    );
-    println!("|---|---|---|---|---|---|");
-    for (label, config) in &variants {
-        let outs: Vec<_> = perturbed
-            .iter()
-            .enumerate()
-            .map(|(k, start)| session.track_only(target, *start, config, 1 + k as u64))
-            .collect();
-        let to_opt: Vec<(f64, f64)> = outs.iter().map(|o| err(&o.pose, &optimum.pose)).collect();
-        let to_ref: Vec<(f64, f64)> = outs.iter().map(|o| err(&o.pose, &truth[n])).collect();
-        let mean = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| {
-            v.iter().map(f).sum::<f64>() / v.len() as f64
-        };
-        let max = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| v.iter().map(f).fold(0.0, f64::max);
-        println!(
-            "| {label} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.4} | {:.0} |",
-            mean(&to_opt, |e| e.0),
-            max(&to_opt, |e| e.0),
-            mean(&to_opt, |e| e.1),
-            max(&to_opt, |e| e.1),
-            mean(&to_ref, |e| e.0),
-            mean(&to_ref, |e| e.1),
-            outs.iter().map(|o| o.loss_best).sum::<f64>() / outs.len() as f64,
-            outs.iter().map(|o| o.best_iter as f64).sum::<f64>() / outs.len() as f64,
-        );
-    }
-    Ok(())
+    Ok(variants)
 }
