@@ -185,9 +185,19 @@ fn main() {
         median(&mut fwd),
         median(&mut bwd)
     );
-    // Inference per pair.
+    inference(&model, &model_config, &pairs, iters);
+}
+
+/// Inference per pair (geometry, network, matching), the median over `iters` pairs.
+fn inference(
+    model: &RegistrationModel,
+    model_config: &ModelConfig,
+    pairs: &[FramePair],
+    iters: usize,
+) {
+    use burn::module::Module;
     let plain = model.valid();
-    let mut test = model_config;
+    let mut test = *model_config;
     test.k_v2g = 32;
     let (mut g, mut f, mut m) = (vec![], vec![], vec![]);
     for p in pairs.iter().take(iters.max(1)) {

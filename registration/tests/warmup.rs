@@ -251,8 +251,13 @@ fn f2m_train_resumes_and_its_checkpoint_registers() {
         "{}",
         text(&o)
     );
+    registers_with(&registry, &ckpt, &dir.path().join("ply"));
+}
+
+/// `f2m register` with checkpoint `ckpt` prints a rigid 4x4 and writes the clouds
+/// under `ply`; a missing checkpoint is named.
+fn registers_with(registry: &Path, ckpt: &Path, ply: &Path) {
     // Registration with the checkpoint prints a rigid 4x4 and writes the clouds.
-    let ply = dir.path().join("ply");
     let o = f2m(&[
         "--datasets",
         registry.to_str().unwrap(),

@@ -178,24 +178,7 @@ impl ModelInput {
     /// Builds the input of `frames` (each a view), in parallel over views.
     pub fn new(frames: &[&RgbdFrame], config: &ModelConfig) -> Result<ModelInput, InputError> {
         let side = config.image_size;
-        for (view, f) in frames.iter().enumerate() {
-            let (w, h) = f.color.dimensions();
-            if w as usize != side
-                || h as usize != side
-                || f.depth.width as usize != side
-                || f.depth.height as usize != side
-            {
-                return Err(InputError::Size {
-                    view,
-                    width: w,
-                    height: h,
-                    side,
-                });
-            }
-            if f.depth.valid_count() == 0 {
-                return Err(InputError::NoDepth { view });
-            }
-        }
+        check_views(frames, side)?;
         let geometry: Vec<ViewGeometry> = frames
             .par_iter()
             .map(|f| view_geometry(f, config))
@@ -229,30 +212,9 @@ impl ModelInput {
                 PointLayer { points, offsets }
             })
             .collect();
-        let neighbourhood = |lists: Vec<(&Lists, usize)>, limit: usize| {
-            let neighbours = Neighbours::stack(
-                lists.iter().map(|(l, n)| (l.0.clone(), 0, *n)).collect(),
-                limit,
-            );
-            let k = neighbours.k;
-            let mut relative = Vec::with_capacity(neighbours.queries * k * 3);
-            for (l, _) in &lists {
-                let rel = &l.1;
-                for r in rel.iter() {
-                    for slot in 0..k {
-                        let v = r.get(slot).copied().unwrap_or(Vector3::repeat(1e6));
-                        relative.extend([v.x, v.y, v.z]);
-                    }
-                }
-            }
-            Neighbourhood {
-                neighbours,
-                relative,
-            }
-        };
         let conv = (0..LEVELS)
             .map(|l| {
-                neighbourhood(
+                stacked_neighbourhood(
                     geometry
                         .iter()
                         .map(|g| (&g.conv[l], g.layers[l].len()))
@@ -263,7 +225,7 @@ impl ModelInput {
             .collect();
         let pool = (0..LEVELS - 1)
             .map(|l| {
-                neighbourhood(
+                stacked_neighbourhood(
                     geometry
                         .iter()
                         .map(|g| (&g.pool[l], g.layers[l].len()))
@@ -272,31 +234,7 @@ impl ModelInput {
                 )
             })
             .collect();
-        let upsample = (0..LEVELS - 1)
-            .map(|l| {
-                let mut out = Vec::new();
-                for (v, g) in geometry.iter().enumerate() {
-                    let off = layers[l + 1].offsets[v];
-                    out.extend(g.upsample[l].iter().map(|&j| (off + j) as i64));
-                }
-                out
-            })
-            .collect();
-        let p2i = (0..LEVELS)
-            .map(|l| {
-                let shadow = layers[l].points.len() as i64;
-                let mut out = Vec::new();
-                for (v, g) in geometry.iter().enumerate() {
-                    let off = layers[l].offsets[v];
-                    out.extend(
-                        g.p2i[l]
-                            .iter()
-                            .map(|o| o.map_or(shadow, |j| (off + j) as i64)),
-                    );
-                }
-                out
-            })
-            .collect();
+        let (upsample, p2i) = stacked_links(&geometry, &layers);
         let i2p = (0..LEVELS)
             .map(|l| {
                 let n = (side >> l) * (side >> l);
@@ -321,13 +259,162 @@ impl ModelInput {
     }
 }
 
+/// Every view is `side` x `side` in colour and depth and has valid depth.
+fn check_views(frames: &[&RgbdFrame], side: usize) -> Result<(), InputError> {
+    for (view, f) in frames.iter().enumerate() {
+        let (w, h) = f.color.dimensions();
+        if w as usize != side
+            || h as usize != side
+            || f.depth.width as usize != side
+            || f.depth.height as usize != side
+        {
+            return Err(InputError::Size {
+                view,
+                width: w,
+                height: h,
+                side,
+            });
+        }
+        if f.depth.valid_count() == 0 {
+            return Err(InputError::NoDepth { view });
+        }
+    }
+    Ok(())
+}
+
+/// The views' neighbour lists of one level stacked (each `(lists, points)`), padded
+/// to `limit`, with the offsets from each query (1e6 in the padding).
+fn stacked_neighbourhood(lists: Vec<(&Lists, usize)>, limit: usize) -> Neighbourhood {
+    let neighbours = Neighbours::stack(
+        lists.iter().map(|(l, n)| (l.0.clone(), 0, *n)).collect(),
+        limit,
+    );
+    let k = neighbours.k;
+    let mut relative = Vec::with_capacity(neighbours.queries * k * 3);
+    for (l, _) in &lists {
+        let rel = &l.1;
+        for r in rel.iter() {
+            for slot in 0..k {
+                let v = r.get(slot).copied().unwrap_or(Vector3::repeat(1e6));
+                relative.extend([v.x, v.y, v.z]);
+            }
+        }
+    }
+    Neighbourhood {
+        neighbours,
+        relative,
+    }
+}
+
+/// Per level, the views' upsampling indices and pixel-to-point links, as indices into
+/// the stacked layers (a pixel without a point gets the shadow index, one past the
+/// layer's points).
+fn stacked_links(
+    geometry: &[ViewGeometry],
+    layers: &[PointLayer],
+) -> (Vec<Vec<i64>>, Vec<Vec<i64>>) {
+    let upsample = (0..LEVELS - 1)
+        .map(|l| {
+            let mut out = Vec::new();
+            for (v, g) in geometry.iter().enumerate() {
+                let off = layers[l + 1].offsets[v];
+                out.extend(g.upsample[l].iter().map(|&j| (off + j) as i64));
+            }
+            out
+        })
+        .collect();
+    let p2i = (0..LEVELS)
+        .map(|l| {
+            let shadow = layers[l].points.len() as i64;
+            let mut out = Vec::new();
+            for (v, g) in geometry.iter().enumerate() {
+                let off = layers[l].offsets[v];
+                out.extend(
+                    g.p2i[l]
+                        .iter()
+                        .map(|o| o.map_or(shadow, |j| (off + j) as i64)),
+                );
+            }
+            out
+        })
+        .collect();
+    (upsample, p2i)
+}
+
 /// Radius of KPConv layer `l` (METHOD-SOURCES.md §4.2: 2.5 x the layer's cell).
 pub fn conv_radius_m(config: &ModelConfig, layer: usize) -> f32 {
     (config.voxel_m * 2.5 * f64::from(1u32 << layer)) as f32
 }
 
 fn view_geometry(frame: &RgbdFrame, config: &ModelConfig) -> ViewGeometry {
-    let side = config.image_size;
+    let pixels = pixel_pyramid(frame, config.image_size);
+    let valid0: Vec<Point3<f32>> = pixels[0]
+        .0
+        .iter()
+        .zip(&pixels[0].1)
+        .filter(|(_, v)| **v)
+        .map(|(p, _)| *p)
+        .collect();
+    let mut layers = Vec::with_capacity(LEVELS);
+    let mut cell = config.voxel_m;
+    let mut current = grid_subsample(&valid0, cell);
+    for _ in 0..LEVELS {
+        layers.push(current.clone());
+        cell *= 2.0;
+        current = grid_subsample(&current, cell);
+    }
+    let trees: Vec<NearestNeighbors> = layers.iter().map(|l| NearestNeighbors::new(l)).collect();
+    let radius = |l: usize| conv_radius_m(config, l);
+    let conv = (0..LEVELS)
+        .map(|l| {
+            within(
+                &trees[l],
+                &layers[l],
+                &layers[l],
+                radius(l),
+                config.neighbour_limits[l],
+            )
+        })
+        .collect();
+    let pool = (0..LEVELS - 1)
+        .map(|l| {
+            within(
+                &trees[l],
+                &layers[l],
+                &layers[l + 1],
+                radius(l),
+                config.neighbour_limits[l],
+            )
+        })
+        .collect();
+    let upsample = (0..LEVELS - 1)
+        .map(|l| {
+            layers[l]
+                .iter()
+                .map(|q| trees[l + 1].nearest(q).map_or(0, |n| n.index))
+                .collect()
+        })
+        .collect();
+    let p2i = (0..LEVELS)
+        .map(|l| pixel_to_point(&pixels[l], &trees[l], radius(l)))
+        .collect();
+    let i2p = (0..LEVELS)
+        .map(|l| point_to_pixels(&pixels[l], &layers[l], config.k_v2g, radius(l)))
+        .collect();
+    ViewGeometry {
+        pixels,
+        layers,
+        conv,
+        pool,
+        upsample,
+        p2i,
+        i2p,
+    }
+}
+
+/// Per level, each pixel's back-projected point and whether its depth is valid: the
+/// full image, then depth averaged over valid pixels of 2 x 2 blocks per level.
+fn pixel_pyramid(frame: &RgbdFrame, side: usize) -> Vec<(Vec<Point3<f32>>, Vec<bool>)> {
     let mut pixels = Vec::with_capacity(LEVELS);
     let mut depth: Vec<f32> = frame.depth.data.clone();
     let mut intr = frame.intrinsics;
@@ -380,117 +467,73 @@ fn view_geometry(frame: &RgbdFrame, config: &ModelConfig) -> ViewGeometry {
         }
         pixels.push((pts, valid));
     }
-    let valid0: Vec<Point3<f32>> = pixels[0]
+    pixels
+}
+
+/// For each query, the supports within `r` among its `limit` nearest (indices), and
+/// their offsets from it.
+fn within(
+    tree: &NearestNeighbors,
+    supports: &[Point3<f32>],
+    queries: &[Point3<f32>],
+    r: f32,
+    limit: usize,
+) -> (Vec<Vec<usize>>, Vec<Vec<Vector3<f32>>>) {
+    let mut lists = Vec::with_capacity(queries.len());
+    let mut rel = Vec::with_capacity(queries.len());
+    for q in queries {
+        let nn: Vec<usize> = tree
+            .k_nearest(q, limit)
+            .into_iter()
+            .filter(|n| n.distance <= r)
+            .map(|n| n.index)
+            .collect();
+        rel.push(nn.iter().map(|&j| supports[j] - q).collect());
+        lists.push(nn);
+    }
+    (lists, rel)
+}
+
+/// Each valid pixel's nearest point of the level within `r` (None elsewhere).
+fn pixel_to_point(
+    pixels: &(Vec<Point3<f32>>, Vec<bool>),
+    tree: &NearestNeighbors,
+    r: f32,
+) -> Vec<Option<usize>> {
+    pixels
         .0
         .iter()
-        .zip(&pixels[0].1)
-        .filter(|(_, v)| **v)
-        .map(|(p, _)| *p)
-        .collect();
-    let mut layers = Vec::with_capacity(LEVELS);
-    let mut cell = config.voxel_m;
-    let mut current = grid_subsample(&valid0, cell);
-    for _ in 0..LEVELS {
-        layers.push(current.clone());
-        cell *= 2.0;
-        current = grid_subsample(&current, cell);
-    }
-    let trees: Vec<NearestNeighbors> = layers.iter().map(|l| NearestNeighbors::new(l)).collect();
-    let radius = |l: usize| conv_radius_m(config, l);
-    let within = |tree: &NearestNeighbors,
-                  supports: &[Point3<f32>],
-                  queries: &[Point3<f32>],
-                  r: f32,
-                  limit: usize| {
-        let mut lists = Vec::with_capacity(queries.len());
-        let mut rel = Vec::with_capacity(queries.len());
-        for q in queries {
-            let nn: Vec<usize> = tree
-                .k_nearest(q, limit)
+        .zip(&pixels.1)
+        .map(|(p, ok)| {
+            if !ok {
+                return None;
+            }
+            tree.nearest(p).filter(|n| n.distance <= r).map(|n| n.index)
+        })
+        .collect()
+}
+
+/// Each point's `k` nearest valid pixels within `r` (pixel indices).
+fn point_to_pixels(
+    pixels: &(Vec<Point3<f32>>, Vec<bool>),
+    layer: &[Point3<f32>],
+    k: usize,
+    r: f32,
+) -> Vec<Vec<usize>> {
+    let (pts, valid) = pixels;
+    let index: Vec<usize> = (0..pts.len()).filter(|&i| valid[i]).collect();
+    let kept: Vec<Point3<f32>> = index.iter().map(|&i| pts[i]).collect();
+    let tree = NearestNeighbors::new(&kept);
+    layer
+        .iter()
+        .map(|q| {
+            tree.k_nearest(q, k)
                 .into_iter()
                 .filter(|n| n.distance <= r)
-                .map(|n| n.index)
-                .collect();
-            rel.push(nn.iter().map(|&j| supports[j] - q).collect());
-            lists.push(nn);
-        }
-        (lists, rel)
-    };
-    let conv = (0..LEVELS)
-        .map(|l| {
-            within(
-                &trees[l],
-                &layers[l],
-                &layers[l],
-                radius(l),
-                config.neighbour_limits[l],
-            )
-        })
-        .collect();
-    let pool = (0..LEVELS - 1)
-        .map(|l| {
-            within(
-                &trees[l],
-                &layers[l],
-                &layers[l + 1],
-                radius(l),
-                config.neighbour_limits[l],
-            )
-        })
-        .collect();
-    let upsample = (0..LEVELS - 1)
-        .map(|l| {
-            layers[l]
-                .iter()
-                .map(|q| trees[l + 1].nearest(q).map_or(0, |n| n.index))
+                .map(|n| index[n.index])
                 .collect()
         })
-        .collect();
-    let p2i = (0..LEVELS)
-        .map(|l| {
-            pixels[l]
-                .0
-                .iter()
-                .zip(&pixels[l].1)
-                .map(|(p, ok)| {
-                    if !ok {
-                        return None;
-                    }
-                    trees[l]
-                        .nearest(p)
-                        .filter(|n| n.distance <= radius(l))
-                        .map(|n| n.index)
-                })
-                .collect()
-        })
-        .collect();
-    let i2p = (0..LEVELS)
-        .map(|l| {
-            let (pts, valid) = &pixels[l];
-            let index: Vec<usize> = (0..pts.len()).filter(|&i| valid[i]).collect();
-            let kept: Vec<Point3<f32>> = index.iter().map(|&i| pts[i]).collect();
-            let tree = NearestNeighbors::new(&kept);
-            layers[l]
-                .iter()
-                .map(|q| {
-                    tree.k_nearest(q, config.k_v2g)
-                        .into_iter()
-                        .filter(|n| n.distance <= radius(l))
-                        .map(|n| index[n.index])
-                        .collect()
-                })
-                .collect()
-        })
-        .collect();
-    ViewGeometry {
-        pixels,
-        layers,
-        conv,
-        pool,
-        upsample,
-        p2i,
-        i2p,
-    }
+        .collect()
 }
 
 /// KPConv's grid subsampling: one barycentre per occupied cell of edge `cell_m`, the

@@ -301,21 +301,7 @@ pub fn train(
             val_pairs: val_pairs.len(),
             seconds: started.elapsed().as_secs_f64(),
         };
-        append_csv(
-            &out.join("epochs.csv"),
-            "epoch,lr,train_loss,val_loss,val_rotation_acc5,val_failures,val_pairs,seconds",
-            &format!(
-                "{},{:e},{:.6},{:.6},{:.2},{},{},{:.1}",
-                record.epoch,
-                record.lr,
-                record.train_loss,
-                record.val_loss,
-                record.val_rotation_acc5,
-                record.val_failures,
-                record.val_pairs,
-                record.seconds
-            ),
-        )?;
+        append_epoch(out, &record)?;
         checkpoint::save(
             out,
             &model,
@@ -331,6 +317,25 @@ pub fn train(
         records.push(record);
     }
     Ok(records)
+}
+
+/// Appends `record` to the checkpoint's `epochs.csv`.
+fn append_epoch(out: &Path, record: &EpochRecord) -> anyhow::Result<()> {
+    append_csv(
+        &out.join("epochs.csv"),
+        "epoch,lr,train_loss,val_loss,val_rotation_acc5,val_failures,val_pairs,seconds",
+        &format!(
+            "{},{:e},{:.6},{:.6},{:.2},{},{},{:.1}",
+            record.epoch,
+            record.lr,
+            record.train_loss,
+            record.val_loss,
+            record.val_rotation_acc5,
+            record.val_failures,
+            record.val_pairs,
+            record.seconds
+        ),
+    )
 }
 
 /// The model input and the per-pair targets of a batch (views: source, reference, ...).

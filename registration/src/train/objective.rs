@@ -194,101 +194,15 @@ pub fn objective(
     let pairs = targets.len().max(1) as f64;
     for t in targets {
         let (so, ro) = (t.src_view * n, t.ref_view * n);
-        // Circle loss.
-        let m = t.circle_src.len();
-        if m > 0 && config.circle_weight != 0.0 {
-            let fs = rows(
-                features,
-                t.circle_src.iter().map(|&i| (so + i) as i64).collect(),
-            );
-            let fr = rows(
-                features,
-                t.circle_ref.iter().map(|&i| (ro + i) as i64).collect(),
-            );
-            let d = feature_distance(fs.matmul(fr.transpose()));
-            let d_host: Vec<f32> = d.clone().detach().to_data().try_to_vec().expect("floats");
-            let d_feat = Matrix {
-                rows: m,
-                cols: m,
-                data: d_host.iter().map(|&v| f64::from(v)).collect(),
-            };
-            if let Some((loss, grad)) = circle_loss(&t.d_xyz, &d_feat, &config.circle) {
-                circle_sum += loss;
-                circle_n += 1;
-                let g: Vec<f32> = grad
-                    .data
-                    .iter()
-                    .map(|&v| (v * config.circle_weight / pairs) as f32)
-                    .collect();
-                let g = Tensor::<2>::from_data(TensorData::new(g, [m, m]), &device);
-                surrogate = surrogate + (d * g).sum();
-            }
+        if let Some((loss, term)) = circle_term(features, t, (so, ro), config, pairs) {
+            circle_sum += loss;
+            circle_n += 1;
+            surrogate = surrogate + term;
         }
-        // Correspondence loss of the model's matches under the ground truth.
-        if config.corr_weight != 0.0 && !t.match_src.is_empty() && !t.match_ref.is_empty() {
-            let gather = |pool: &[usize], offset: usize| -> Vec<f32> {
-                pool.iter()
-                    .flat_map(|&i| {
-                        host[(offset + i) * dim..(offset + i + 1) * dim]
-                            .iter()
-                            .copied()
-                    })
-                    .collect()
-            };
-            let (ds, dr) = (gather(&t.match_src, so), gather(&t.match_ref, ro));
-            let src_d = Descriptors { data: &ds, dim };
-            let ref_d = Descriptors { data: &dr, dim };
-            let cfg = MatchConfig {
-                top_k: config.top_k,
-                weighting: Weighting::Distance,
-                ..MatchConfig::paper()
-            };
-            let sv = vec![true; t.match_src.len()];
-            let rv = vec![true; t.match_ref.len()];
-            let matches = mutual_top_k(&src_d, &sv, &ref_d, &rv, &cfg);
-            let src: Vec<[f64; 3]> = matches
-                .iter()
-                .map(|c| to_array(&t.src_points[t.match_src[c.src]]))
-                .collect();
-            let reference: Vec<[f64; 3]> = matches
-                .iter()
-                .map(|c| to_array(&t.ref_points[t.match_ref[c.reference]]))
-                .collect();
-            let weights: Vec<f64> = matches.iter().map(|c| c.weight).collect();
-            let r = t.gt.rotation_matrix();
-            let r: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]));
-            let tr = t.gt.translation();
-            if let Some((loss, grad)) =
-                correspondence_loss(&r, &[tr.x, tr.y, tr.z], &src, &reference, &weights)
-            {
-                corr_sum += loss;
-                corr_n += 1;
-                let fs = rows(
-                    features,
-                    matches
-                        .iter()
-                        .map(|c| (so + t.match_src[c.src]) as i64)
-                        .collect(),
-                );
-                let fr = rows(
-                    features,
-                    matches
-                        .iter()
-                        .map(|c| (ro + t.match_ref[c.reference]) as i64)
-                        .collect(),
-                );
-                let k = matches.len();
-                // w = 1 - ||f - g|| / 2 (clamped at 0 on the host as in matching; the
-                // clamp never binds for unit vectors, whose distance is at most 2).
-                let cos = (fs * fr).sum_dim(1).reshape([k]);
-                let w = feature_distance(cos).mul_scalar(-0.5).add_scalar(1.0);
-                let g: Vec<f32> = grad
-                    .iter()
-                    .map(|&v| (v * config.corr_weight / pairs) as f32)
-                    .collect();
-                let g = Tensor::<1>::from_data(TensorData::new(g, [k]), &device);
-                surrogate = surrogate + (w * g).sum();
-            }
+        if let Some((loss, term)) = corr_term(features, (&host, dim), t, (so, ro), config, pairs) {
+            corr_sum += loss;
+            corr_n += 1;
+            surrogate = surrogate + term;
         }
     }
     let circle = if circle_n > 0 {
@@ -307,6 +221,120 @@ pub fn objective(
         corr,
     };
     (surrogate, values)
+}
+
+/// The circle loss of pair `t` (views at rows `so`, `ro` of `features`) and its
+/// surrogate term, whose gradient is the loss's, weighted for the mean over `pairs`.
+fn circle_term(
+    features: &Tensor<2>,
+    t: &PairTargets,
+    (so, ro): (usize, usize),
+    config: &ObjectiveConfig,
+    pairs: f64,
+) -> Option<(f64, Tensor<1>)> {
+    let device = features.device();
+    let m = t.circle_src.len();
+    if m == 0 || config.circle_weight == 0.0 {
+        return None;
+    }
+    let fs = rows(
+        features,
+        t.circle_src.iter().map(|&i| (so + i) as i64).collect(),
+    );
+    let fr = rows(
+        features,
+        t.circle_ref.iter().map(|&i| (ro + i) as i64).collect(),
+    );
+    let d = feature_distance(fs.matmul(fr.transpose()));
+    let d_host: Vec<f32> = d.clone().detach().to_data().try_to_vec().expect("floats");
+    let d_feat = Matrix {
+        rows: m,
+        cols: m,
+        data: d_host.iter().map(|&v| f64::from(v)).collect(),
+    };
+    let (loss, grad) = circle_loss(&t.d_xyz, &d_feat, &config.circle)?;
+    let g: Vec<f32> = grad
+        .data
+        .iter()
+        .map(|&v| (v * config.circle_weight / pairs) as f32)
+        .collect();
+    let g = Tensor::<2>::from_data(TensorData::new(g, [m, m]), &device);
+    Some((loss, (d * g).sum()))
+}
+
+/// The correspondence loss of the model's matches of pair `t` under its ground truth
+/// (matched on the host copy `host` of the `dim`-wide features) and its surrogate
+/// term, weighted for the mean over `pairs`.
+fn corr_term(
+    features: &Tensor<2>,
+    (host, dim): (&[f32], usize),
+    t: &PairTargets,
+    (so, ro): (usize, usize),
+    config: &ObjectiveConfig,
+    pairs: f64,
+) -> Option<(f64, Tensor<1>)> {
+    let device = features.device();
+    if config.corr_weight == 0.0 || t.match_src.is_empty() || t.match_ref.is_empty() {
+        return None;
+    }
+    let gather = |pool: &[usize], offset: usize| -> Vec<f32> {
+        pool.iter()
+            .flat_map(|&i| {
+                host[(offset + i) * dim..(offset + i + 1) * dim]
+                    .iter()
+                    .copied()
+            })
+            .collect()
+    };
+    let (ds, dr) = (gather(&t.match_src, so), gather(&t.match_ref, ro));
+    let src_d = Descriptors { data: &ds, dim };
+    let ref_d = Descriptors { data: &dr, dim };
+    let cfg = MatchConfig {
+        top_k: config.top_k,
+        weighting: Weighting::Distance,
+        ..MatchConfig::paper()
+    };
+    let sv = vec![true; t.match_src.len()];
+    let rv = vec![true; t.match_ref.len()];
+    let matches = mutual_top_k(&src_d, &sv, &ref_d, &rv, &cfg);
+    let src: Vec<[f64; 3]> = matches
+        .iter()
+        .map(|c| to_array(&t.src_points[t.match_src[c.src]]))
+        .collect();
+    let reference: Vec<[f64; 3]> = matches
+        .iter()
+        .map(|c| to_array(&t.ref_points[t.match_ref[c.reference]]))
+        .collect();
+    let weights: Vec<f64> = matches.iter().map(|c| c.weight).collect();
+    let r = t.gt.rotation_matrix();
+    let r: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]));
+    let tr = t.gt.translation();
+    let (loss, grad) = correspondence_loss(&r, &[tr.x, tr.y, tr.z], &src, &reference, &weights)?;
+    let fs = rows(
+        features,
+        matches
+            .iter()
+            .map(|c| (so + t.match_src[c.src]) as i64)
+            .collect(),
+    );
+    let fr = rows(
+        features,
+        matches
+            .iter()
+            .map(|c| (ro + t.match_ref[c.reference]) as i64)
+            .collect(),
+    );
+    let k = matches.len();
+    // w = 1 - ||f - g|| / 2 (clamped at 0 on the host as in matching; the
+    // clamp never binds for unit vectors, whose distance is at most 2).
+    let cos = (fs * fr).sum_dim(1).reshape([k]);
+    let w = feature_distance(cos).mul_scalar(-0.5).add_scalar(1.0);
+    let g: Vec<f32> = grad
+        .iter()
+        .map(|&v| (v * config.corr_weight / pairs) as f32)
+        .collect();
+    let g = Tensor::<1>::from_data(TensorData::new(g, [k]), &device);
+    Some((loss, (w * g).sum()))
 }
 
 /// `sqrt(2 - 2 cos)` of unit descriptors, kept away from the square root's kink.
