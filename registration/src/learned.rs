@@ -13,6 +13,7 @@ use crate::matching::{Descriptors, Match, MatchConfig, PoseResult, register};
 use crate::model::input::ModelInput;
 use crate::model::{ModelConfig, RegistrationModel};
 use crate::train::checkpoint;
+use crate::train::error::Result;
 
 /// The pose of view 0 (source) onto view 1 (reference) of `input` from `features`
 /// (`[2 * side², dim]`), with the matches it came from; `None` when too few matches.
@@ -59,7 +60,7 @@ pub struct LearnedMethod {
 impl LearnedMethod {
     /// Loads the checkpoint in `dir` on `device` (plain, not autodiff), named `name` in
     /// tables; inference uses the checkpoint's test-time K_v2g and matching (with RANSAC).
-    pub fn load(name: &str, dir: &Path, device: &Device) -> anyhow::Result<Self> {
+    pub fn load(name: &str, dir: &Path, device: &Device) -> Result<Self> {
         let (model, config) = checkpoint::load_model(dir, device)?;
         let mut model_config = config.model;
         model_config.k_v2g = config.test_k_v2g;

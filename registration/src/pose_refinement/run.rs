@@ -95,6 +95,14 @@ pub enum RefineError {
     /// The frame-to-model optimisation could not run.
     #[error(transparent)]
     Optimize(#[from] OptimizeError),
+    /// The output's folder could not be created.
+    #[error("creating {}: {error}", path.display())]
+    CreateDir {
+        /// The folder.
+        path: PathBuf,
+        /// The system's error.
+        error: std::io::Error,
+    },
 }
 
 /// What a finished run wrote and found.
@@ -271,7 +279,10 @@ pub fn run(
         .map(|((f, &i), p)| (f.timestamp.unwrap_or(i as f64), *p))
         .collect();
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| rgbd::Error::io(dir, e))?;
+        std::fs::create_dir_all(dir).map_err(|error| RefineError::CreateDir {
+            path: dir.to_path_buf(),
+            error,
+        })?;
     }
     rgbd::formats::tum::write_trajectory(out, &stamped)?;
     let errors = gt.as_ref().map(|gt| {

@@ -14,7 +14,6 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
@@ -22,6 +21,7 @@ use burn::tensor::Device;
 use crate::model::RegistrationModel;
 
 use super::TrainConfig;
+use crate::train::error::{Result, TrainError, bail};
 
 /// What `state.json` records.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -45,16 +45,16 @@ pub fn last_dir(dir: &Path) -> Option<PathBuf> {
 }
 
 /// Reads a checkpoint's configuration.
-pub fn read_config(dir: &Path) -> anyhow::Result<TrainConfig> {
+pub fn read_config(dir: &Path) -> Result<TrainConfig> {
     let path = dir.join("config.json");
-    let text = std::fs::read_to_string(&path).with_context(|| {
-        format!(
-            "reading {} (is {} a checkpoint?)",
-            path.display(),
-            dir.display()
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        TrainError::file(
+            "reading",
+            &path,
+            format!("{e} (is {} a checkpoint?)", dir.display()),
         )
     })?;
-    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    serde_json::from_str(&text).map_err(|e| TrainError::file("parsing", &path, e))
 }
 
 /// Opens `dir` for the run of `config`: an existing `config.json` must hold the same
@@ -64,7 +64,7 @@ pub fn open_run(
     dir: &Path,
     config: &TrainConfig,
     provenance: &serde_json::Value,
-) -> anyhow::Result<Option<TrainState>> {
+) -> Result<Option<TrainState>> {
     let config_path = dir.join("config.json");
     let state = if config_path.exists() {
         let saved = read_config(dir)?;
@@ -73,7 +73,7 @@ pub fn open_run(
                 &serde_json::to_value(&saved).expect("serialisable"),
                 &serde_json::to_value(config).expect("serialisable"),
             );
-            anyhow::bail!(
+            bail!(
                 "{} holds a run with another configuration ({}); give the same settings to resume it, or choose a new --out",
                 dir.display(),
                 differences.join("; ")
@@ -131,41 +131,40 @@ fn json_differences(saved: &serde_json::Value, now: &serde_json::Value) -> Vec<S
 }
 
 /// Reads the saved state, if any.
-pub fn read_state(dir: &Path) -> anyhow::Result<Option<TrainState>> {
+pub fn read_state(dir: &Path) -> Result<Option<TrainState>> {
     let Some(last) = last_dir(dir) else {
         return Ok(None);
     };
     let path = last.join("state.json");
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let text = std::fs::read_to_string(&path).map_err(|e| TrainError::io("reading", &path, e))?;
     Ok(Some(
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?,
+        serde_json::from_str(&text).map_err(|e| TrainError::file("parsing", &path, e))?,
     ))
 }
 
 /// Loads a checkpoint's model on `device`.
-pub fn load_model(dir: &Path, device: &Device) -> anyhow::Result<(RegistrationModel, TrainConfig)> {
+pub fn load_model(dir: &Path, device: &Device) -> Result<(RegistrationModel, TrainConfig)> {
     let config = read_config(dir)?;
-    let last = last_dir(dir).with_context(|| {
-        format!(
+    let last = last_dir(dir).ok_or_else(|| {
+        TrainError::invalid(format!(
             "{}: no saved weights yet (last/state.json missing; the run has not finished an epoch)",
             dir.display()
-        )
+        ))
     })?;
     let path = last.join("model.bpk");
     let model = RegistrationModel::new(&config.model, device)
         .try_load_file(&path)
-        .map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))?;
+        .map_err(|e| TrainError::file("loading", &path, format!("{e:?}")))?;
     Ok((model, config))
 }
 
 /// Loads the optimiser state saved with the model.
-pub fn load_optimizer(dir: &Path, optimizer: ModuleOptimizer) -> anyhow::Result<ModuleOptimizer> {
-    let last = last_dir(dir).context("no saved state")?;
+pub fn load_optimizer(dir: &Path, optimizer: ModuleOptimizer) -> Result<ModuleOptimizer> {
+    let last = last_dir(dir).ok_or_else(|| TrainError::invalid("no saved state"))?;
     let path = last.join("optimizer.bpk");
     optimizer
         .load(&path)
-        .map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))
+        .map_err(|e| TrainError::file("loading", &path, format!("{e:?}")))
 }
 
 /// A burnpack with its tensors in name order. burn 0.22.1 writes the optimiser's
@@ -193,42 +192,42 @@ pub fn save(
     model: &RegistrationModel,
     optimizer: &ModuleOptimizer,
     state: &TrainState,
-) -> anyhow::Result<()> {
+) -> Result<()> {
     let tmp = dir.join("last.tmp");
     if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
+        std::fs::remove_dir_all(&tmp).map_err(|e| TrainError::io("removing", &tmp, e))?;
     }
-    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io("creating", &tmp, e))?;
     model
         .clone()
         .save_file(tmp.join("model.bpk"))
-        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.join("model.bpk").display()))?;
+        .map_err(|e| TrainError::file("writing", &tmp.join("model.bpk"), format!("{e:?}")))?;
     let optimizer_path = tmp.join("optimizer.bpk");
     let bytes = optimizer
         .into_bytes()
-        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", optimizer_path.display()))?;
+        .map_err(|e| TrainError::file("writing", &optimizer_path, format!("{e:?}")))?;
     let bytes = in_name_order(bytes)
-        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", optimizer_path.display()))?;
+        .map_err(|e| TrainError::file("writing", &optimizer_path, format!("{e:?}")))?;
     rgbd::io::atomic_write_bytes(&optimizer_path, &bytes)?;
     let json = serde_json::to_string_pretty(state).expect("serialisable");
     rgbd::io::atomic_write_bytes(&tmp.join("state.json"), json.as_bytes())?;
     let (last, old) = (dir.join("last"), dir.join("last.old"));
     if old.exists() {
-        std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+        std::fs::remove_dir_all(&old).map_err(|e| TrainError::io("removing", &old, e))?;
     }
     if last.exists() {
-        std::fs::rename(&last, &old).with_context(|| format!("moving {}", last.display()))?;
+        std::fs::rename(&last, &old).map_err(|e| TrainError::io("moving", &last, e))?;
     }
-    std::fs::rename(&tmp, &last).with_context(|| format!("moving {}", tmp.display()))?;
+    std::fs::rename(&tmp, &last).map_err(|e| TrainError::io("moving", &tmp, e))?;
     if old.exists() {
-        std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+        std::fs::remove_dir_all(&old).map_err(|e| TrainError::io("removing", &old, e))?;
     }
     Ok(())
 }
 
 /// Keeps the header and the rows of `path` (a CSV log) whose first field, a counter, is
 /// at most `keep` (atomic rewrite); a missing file is left missing.
-pub fn truncate_log(path: &Path, keep: usize) -> anyhow::Result<()> {
+pub fn truncate_log(path: &Path, keep: usize) -> Result<()> {
     let Ok(text) = std::fs::read_to_string(path) else {
         return Ok(());
     };

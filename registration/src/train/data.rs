@@ -2,6 +2,7 @@
 //! Sim-RGBD), loaded once and preprocessed to UR&R's 128x128 frames (the earlier frame
 //! is the reference, the later the source, as in `bench`).
 
+use crate::train::error::{Result, bail, ensure};
 use rayon::prelude::*;
 use rgbd::preprocess::preprocess_urr;
 use rgbd::{DatasetEntry, FramePair};
@@ -22,12 +23,12 @@ pub fn load_pairs(
     split: &str,
     limit: Option<usize>,
     on_pair: &(dyn Fn() + Sync),
-) -> anyhow::Result<Vec<TrainPair>> {
+) -> Result<Vec<TrainPair>> {
     let sequences = entry.sequences(Some(split))?;
     let mut jobs = Vec::new();
     for seq in &sequences {
         let Some(pairs) = &seq.defined_pairs else {
-            anyhow::bail!(
+            bail!(
                 "dataset {} split {split}: sequence {} lists no pairs (pairs.txt); the warm-up \
                  trains on Sim-RGBD pairs as simgen writes them",
                 entry.name,
@@ -45,7 +46,7 @@ pub fn load_pairs(
     if let Some(n) = limit {
         jobs.truncate(n);
     }
-    anyhow::ensure!(
+    ensure!(
         !jobs.is_empty(),
         "dataset {} split {split}: no posed pairs",
         entry.name

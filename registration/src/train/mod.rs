@@ -13,15 +13,17 @@
 
 pub mod checkpoint;
 pub mod data;
+pub mod error;
 pub mod objective;
 pub mod pose_quality;
 pub mod unsupervised;
+
+pub use error::TrainError;
 
 use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::Context;
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
@@ -35,6 +37,7 @@ use crate::learned::features_and_pose;
 use crate::matching::MatchConfig;
 use crate::model::input::ModelInput;
 use crate::model::{ModelConfig, RegistrationModel};
+use crate::train::error::{Result, ensure};
 use checkpoint::TrainState;
 use data::TrainPair;
 use objective::{LossValues, ObjectiveConfig, PairTargets, objective};
@@ -217,20 +220,20 @@ pub fn train(
     device: &Device,
     provenance: serde_json::Value,
     progress: &dyn Fn(&Event),
-) -> anyhow::Result<Vec<EpochRecord>> {
-    anyhow::ensure!(
+) -> Result<Vec<EpochRecord>> {
+    ensure!(
         config.stage == Stage::Warmup,
         "train() runs the warm-up; the unsupervised stages are unsupervised::train_unsupervised"
     );
     config
         .model
         .validate()
-        .map_err(|e| anyhow::anyhow!("model config: {e}"))?;
-    anyhow::ensure!(
+        .map_err(|e| TrainError::invalid(format!("model config: {e}")))?;
+    ensure!(
         config.batch_size > 0 && config.epochs > 0,
         "batch size and epochs must be positive"
     );
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::create_dir_all(out).map_err(|e| TrainError::io("creating", out, e))?;
     let state = checkpoint::open_run(out, config, &provenance)?;
     let done = state.map_or(0, |s| s.epochs_completed);
     let mut steps = state.map_or(0, |s| s.steps);
@@ -320,7 +323,7 @@ pub fn train(
 }
 
 /// Appends `record` to the checkpoint's `epochs.csv`.
-fn append_epoch(out: &Path, record: &EpochRecord) -> anyhow::Result<()> {
+fn append_epoch(out: &Path, record: &EpochRecord) -> Result<()> {
     append_csv(
         &out.join("epochs.csv"),
         "epoch,lr,train_loss,val_loss,val_rotation_acc5,val_failures,val_pairs,seconds",
@@ -343,13 +346,13 @@ pub fn batch_targets(
     batch: &[&TrainPair],
     config: &TrainConfig,
     seed: u64,
-) -> anyhow::Result<(ModelInput, Vec<PairTargets>)> {
+) -> Result<(ModelInput, Vec<PairTargets>)> {
     let frames: Vec<&rgbd::RgbdFrame> = batch
         .iter()
         .flat_map(|p| [&p.pair.src_frame, &p.pair.ref_frame])
         .collect();
     let input = ModelInput::new(&frames, &config.model)
-        .map_err(|e| anyhow::anyhow!("batch with {}: {e}", batch[0].id))?;
+        .map_err(|e| TrainError::invalid(format!("batch with {}: {e}", batch[0].id)))?;
     let targets = batch
         .iter()
         .enumerate()
@@ -357,7 +360,7 @@ pub fn batch_targets(
             let gt = p
                 .pair
                 .gt_ref_from_src
-                .with_context(|| format!("pair {} has no ground truth", p.id))?;
+                .ok_or_else(|| TrainError::invalid(format!("pair {} has no ground truth", p.id)))?;
             Ok(PairTargets::new(
                 &input,
                 2 * k,
@@ -367,7 +370,7 @@ pub fn batch_targets(
                 config.seed ^ seed ^ k as u64,
             ))
         })
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>>>()?;
     Ok((input, targets))
 }
 
@@ -377,7 +380,7 @@ pub fn validate(
     model: &RegistrationModel,
     pairs: &[TrainPair],
     config: &TrainConfig,
-) -> anyhow::Result<(f64, f64, usize)> {
+) -> Result<(f64, f64, usize)> {
     use burn::module::Module;
     let model = model.valid();
     let mut test_model = config.model;
@@ -407,16 +410,16 @@ pub fn validate(
     Ok((loss / n, 100.0 * hits as f64 / n, failures))
 }
 
-fn append_csv(path: &Path, header: &str, row: &str) -> anyhow::Result<()> {
+fn append_csv(path: &Path, header: &str, row: &str) -> Result<()> {
     let fresh = !path.exists();
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(path)
-        .with_context(|| format!("opening {}", path.display()))?;
+        .map_err(|e| TrainError::io("opening", path, e))?;
     if fresh {
-        writeln!(f, "{header}")?;
+        writeln!(f, "{header}").map_err(|e| TrainError::io("writing", path, e))?;
     }
-    writeln!(f, "{row}").with_context(|| format!("writing {}", path.display()))?;
+    writeln!(f, "{row}").map_err(|e| TrainError::io("writing", path, e))?;
     Ok(())
 }

@@ -19,6 +19,7 @@ use rgbd::geometry::pose_error::{rotation_error_deg, translation_error_m};
 use super::Stage;
 use super::unsupervised::SubsequenceRecord;
 use crate::pose_refinement::mean_median;
+use crate::train::error::Result;
 
 /// Rotation of the ground truth above which a pair counts as "rotated" (degrees).
 pub const ROTATED_DEG: f64 = 20.0;
@@ -119,7 +120,7 @@ fn row(subsequence: &str, kind: &str, subset: &str, errors: &[(f64, f64)]) -> Po
 }
 
 /// Writes `rows` as CSV (atomically).
-pub fn write_csv(path: &Path, rows: &[PoseQualityRow]) -> anyhow::Result<()> {
+pub fn write_csv(path: &Path, rows: &[PoseQualityRow]) -> Result<()> {
     let mut out = String::from(
         "subsequence,poses,pairs,count,rotation_mean_deg,rotation_median_deg,translation_mean_cm,translation_median_cm\n",
     );

@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 use super::ggx;
 use super::lanes::GlossyMaterial;
 use super::scalar::Lobe;
-use super::{BsdfModel, Prepared};
+use super::{BsdfModel, ParameterError, Prepared};
 
 /// A GGX rough conductor with Fresnel 1 tinted by the base colour.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -17,7 +17,7 @@ pub struct RoughConductor {
 }
 
 impl BsdfModel for RoughConductor {
-    fn check(&self) -> Result<(), String> {
+    fn check(&self) -> Result<(), ParameterError> {
         ggx::check_roughness(self.alpha)
     }
 

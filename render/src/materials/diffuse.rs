@@ -7,14 +7,14 @@ use nalgebra::Vector3;
 
 use super::frame::{Frame, cosine_hemisphere};
 use super::scalar::{BsdfSample, Lobe};
-use super::{BsdfModel, Prepared};
+use super::{BsdfModel, ParameterError, Prepared};
 
 /// Lambertian reflection of the base colour.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Diffuse;
 
 impl BsdfModel for Diffuse {
-    fn check(&self) -> Result<(), String> {
+    fn check(&self) -> Result<(), ParameterError> {
         Ok(())
     }
 

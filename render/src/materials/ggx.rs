@@ -7,14 +7,15 @@ use std::f64::consts::PI;
 
 use nalgebra::Vector3;
 
+use super::ParameterError;
 use super::frame::unit_circle;
 
 /// The roughness range of every GGX material, checked when a scene is validated.
-pub(crate) fn check_roughness(alpha: f32) -> Result<(), String> {
+pub(crate) fn check_roughness(alpha: f32) -> Result<(), ParameterError> {
     if (1e-3..=1.0).contains(&alpha) {
         Ok(())
     } else {
-        Err(format!("has roughness {alpha} outside [1e-3, 1]"))
+        Err(ParameterError::Roughness(alpha))
     }
 }
 

@@ -66,9 +66,8 @@ impl Bsdf {
 
 /// What a material provides to the renderer.
 pub trait BsdfModel: Sync {
-    /// Checks the parameters; the error completes "material N ...", for example
-    /// "has IOR 5 outside (1, 4)".
-    fn check(&self) -> Result<(), String>;
+    /// Checks the parameters.
+    fn check(&self) -> Result<(), ParameterError>;
 
     /// Mitsuba 3's BSDF dictionary, given the base colour's (`{"rgb": ...}` or
     /// `{"bitmap": ...}`).
@@ -80,6 +79,17 @@ pub trait BsdfModel: Sync {
 
     /// The double-precision lobe with base colour `color` at a surface point.
     fn lobe<'a>(&self, color: [f64; 3], prepared: &'a Prepared) -> Box<dyn Lobe + 'a>;
+}
+
+/// A material parameter out of its range; the message completes "material N ...".
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum ParameterError {
+    /// A GGX roughness outside [1e-3, 1].
+    #[error("has roughness {0} outside [1e-3, 1]")]
+    Roughness(f32),
+    /// A coating's index of refraction outside (1, 4).
+    #[error("has IOR {0} outside (1, 4)")]
+    Ior(f32),
 }
 
 /// A material prepared for one render.

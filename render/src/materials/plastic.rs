@@ -14,7 +14,7 @@ use super::frame::cosine_hemisphere;
 use super::ggx::{self, fresnel_dielectric, sample_half, smith_g1};
 use super::lanes::GlossyMaterial;
 use super::scalar::Lobe;
-use super::{BsdfModel, Prepared};
+use super::{BsdfModel, ParameterError, Prepared};
 
 /// A diffuse base (the base colour) under a GGX rough dielectric coating.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -26,10 +26,10 @@ pub struct RoughPlastic {
 }
 
 impl BsdfModel for RoughPlastic {
-    fn check(&self) -> Result<(), String> {
+    fn check(&self) -> Result<(), ParameterError> {
         let ior = self.ior;
         if !(ior > 1.0 && ior < 4.0) {
-            return Err(format!("has IOR {ior} outside (1, 4)"));
+            return Err(ParameterError::Ior(ior));
         }
         ggx::check_roughness(self.alpha)
     }

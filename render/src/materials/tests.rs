@@ -159,20 +159,16 @@ fn the_parameter_checks_name_the_problem() {
     let plastic = |alpha, ior| Bsdf::RoughPlastic(RoughPlastic { alpha, ior });
     assert_eq!(Bsdf::Diffuse.model().check(), Ok(()));
     assert_eq!(plastic(0.2, 1.5).model().check(), Ok(()));
-    assert_eq!(
-        plastic(0.2, 5.0).model().check(),
-        Err("has IOR 5 outside (1, 4)".to_string())
-    );
+    let message = |b: Bsdf| b.model().check().unwrap_err().to_string();
+    assert_eq!(message(plastic(0.2, 5.0)), "has IOR 5 outside (1, 4)");
     // The IOR is checked before the roughness.
     assert_eq!(
         plastic(2.0, 1.0).model().check(),
-        Err("has IOR 1 outside (1, 4)".to_string())
+        Err(ParameterError::Ior(1.0))
     );
     assert_eq!(
-        Bsdf::RoughConductor(RoughConductor { alpha: 0.0 })
-            .model()
-            .check(),
-        Err("has roughness 0 outside [1e-3, 1]".to_string())
+        message(Bsdf::RoughConductor(RoughConductor { alpha: 0.0 })),
+        "has roughness 0 outside [1e-3, 1]"
     );
 }
 

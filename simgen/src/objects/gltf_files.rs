@@ -469,7 +469,7 @@ mod tests {
 
     #[test]
     fn a_position_accessor_past_the_accessors_is_an_error_not_a_panic() {
-        // Found by tests/fuzz.rs: gltf-json 1.4.1 indexes the accessors unchecked.
+        // Found by tests/fuzz/: gltf-json 1.4.1 indexes the accessors unchecked.
         let dir = tempfile::tempdir().unwrap();
         let p = write_fixture(dir.path());
         let json = std::fs::read_to_string(&p).unwrap();
@@ -480,7 +480,7 @@ mod tests {
 
     #[test]
     fn a_node_that_is_its_own_child_is_an_error_not_an_endless_walk() {
-        // Found by tests/fuzz.rs: the walk grew without bound until the process died.
+        // Found by tests/fuzz/: the walk grew without bound until the process died.
         let dir = tempfile::tempdir().unwrap();
         let p = write_fixture(dir.path());
         let json = std::fs::read_to_string(&p).unwrap();

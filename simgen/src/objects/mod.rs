@@ -112,7 +112,7 @@ impl LoadError {
 }
 
 /// Runs a reader of outside files, turning a panic inside it (in a third-party parser)
-/// into an error naming the file. tests/fuzz.rs found two: tobj 4.0.5 panics on an
+/// into an error naming the file. tests/fuzz/ found two: tobj 4.0.5 panics on an
 /// MTL colour with fewer than three numbers (`Kd 0.1 0.1`), and gltf-json 1.4.1 on a
 /// POSITION attribute whose accessor index is past the accessors.
 pub(crate) fn without_panics<T>(

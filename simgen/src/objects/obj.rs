@@ -417,7 +417,7 @@ mod tests {
 
     #[test]
     fn an_mtl_colour_with_two_numbers_is_an_error_not_a_panic() {
-        // Found by tests/fuzz.rs: tobj 4.0.5 unwraps a two-number `Kd`.
+        // Found by tests/fuzz/: tobj 4.0.5 unwraps a two-number `Kd`.
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
         std::fs::write(

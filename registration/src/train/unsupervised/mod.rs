@@ -43,7 +43,6 @@
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::Context;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 use field::OptimizeConfig;
@@ -57,6 +56,7 @@ mod poses;
 pub mod records;
 mod subsequence;
 
+use crate::train::error::{Result, TrainError, ensure};
 pub use records::{BatchStep, KeyframeRegistration, SubsequenceRecord, read_records};
 use subsequence::run_subsequence;
 
@@ -249,14 +249,14 @@ pub fn train_unsupervised(
     provenance: serde_json::Value,
     progress: &mut dyn FnMut(Progress),
     stop_after: Option<usize>,
-) -> anyhow::Result<Vec<SubsequenceRecord>> {
+) -> Result<Vec<SubsequenceRecord>> {
     let settings = checked_settings(config)?;
     std::fs::create_dir_all(out.join("subsequences"))
-        .with_context(|| format!("creating {}", out.display()))?;
+        .map_err(|e| TrainError::io("creating", out, e))?;
     let state = checkpoint::open_run(out, config, &provenance)?;
     let sequences = entry.unposed_sequences(settings.split.as_deref())?;
     let (subsequences, unused) = plan(&sequences, settings);
-    anyhow::ensure!(
+    ensure!(
         !subsequences.is_empty(),
         "dataset {}: no sequence has {} frames (one subsequence); {}",
         entry.name,
@@ -279,7 +279,7 @@ pub fn train_unsupervised(
         (model, adam(config))
     };
     // The state after the last completed subsequence (the saved one, or the start).
-    let restore = |device: &Device| -> anyhow::Result<(RegistrationModel, ModuleOptimizer)> {
+    let restore = |device: &Device| -> Result<(RegistrationModel, ModuleOptimizer)> {
         if checkpoint::last_dir(out).is_some() {
             let optimizer = checkpoint::load_optimizer(out, adam(config))?;
             Ok((checkpoint::load_model(out, device)?.0, optimizer))
@@ -320,7 +320,7 @@ pub fn train_unsupervised(
             progress,
         );
         if let Err(why) = outcome {
-            record.skipped = Some(format!("{why:#}"));
+            record.skipped = Some(why.to_string());
             if steps != steps_before {
                 (model, optimizer) = restore(device)?;
                 steps = steps_before;
@@ -353,41 +353,37 @@ pub fn train_unsupervised(
 }
 
 /// The unsupervised settings of `config`, checked.
-fn checked_settings(config: &TrainConfig) -> anyhow::Result<&UnsupervisedConfig> {
+fn checked_settings(config: &TrainConfig) -> Result<&UnsupervisedConfig> {
     let settings = config
         .unsupervised
         .as_ref()
-        .context("the configuration has no unsupervised settings")?;
-    anyhow::ensure!(
+        .ok_or_else(|| TrainError::invalid("the configuration has no unsupervised settings"))?;
+    ensure!(
         matches!(config.stage, Stage::F2m | Stage::F2f),
         "stage {:?} is not an unsupervised stage",
         config.stage
     );
-    anyhow::ensure!(
+    ensure!(
         settings.subsequence_frames > 0 && settings.keyframe_every > 0,
         "subsequence frames and keyframe spacing must be positive"
     );
-    anyhow::ensure!(
+    ensure!(
         settings.field.batch_size >= 2,
         "a batch holds at least 2 keyframes (one pair)"
     );
-    anyhow::ensure!(
+    ensure!(
         config.epochs > 0 && settings.steps_per_batch > 0,
         "epochs and steps per batch must be positive"
     );
     config
         .model
         .validate()
-        .map_err(|e| anyhow::anyhow!("model config: {e}"))?;
+        .map_err(|e| TrainError::invalid(format!("model config: {e}")))?;
     Ok(settings)
 }
 
 /// Appends the steps of `record` to the checkpoint's `steps.csv`.
-fn append_steps(
-    out: &Path,
-    record: &SubsequenceRecord,
-    config: &TrainConfig,
-) -> anyhow::Result<()> {
+fn append_steps(out: &Path, record: &SubsequenceRecord, config: &TrainConfig) -> Result<()> {
     let (epoch, global) = (record.epoch, record.index);
     for s in &record.steps {
         append_csv(

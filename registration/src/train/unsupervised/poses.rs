@@ -1,6 +1,7 @@
 //! Where the poses of a subsequence come from: the field (frame-to-model), or F's
 //! registrations chained (frame-to-frame), with the batches each forms.
 
+use crate::train::error::{Result, bail};
 use field::FrameToModel;
 use rgbd::{Pose, RgbdFrame};
 
@@ -32,7 +33,7 @@ impl Poses {
         untracked: Pose,
         track: bool,
         recovery: Option<&mut dyn FnMut() -> Option<(String, Pose)>>,
-    ) -> anyhow::Result<(Pose, Option<String>, Option<Vec<usize>>)> {
+    ) -> Result<(Pose, Option<String>, Option<Vec<usize>>)> {
         match self {
             Poses::Field(f) => {
                 let added = match (track, recovery) {
@@ -44,7 +45,7 @@ impl Poses {
                 };
                 let d = added.diagnostics;
                 if d.non_finite {
-                    anyhow::bail!(
+                    bail!(
                         "keyframe {} ({}): the field met a non-finite loss: {}",
                         d.index,
                         frame.id,

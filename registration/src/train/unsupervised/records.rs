@@ -4,12 +4,12 @@
 
 use std::path::Path;
 
-use anyhow::Context;
 use field::optimize::KeyframeDiagnostics;
 use rgbd::{Pose, Sequence};
 
 use super::Subsequence;
 
+use crate::train::error::{Result, TrainError};
 use crate::train::{Stage, checkpoint};
 
 /// F's registration of one keyframe onto the previous one.
@@ -115,11 +115,11 @@ impl SubsequenceRecord {
 
 /// The records of a checkpoint directory's completed subsequences, in order (a record
 /// written by a run that stopped before saving the checkpoint after it is left out).
-pub fn read_records(out: &Path) -> anyhow::Result<Vec<SubsequenceRecord>> {
+pub fn read_records(out: &Path) -> Result<Vec<SubsequenceRecord>> {
     let completed = checkpoint::read_state(out)?.map_or(0, |s| s.subsequences_completed);
     let dir = out.join("subsequences");
     let mut paths: Vec<_> = std::fs::read_dir(&dir)
-        .with_context(|| format!("reading {}", dir.display()))?
+        .map_err(|e| TrainError::io("reading", &dir, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "json"))
         .collect();
@@ -128,9 +128,8 @@ pub fn read_records(out: &Path) -> anyhow::Result<Vec<SubsequenceRecord>> {
     paths
         .iter()
         .map(|p| {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+            let text = std::fs::read_to_string(p).map_err(|e| TrainError::io("reading", p, e))?;
+            serde_json::from_str(&text).map_err(|e| TrainError::file("parsing", p, e))
         })
         .collect()
 }

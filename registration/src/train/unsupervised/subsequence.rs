@@ -1,7 +1,6 @@
 //! One subsequence of the unsupervised loop: its keyframes registered by F, their
 //! poses from the field or F's chain, and F's Adam steps on each completed batch.
 
-use anyhow::Context;
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
@@ -22,6 +21,7 @@ use crate::train::{Stage, TrainConfig, batch_targets};
 use super::poses::Poses;
 use super::records::{BatchStep, KeyframeRegistration, SubsequenceRecord};
 use super::{LossChoice, Progress, Recovery, Subsequence, UnsupervisedConfig};
+use crate::train::error::{Result, TrainError, bail, ensure};
 
 #[allow(clippy::too_many_arguments)]
 pub(super) fn run_subsequence(
@@ -37,7 +37,7 @@ pub(super) fn run_subsequence(
     record: &mut SubsequenceRecord,
     field_device: &Device,
     progress: &mut dyn FnMut(Progress),
-) -> anyhow::Result<()> {
+) -> Result<()> {
     let frames = load_keyframes(sequence, sub)?;
     let small: Vec<RgbdFrame> = frames.iter().map(preprocess_urr).collect();
     let registrar = Registrar::new(&small, config);
@@ -136,7 +136,7 @@ fn train_on_batch(
     steps: &mut usize,
     record: &mut SubsequenceRecord,
     progress: &mut dyn FnMut(Progress),
-) -> anyhow::Result<()> {
+) -> Result<()> {
     let pairs: Vec<TrainPair> = batch
         .windows(2)
         .map(|w| {
@@ -166,7 +166,7 @@ fn train_on_batch(
         let features = model.forward(&input);
         let (surrogate, loss): (_, LossValues) =
             objective(&features, input.side, &targets, &objective_config);
-        anyhow::ensure!(
+        ensure!(
             loss.total.is_finite(),
             "F's loss on keyframes {batch:?} is {}; the step is not taken",
             loss.total
@@ -188,7 +188,7 @@ fn train_on_batch(
 
 /// The keyframes of `sub`, each with valid depth on at least
 /// `field::optimize::MIN_DEPTH_FRACTION` of its pixels.
-fn load_keyframes(sequence: &Sequence, sub: &Subsequence) -> anyhow::Result<Vec<RgbdFrame>> {
+fn load_keyframes(sequence: &Sequence, sub: &Subsequence) -> Result<Vec<RgbdFrame>> {
     let frames: Vec<RgbdFrame> = sub
         .keyframes
         .iter()
@@ -203,7 +203,7 @@ fn load_keyframes(sequence: &Sequence, sub: &Subsequence) -> anyhow::Result<Vec<
             .filter(|&&d| rgbd::image::is_valid_depth(d))
             .count();
         if (valid as f64) < field::optimize::MIN_DEPTH_FRACTION * f.depth.data.len() as f64 {
-            anyhow::bail!(
+            bail!(
                 "keyframe {} has valid depth on {:.2} % of its pixels",
                 f.id,
                 100.0 * valid as f64 / f.depth.data.len().max(1) as f64
@@ -262,20 +262,16 @@ impl<'a> Registrar<'a> {
 
     /// The registration's pose, or the error that skips the subsequence; recorded
     /// either way.
-    fn checked(
-        &self,
-        r: KeyframeRegistration,
-        record: &mut SubsequenceRecord,
-    ) -> anyhow::Result<Pose> {
+    fn checked(&self, r: KeyframeRegistration, record: &mut SubsequenceRecord) -> Result<Pose> {
         let small = self.small;
         let out = r.prev_from_this.ok_or_else(|| {
-            anyhow::anyhow!(
+            TrainError::invalid(format!(
                 "F's registration of keyframe {} ({}) onto {} failed: {}",
                 r.index,
                 small[r.index].id,
                 small[r.index - 1].id,
                 r.failure.clone().unwrap_or_default()
-            )
+            ))
         });
         record.registrations.push(r);
         out
@@ -291,13 +287,13 @@ fn start_poses(
     frames: &[RgbdFrame],
     chain: &[Pose],
     field_device: &Device,
-) -> anyhow::Result<Poses> {
+) -> Result<Poses> {
     let mut field_config = settings.field.clone();
     field_config.seed = config.seed ^ ((global as u64) << 20);
     Ok(match config.stage {
         Stage::F2m => {
             let bounds = Bounds::from_depth(frames, chain, 8, field_config.bounds_margin_m)
-                .context("no keyframe has valid depth")?;
+                .ok_or_else(|| TrainError::invalid("no keyframe has valid depth"))?;
             Poses::Field(Box::new(FrameToModel::new(
                 &frames[0],
                 Pose::identity(),
