@@ -28,7 +28,7 @@ use std::process::ExitCode;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
 use rgbd::Registry;
 
@@ -82,30 +82,8 @@ pub(crate) fn open_sequence(
     dataset: &str,
     name: Option<&str>,
 ) -> Result<rgbd::Sequence> {
-    Ok(open_sequence_of_entry(datasets, dataset, name)?.0)
-}
-
-/// [`open_sequence`], with whether its registry entry declares `auto_exposure`.
-pub(crate) fn open_sequence_of_entry(
-    datasets: Option<&Path>,
-    dataset: &str,
-    name: Option<&str>,
-) -> Result<(rgbd::Sequence, bool)> {
     let registry = Registry::open(datasets)?;
-    let entry = registry.get(dataset)?;
-    let auto_exposure = entry.auto_exposure.unwrap_or(false);
-    let sequences = entry.sequences(None)?;
-    let sequence = match name {
-        Some(name) => sequences
-            .into_iter()
-            .find(|s| s.name == name)
-            .with_context(|| format!("dataset {dataset} has no sequence {name}")),
-        None => sequences
-            .into_iter()
-            .next()
-            .with_context(|| format!("dataset {dataset} has no sequence")),
-    }?;
-    Ok((sequence, auto_exposure))
+    Ok(registration::pose_refinement::open_sequence(&registry, dataset, name)?.0)
 }
 
 #[cfg(test)]
