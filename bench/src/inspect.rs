@@ -77,7 +77,7 @@ impl SequenceReport {
 /// Loads and checks every frame of `seq` (in parallel; `on_frame` is called once per
 /// frame, from any thread, for progress).
 pub fn check_sequence(seq: &Sequence, on_frame: &(dyn Fn() + Sync)) -> SequenceReport {
-    let results: Vec<Result<FrameStats, String>> = (0..seq.len())
+    let results: Vec<Result<FrameStats, FrameProblem>> = (0..seq.len())
         .into_par_iter()
         .map(|i| {
             let r = check_frame(seq, i);
@@ -90,7 +90,7 @@ pub fn check_sequence(seq: &Sequence, on_frame: &(dyn Fn() + Sync)) -> SequenceR
     for r in results {
         match r {
             Ok(s) => stats.push(s),
-            Err(e) => problems.push(e),
+            Err(e) => problems.push(e.to_string()),
         }
     }
     let poses = seq.poses();
@@ -131,10 +131,40 @@ pub fn check_sequence(seq: &Sequence, on_frame: &(dyn Fn() + Sync)) -> SequenceR
     }
 }
 
-fn check_frame(seq: &Sequence, i: usize) -> Result<FrameStats, String> {
-    let frame = seq.load(i).map_err(|e| e.to_string())?;
+/// What is wrong with one frame (each names its file or frame).
+#[derive(Debug, thiserror::Error)]
+enum FrameProblem {
+    /// The frame does not load.
+    #[error(transparent)]
+    Load(#[from] rgbd::Error),
+    /// Not one valid depth.
+    #[error("{}: no valid depth at all", .0.display())]
+    NoDepth(std::path::PathBuf),
+    /// Depths past [`IMPLAUSIBLE_DEPTH_M`].
+    #[error("{}: depth up to {max_m:.1} m (is the depth scale right?)", file.display())]
+    ImplausibleDepth {
+        /// The depth file.
+        file: std::path::PathBuf,
+        /// Its largest depth.
+        max_m: f32,
+    },
+    /// A pose whose rotation is not a rotation.
+    #[error("frame {frame}: rotation not orthonormal ({deviation:.2e})")]
+    NotOrthonormal {
+        /// The frame's id.
+        frame: String,
+        /// How far `R^T R` is from the identity.
+        deviation: f64,
+    },
+    /// A pose with a NaN or infinite translation.
+    #[error("frame {0}: non-finite translation")]
+    Translation(String),
+}
+
+fn check_frame(seq: &Sequence, i: usize) -> Result<FrameStats, FrameProblem> {
+    let frame = seq.load(i)?;
     let record = &seq.records[i];
-    let depth_file = record.depth_path.display();
+    let depth_file = &record.depth_path;
     let mut depths: Vec<f32> = frame
         .depth
         .data
@@ -143,7 +173,7 @@ fn check_frame(seq: &Sequence, i: usize) -> Result<FrameStats, String> {
         .filter(|d| is_valid_depth(*d))
         .collect();
     if depths.is_empty() {
-        return Err(format!("{depth_file}: no valid depth at all"));
+        return Err(FrameProblem::NoDepth(depth_file.clone()));
     }
     depths.sort_by(f32::total_cmp);
     let stats = FrameStats {
@@ -154,22 +184,22 @@ fn check_frame(seq: &Sequence, i: usize) -> Result<FrameStats, String> {
         median_m: depths[depths.len() / 2],
     };
     if stats.max_m > IMPLAUSIBLE_DEPTH_M {
-        return Err(format!(
-            "{depth_file}: depth up to {:.1} m (is the depth scale right?)",
-            stats.max_m
-        ));
+        return Err(FrameProblem::ImplausibleDepth {
+            file: depth_file.clone(),
+            max_m: stats.max_m,
+        });
     }
     if let Some(p) = &frame.world_from_camera {
         let r = p.rotation_matrix();
         let deviation = rgbd::pose::orthonormality_deviation(&r);
         if !(deviation < 1e-9 && (r.determinant() - 1.0).abs() < 1e-9) {
-            return Err(format!(
-                "frame {}: rotation not orthonormal ({deviation:.2e})",
-                frame.id
-            ));
+            return Err(FrameProblem::NotOrthonormal {
+                frame: frame.id.clone(),
+                deviation,
+            });
         }
         if p.translation().iter().any(|v| !v.is_finite()) {
-            return Err(format!("frame {}: non-finite translation", frame.id));
+            return Err(FrameProblem::Translation(frame.id.clone()));
         }
     }
     Ok(stats)

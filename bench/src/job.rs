@@ -82,6 +82,9 @@ pub enum JobError {
     /// A setting that cannot run; the message names it.
     #[error("{0}")]
     Config(String),
+    /// A `--methods` or `--external` entry that names no method.
+    #[error(transparent)]
+    Method(#[from] crate::methods::MethodParseError),
     /// A file or dataset could not be read or written.
     #[error(transparent)]
     Data(#[from] rgbd::Error),
@@ -101,15 +104,13 @@ impl JobConfig {
             .externals
             .iter()
             .map(|e| MethodSpec::external(e, self.timeout_s))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(JobError::Config)?;
+            .collect::<Result<Vec<_>, _>>()?;
         let mut specs = self
             .methods
             .iter()
             .filter(|m| !m.is_empty())
             .map(|m| MethodSpec::parse(m, &externals))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(JobError::Config)?;
+            .collect::<Result<Vec<_>, _>>()?;
         specs.extend(externals);
         let mut seen = std::collections::BTreeSet::new();
         for s in &specs {

@@ -49,10 +49,42 @@ pub enum MethodSpec {
     },
 }
 
+/// Why a `--methods` or `--external` entry names no method.
+#[derive(Debug, thiserror::Error)]
+pub enum MethodParseError {
+    /// The removed ORB/BRIEF method.
+    #[error(
+        "method \"keypoints\" (ORB/BRIEF) was replaced by \"sift\", the paper's \
+         keypoint baseline, which beat it on every set measured"
+    )]
+    Replaced,
+    /// No method of that name.
+    #[error(
+        "unknown method {0:?} (built in: identity, oracle, icp, fpfh, fpfh-svd, sift; \
+         checkpoints as f2m:CKPT_DIR; add programs with --external NAME=COMMAND; \
+         METHOD+icp refines any of them with ICP)"
+    )]
+    Unknown(String),
+    /// `f2m:DIR` whose checkpoint does not load.
+    #[error("f2m:{}: {error}", dir.display())]
+    Checkpoint {
+        /// The checkpoint folder.
+        dir: std::path::PathBuf,
+        /// Why it does not load.
+        error: registration::train::TrainError,
+    },
+    /// `--external` without `=`.
+    #[error("--external expects NAME=COMMAND, got {0:?}")]
+    ExternalForm(String),
+    /// An external name that is not `[A-Za-z0-9._-]+`.
+    #[error("external method name {0:?} must be [A-Za-z0-9._-]+")]
+    ExternalName(String),
+}
+
 impl MethodSpec {
     /// Parses a `--methods` entry: a built-in name, `f2m:CKPT_DIR`, or either of them,
     /// or the name of one of `externals`, followed by `+icp`.
-    pub fn parse(name: &str, externals: &[MethodSpec]) -> Result<MethodSpec, String> {
+    pub fn parse(name: &str, externals: &[MethodSpec]) -> Result<MethodSpec, MethodParseError> {
         if let Some(base) = name.strip_suffix("+icp") {
             let inner = match externals.iter().find(|e| e.name() == base) {
                 Some(e) => e.clone(),
@@ -72,7 +104,7 @@ impl MethodSpec {
     }
 
     /// Parses a built-in method name.
-    pub fn builtin(name: &str) -> Result<MethodSpec, String> {
+    pub fn builtin(name: &str) -> Result<MethodSpec, MethodParseError> {
         if let Some(dir) = name.strip_prefix("f2m:") {
             return MethodSpec::learned(std::path::Path::new(dir));
         }
@@ -82,29 +114,21 @@ impl MethodSpec {
             "icp" => MethodSpec::Icp,
             "fpfh" => MethodSpec::Fpfh,
             "fpfh-svd" => MethodSpec::FpfhSvd,
-            "keypoints" => {
-                return Err(
-                    "method \"keypoints\" (ORB/BRIEF) was replaced by \"sift\", the paper's \
-                     keypoint baseline, which beat it on every set measured"
-                        .into(),
-                );
-            }
+            "keypoints" => return Err(MethodParseError::Replaced),
             "sift" => MethodSpec::Sift,
-            other => {
-                return Err(format!(
-                    "unknown method {other:?} (built in: identity, oracle, icp, fpfh, fpfh-svd, sift; \
-                     checkpoints as f2m:CKPT_DIR; add programs with --external NAME=COMMAND; \
-                     METHOD+icp refines any of them with ICP)"
-                ));
-            }
+            other => return Err(MethodParseError::Unknown(other.to_string())),
         })
     }
 
     /// A checkpoint, checked now (its configuration and weights load) so a bad path fails
     /// before any pair runs.
-    pub fn learned(dir: &std::path::Path) -> Result<MethodSpec, String> {
-        registration::train::checkpoint::load_model(dir, &burn::tensor::Device::flex())
-            .map_err(|e| format!("f2m:{}: {e:#}", dir.display()))?;
+    pub fn learned(dir: &std::path::Path) -> Result<MethodSpec, MethodParseError> {
+        registration::train::checkpoint::load_model(dir, &burn::tensor::Device::flex()).map_err(
+            |error| MethodParseError::Checkpoint {
+                dir: dir.to_path_buf(),
+                error,
+            },
+        )?;
         let base = dir
             .file_name()
             .map(|n| crate::external::sanitize(&n.to_string_lossy()))
@@ -116,18 +140,16 @@ impl MethodSpec {
     }
 
     /// Parses `NAME=COMMAND`.
-    pub fn external(arg: &str, timeout_s: f64) -> Result<MethodSpec, String> {
+    pub fn external(arg: &str, timeout_s: f64) -> Result<MethodSpec, MethodParseError> {
         let (name, command) = arg
             .split_once('=')
-            .ok_or_else(|| format!("--external expects NAME=COMMAND, got {arg:?}"))?;
+            .ok_or_else(|| MethodParseError::ExternalForm(arg.to_string()))?;
         if name.is_empty()
             || !name
                 .chars()
                 .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
         {
-            return Err(format!(
-                "external method name {name:?} must be [A-Za-z0-9._-]+"
-            ));
+            return Err(MethodParseError::ExternalName(name.to_string()));
         }
         Ok(MethodSpec::External {
             name: name.into(),
@@ -306,10 +328,18 @@ mod tests {
             Duration::from_secs(5)
         );
         let err = MethodSpec::parse("nope+icp", &externals).unwrap_err();
-        assert!(err.contains("unknown method \"nope\""), "{err}");
+        assert!(
+            matches!(&err, MethodParseError::Unknown(n) if n == "nope"),
+            "{err}"
+        );
+        assert!(
+            err.to_string()
+                .starts_with("unknown method \"nope\" (built in: "),
+            "{err}"
+        );
         // The removed ORB/BRIEF method says what replaced it.
         let err = MethodSpec::parse("keypoints", &externals).unwrap_err();
-        assert!(err.contains("replaced by \"sift\""), "{err}");
+        assert!(err.to_string().contains("replaced by \"sift\""), "{err}");
         // The fingerprint names the inner method, so a resumed run notices a change.
         assert_ne!(
             MethodSpec::refined(MethodSpec::Icp).fingerprint(),

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use plotters::coord::Shift;
+use plotters::drawing::DrawingAreaErrorKind;
 use plotters::prelude::*;
 
 use crate::eval::{BinSummary, Evaluation};
@@ -13,9 +14,47 @@ use crate::metrics::Metric;
 
 const SIZE: (u32, u32) = (720, 480);
 
-/// Where the font came from, or why there is none.
-fn font() -> Result<(), String> {
-    static FONT: OnceLock<Result<(), String>> = OnceLock::new();
+/// Why a report's plots were not drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// No font for the labels.
+    #[error(transparent)]
+    Font(#[from] FontError),
+    /// plotters failed to draw.
+    #[error("{0}")]
+    Draw(String),
+    /// A plot file could not be written.
+    #[error(transparent)]
+    Write(#[from] rgbd::Error),
+}
+
+/// Why there is no font for the plots' labels.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum FontError {
+    /// Neither `$F2M_FONT` nor DejaVu Sans exists.
+    #[error("no TrueType font for plot labels: install fonts-dejavu-core or set F2M_FONT")]
+    Missing,
+    /// The font file could not be read.
+    #[error("{}: {why}", path.display())]
+    Unreadable {
+        /// The font file.
+        path: PathBuf,
+        /// What the system said.
+        why: String,
+    },
+    /// plotters refused the font.
+    #[error("{}: not a usable font", .0.display())]
+    Unusable(PathBuf),
+}
+
+/// A plotters error as a [`PlotError`].
+fn draw_error<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> PlotError {
+    PlotError::Draw(e.to_string())
+}
+
+/// Registers the labels' font once per process, or says why there is none.
+fn font() -> Result<(), FontError> {
+    static FONT: OnceLock<Result<(), FontError>> = OnceLock::new();
     FONT.get_or_init(|| {
         let candidates: Vec<PathBuf> = std::env::var_os("F2M_FONT")
             .map(PathBuf::from)
@@ -29,17 +68,20 @@ fn font() -> Result<(), String> {
                 .map(PathBuf::from),
             )
             .collect();
-        let path = candidates.iter().find(|p| p.is_file()).ok_or_else(|| {
-            "no TrueType font for plot labels: install fonts-dejavu-core or set F2M_FONT"
-                .to_string()
-        })?;
+        let path = candidates
+            .iter()
+            .find(|p| p.is_file())
+            .ok_or(FontError::Missing)?;
         let bytes: &'static [u8] = Box::leak(
             std::fs::read(path)
-                .map_err(|e| format!("{}: {e}", path.display()))?
+                .map_err(|e| FontError::Unreadable {
+                    path: path.clone(),
+                    why: e.to_string(),
+                })?
                 .into_boxed_slice(),
         );
         plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-            .map_err(|_| format!("{}: not a usable font", path.display()))
+            .map_err(|_| FontError::Unusable(path.clone()))
     })
     .clone()
 }
@@ -61,22 +103,22 @@ fn draw_curves<DB: DrawingBackend>(
     eval: &Evaluation,
     metric: Metric,
     title: &str,
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     let max = metric.thresholds()[2];
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    root.fill(&WHITE).map_err(draw_error)?;
     let mut chart = ChartBuilder::on(root)
         .caption(title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
         .build_cartesian_2d(0.0..max, 0.0..100.0)
-        .map_err(|e| e.to_string())?;
+        .map_err(draw_error)?;
     chart
         .configure_mesh()
         .x_desc(metric.title())
         .y_desc("accuracy (%)")
         .draw()
-        .map_err(|e| e.to_string())?;
+        .map_err(draw_error)?;
     for (k, name) in eval.methods.iter().enumerate() {
         let errors: Vec<Option<f64>> = eval
             .per_pair
@@ -87,7 +129,7 @@ fn draw_curves<DB: DrawingBackend>(
         let color = Palette99::pick(k).to_rgba();
         chart
             .draw_series(LineSeries::new(curve(&errors, max), color.stroke_width(2)))
-            .map_err(|e| e.to_string())?
+            .map_err(draw_error)?
             .label(name.as_str())
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2))
@@ -99,8 +141,8 @@ fn draw_curves<DB: DrawingBackend>(
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
-        .map_err(|e| e.to_string())?;
-    root.present().map_err(|e| e.to_string())
+        .map_err(draw_error)?;
+    root.present().map_err(draw_error)
 }
 
 fn draw_bins<DB: DrawingBackend>(
@@ -108,8 +150,8 @@ fn draw_bins<DB: DrawingBackend>(
     bins: &[BinSummary],
     metric: Metric,
     title: &str,
-) -> Result<(), String> {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+) -> Result<(), PlotError> {
+    root.fill(&WHITE).map_err(draw_error)?;
     let top = bins
         .iter()
         .flat_map(|b| b.methods.iter().map(|(_, s)| s.get(metric).median))
@@ -127,7 +169,7 @@ fn draw_bins<DB: DrawingBackend>(
         .x_label_area_size(40)
         .y_label_area_size(60)
         .build_cartesian_2d(-0.5..(bins.len() as f64 - 0.5), 0.0..top)
-        .map_err(|e| e.to_string())?;
+        .map_err(draw_error)?;
     chart
         .configure_mesh()
         .x_labels(bins.len())
@@ -141,7 +183,7 @@ fn draw_bins<DB: DrawingBackend>(
         })
         .y_desc(format!("median {}", metric.title()))
         .draw()
-        .map_err(|e| e.to_string())?;
+        .map_err(draw_error)?;
     let names: Vec<&String> = bins
         .first()
         .map(|b| b.methods.iter().map(|(n, _)| n).collect())
@@ -164,14 +206,14 @@ fn draw_bins<DB: DrawingBackend>(
         let color = Palette99::pick(k).to_rgba();
         chart
             .draw_series(LineSeries::new(points.clone(), color.stroke_width(2)))
-            .map_err(|e| e.to_string())?
+            .map_err(draw_error)?
             .label(name.as_str())
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2))
             });
         chart
             .draw_series(points.iter().map(|p| Circle::new(*p, 4, color.filled())))
-            .map_err(|e| e.to_string())?;
+            .map_err(draw_error)?;
     }
     chart
         .configure_series_labels()
@@ -179,8 +221,8 @@ fn draw_bins<DB: DrawingBackend>(
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
-        .map_err(|e| e.to_string())?;
-    root.present().map_err(|e| e.to_string())
+        .map_err(draw_error)?;
+    root.present().map_err(draw_error)
 }
 
 /// Renders one plot (`$draw`, with the drawing area bound to `$root`) to
@@ -193,20 +235,19 @@ macro_rules! both {
             let $root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
             $draw?;
         }
-        rgbd::io::atomic_write_bytes(&stem.with_extension("svg"), svg.as_bytes())
-            .map_err(|e| e.to_string())?;
+        rgbd::io::atomic_write_bytes(&stem.with_extension("svg"), svg.as_bytes())?;
         let mut buf = vec![0u8; (SIZE.0 * SIZE.1 * 3) as usize];
         {
             let $root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
             $draw?;
         }
         let img = image::RgbImage::from_raw(SIZE.0, SIZE.1, buf).expect("buffer size");
-        rgbd::image::write_color(&stem.with_extension("png"), &img).map_err(|e| e.to_string())?;
+        rgbd::image::write_color(&stem.with_extension("png"), &img)?;
     }};
 }
 
 /// Writes every plot of an evaluation into `dir`; returns the files' stems.
-pub fn write_plots(eval: &Evaluation, dir: &Path, title: &str) -> Result<Vec<PathBuf>, String> {
+pub fn write_plots(eval: &Evaluation, dir: &Path, title: &str) -> Result<Vec<PathBuf>, PlotError> {
     font()?;
     let mut written = Vec::new();
     for metric in Metric::ALL {

@@ -43,22 +43,35 @@ pub fn write_ply(path: &Path, mesh: &TriangleMesh) -> rgbd::Result<()> {
     })
 }
 
+/// A camera that Mitsuba's perspective sensor cannot represent ([`sensor`]).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SensorError {
+    /// Different focal lengths along x and y.
+    #[error("Mitsuba's perspective sensor needs fx == fy, got {fx} and {fy}")]
+    Anisotropic {
+        /// Along x, pixels.
+        fx: f64,
+        /// Along y, pixels.
+        fy: f64,
+    },
+    /// A principal point off the image centre.
+    #[error(
+        "Mitsuba's perspective sensor has its principal point at the centre; got ({}, {}) for {}x{}",
+        .0.cx, .0.cy, .0.width, .0.height
+    )]
+    OffCentre(rgbd::Intrinsics),
+}
+
 /// The Mitsuba sensor of a camera: `{width, height, fov_x_deg, to_world (row-major
 /// 4x4)}`, or why it cannot be represented.
-pub fn sensor(camera: &PinholeCamera) -> Result<serde_json::Value, String> {
+pub fn sensor(camera: &PinholeCamera) -> Result<serde_json::Value, SensorError> {
     let k = &camera.intrinsics;
     let (w, h) = (f64::from(k.width), f64::from(k.height));
     if (k.fx - k.fy).abs() > 1e-9 * k.fx {
-        return Err(format!(
-            "Mitsuba's perspective sensor needs fx == fy, got {} and {}",
-            k.fx, k.fy
-        ));
+        return Err(SensorError::Anisotropic { fx: k.fx, fy: k.fy });
     }
     if (k.cx - (w / 2.0 - 0.5)).abs() > 1e-9 || (k.cy - (h / 2.0 - 0.5)).abs() > 1e-9 {
-        return Err(format!(
-            "Mitsuba's perspective sensor has its principal point at the centre; got ({}, {}) for {}x{}",
-            k.cx, k.cy, k.width, k.height
-        ));
+        return Err(SensorError::OffCentre(*k));
     }
     let fov_x_deg = 2.0 * (w / 2.0 / k.fx).atan().to_degrees();
     let mut m = camera.world_from_camera.matrix();
@@ -85,7 +98,7 @@ pub fn export(dir: &Path, mesh: &TriangleMesh, cameras: &[PinholeCamera]) -> rgb
         .iter()
         .map(sensor)
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| rgbd::Error::invalid(dir, e))?;
+        .map_err(|e| rgbd::Error::invalid(dir, e.to_string()))?;
     let json = serde_json::to_string_pretty(
         &serde_json::json!({ "mesh": "scene.ply", "cameras": sensors }),
     )
@@ -182,7 +195,9 @@ pub fn export_scene(
     cameras: &[PinholeCamera],
     settings: &RenderSettings,
 ) -> rgbd::Result<()> {
-    scene.validate().map_err(|e| rgbd::Error::invalid(dir, e))?;
+    scene
+        .validate()
+        .map_err(|e| rgbd::Error::invalid(dir, e.to_string()))?;
     if scene.has_cutouts() {
         return Err(rgbd::Error::invalid(
             dir,
@@ -242,7 +257,7 @@ pub fn export_scene(
         .iter()
         .map(sensor)
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| rgbd::Error::invalid(dir, e))?;
+        .map_err(|e| rgbd::Error::invalid(dir, e.to_string()))?;
     let json = serde_json::json!({
         "meshes": meshes,
         "environment": environment,
@@ -275,6 +290,15 @@ mod tests {
                 < 1e-12
         );
         camera.intrinsics.cx = 318.6;
-        assert!(sensor(&camera).is_err());
+        assert_eq!(
+            sensor(&camera).unwrap_err(),
+            SensorError::OffCentre(camera.intrinsics)
+        );
+        camera.intrinsics.cx = 319.5;
+        camera.intrinsics.fy = 500.0;
+        assert_eq!(
+            sensor(&camera).unwrap_err().to_string(),
+            "Mitsuba's perspective sensor needs fx == fy, got 525 and 500"
+        );
     }
 }

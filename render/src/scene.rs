@@ -12,8 +12,8 @@
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
-use crate::accel::TriangleMesh;
-use crate::materials::{Bsdf, RoughConductor, RoughPlastic};
+use crate::accel::{MeshError, TriangleMesh};
+use crate::materials::{Bsdf, ParameterError, RoughConductor, RoughPlastic};
 use crate::texture::Texture;
 
 /// A surface material: a BSDF, its base colour (a constant, optionally multiplied by
@@ -162,6 +162,71 @@ pub struct Scene {
     pub skipped_triangles: usize,
 }
 
+/// What [`Scene::validate`] found wrong.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SceneError {
+    /// A per-triangle table (material, instance, emission) of another length.
+    #[error("per-triangle tables do not match the triangle count")]
+    TriangleTables,
+    /// The normals or UVs do not match the vertices.
+    #[error("per-vertex normals or UVs do not match the vertex count")]
+    VertexTables,
+    /// A triangle names a material that does not exist.
+    #[error("triangle {triangle} names material {material} of {materials}")]
+    MaterialIndex {
+        /// The triangle.
+        triangle: usize,
+        /// The material it names.
+        material: u32,
+        /// How many materials there are.
+        materials: usize,
+    },
+    /// A negative or non-finite emission.
+    #[error("triangle {triangle} has invalid emission {emission:?}")]
+    Emission {
+        /// The triangle.
+        triangle: usize,
+        /// Its emitted radiance.
+        emission: [f32; 3],
+    },
+    /// A negative or non-finite environment radiance.
+    #[error("invalid environment {0:?}")]
+    Environment([f32; 3]),
+    /// The environment map names a texture that does not exist.
+    #[error("the environment names texture {0}")]
+    EnvironmentTexture(u32),
+    /// A base colour outside [0, 1].
+    #[error("material {material} has colour {color:?} outside [0, 1]")]
+    Color {
+        /// The material.
+        material: usize,
+        /// Its colour.
+        color: [f32; 3],
+    },
+    /// A material names a texture that does not exist.
+    #[error("material {0} names a texture that does not exist")]
+    MaterialTexture(usize),
+    /// A material parameter out of its range.
+    #[error("material {material} {error}")]
+    Material {
+        /// The material.
+        material: usize,
+        /// Which parameter.
+        error: ParameterError,
+    },
+    /// A texture whose size and texels disagree, or with negative or non-finite texels.
+    #[error("texture {texture} ({name}) is malformed")]
+    Texture {
+        /// The texture.
+        texture: usize,
+        /// Its name.
+        name: String,
+    },
+    /// The mesh itself.
+    #[error(transparent)]
+    Mesh(#[from] MeshError),
+}
+
 impl Scene {
     /// Adds `mesh` (world space, geometric normals) with one material, instance id and
     /// emission.
@@ -305,54 +370,58 @@ impl Scene {
     }
 
     /// Checks the per-triangle tables and values; NaN or negative values are errors.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), SceneError> {
         let n = self.mesh.triangles.len();
         if self.material_of.len() != n || self.instance_of.len() != n || self.emission_of.len() != n
         {
-            return Err("per-triangle tables do not match the triangle count".into());
+            return Err(SceneError::TriangleTables);
         }
         let nv = self.mesh.positions.len();
         if self.normals.len() != nv || self.uvs.len() != nv {
-            return Err("per-vertex normals or UVs do not match the vertex count".into());
+            return Err(SceneError::VertexTables);
         }
         if let Some(i) = self
             .material_of
             .iter()
             .position(|&m| m as usize >= self.materials.len())
         {
-            return Err(format!(
-                "triangle {i} names material {} of {}",
-                self.material_of[i],
-                self.materials.len()
-            ));
+            return Err(SceneError::MaterialIndex {
+                triangle: i,
+                material: self.material_of[i],
+                materials: self.materials.len(),
+            });
         }
         let bad = |c: &[f32; 3]| c.iter().any(|x| !x.is_finite() || *x < 0.0);
         if let Some(i) = self.emission_of.iter().position(bad) {
-            return Err(format!(
-                "triangle {i} has invalid emission {:?}",
-                self.emission_of[i]
-            ));
+            return Err(SceneError::Emission {
+                triangle: i,
+                emission: self.emission_of[i],
+            });
         }
         if bad(&self.environment) {
-            return Err(format!("invalid environment {:?}", self.environment));
+            return Err(SceneError::Environment(self.environment));
         }
         let texture_ok = |t: Option<u32>| t.is_none_or(|t| (t as usize) < self.textures.len());
         if let Some(env) = &self.environment_map
             && !texture_ok(Some(env.texture))
         {
-            return Err(format!("the environment names texture {}", env.texture));
+            return Err(SceneError::EnvironmentTexture(env.texture));
         }
         for (i, m) in self.materials.iter().enumerate() {
             let a = m.color;
             if bad(&a) || a.iter().any(|x| *x > 1.0) {
-                return Err(format!("material {i} has colour {a:?} outside [0, 1]"));
+                return Err(SceneError::Color {
+                    material: i,
+                    color: a,
+                });
             }
             if !texture_ok(m.color_map) || !texture_ok(m.alpha_map) {
-                return Err(format!("material {i} names a texture that does not exist"));
+                return Err(SceneError::MaterialTexture(i));
             }
-            if let Err(e) = m.bsdf.model().check() {
-                return Err(format!("material {i} {e}"));
-            }
+            m.bsdf
+                .model()
+                .check()
+                .map_err(|error| SceneError::Material { material: i, error })?;
         }
         for (i, t) in self.textures.iter().enumerate() {
             if t.width == 0
@@ -360,10 +429,13 @@ impl Scene {
                 || t.len() != (t.width * t.height) as usize
                 || t.texels().flatten().any(|c| !c.is_finite() || c < 0.0)
             {
-                return Err(format!("texture {i} ({}) is malformed", t.name));
+                return Err(SceneError::Texture {
+                    texture: i,
+                    name: t.name.clone(),
+                });
             }
         }
-        self.mesh.validate()
+        Ok(self.mesh.validate()?)
     }
 }
 
@@ -429,8 +501,12 @@ mod tests {
         assert!((centroid.norm() - 0.5).abs() < 0.01);
         s.validate().unwrap();
         s.materials[0] = Material::plastic([0.5; 3], 0.2).with_color_map(3);
-        assert!(s.validate().unwrap_err().contains("texture"));
+        assert_eq!(s.validate().unwrap_err(), SceneError::MaterialTexture(0));
         s.materials[0] = Material::plastic([0.5; 3], 0.0);
-        assert!(s.validate().unwrap_err().contains("roughness"));
+        let e = s.validate().unwrap_err().to_string();
+        assert!(
+            e.starts_with("material 0 ") && e.contains("roughness"),
+            "{e}"
+        );
     }
 }

@@ -70,6 +70,20 @@ fn decode(lut: &[f32; 256], t: [u8; 4]) -> [f32; 4] {
     ]
 }
 
+/// RGBA bytes that do not make an image of the size given ([`Texture::from_srgb8`]).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{name}: {bytes} bytes do not make a {width}x{height} RGBA image")]
+pub struct TextureSizeError {
+    /// The texture's name.
+    pub name: String,
+    /// How many bytes were given.
+    pub bytes: usize,
+    /// The width given, pixels.
+    pub width: u32,
+    /// The height given, pixels.
+    pub height: u32,
+}
+
 impl Texture {
     /// A texture of one colour.
     pub fn constant(rgba: [f32; 4]) -> Self {
@@ -111,12 +125,19 @@ impl Texture {
     }
 
     /// From 8-bit sRGB RGBA bytes (colour decoded to linear, alpha kept linear).
-    pub fn from_srgb8(width: u32, height: u32, rgba: &[u8], name: &str) -> Result<Self, String> {
+    pub fn from_srgb8(
+        width: u32,
+        height: u32,
+        rgba: &[u8],
+        name: &str,
+    ) -> Result<Self, TextureSizeError> {
         if width == 0 || height == 0 || rgba.len() != (width * height * 4) as usize {
-            return Err(format!(
-                "{name}: {} bytes do not make a {width}x{height} RGBA image",
-                rgba.len()
-            ));
+            return Err(TextureSizeError {
+                name: name.into(),
+                bytes: rgba.len(),
+                width,
+                height,
+            });
         }
         let texels = rgba
             .chunks_exact(4)
@@ -157,7 +178,8 @@ impl Texture {
         }
         let rgba = img.to_rgba8();
         let (w, h) = rgba.dimensions();
-        Texture::from_srgb8(w, h, rgba.as_raw(), &name).map_err(|e| rgbd::Error::invalid(path, e))
+        Texture::from_srgb8(w, h, rgba.as_raw(), &name)
+            .map_err(|e| rgbd::Error::invalid(path, e.to_string()))
     }
 
     /// Loads a scalar map (an MTL `map_d`, a glTF mask) into the alpha channel: the
@@ -359,6 +381,11 @@ mod tests {
                 .to_string()
                 .contains("missing.png")
         );
-        assert!(Texture::from_srgb8(2, 2, &[0; 4], "x").is_err());
+        assert_eq!(
+            Texture::from_srgb8(2, 2, &[0; 4], "x")
+                .unwrap_err()
+                .to_string(),
+            "x: 4 bytes do not make a 2x2 RGBA image"
+        );
     }
 }

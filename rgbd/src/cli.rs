@@ -5,76 +5,135 @@
 
 use clap::error::ErrorKind;
 
-/// A whole number of at least `N` (counts and sizes).
-pub fn at_least<const N: usize>(s: &str) -> Result<usize, String> {
-    match s.trim().parse::<usize>() {
-        Ok(n) if n >= N => Ok(n),
-        Ok(n) => Err(format!("{n} is too small: at least {N}")),
-        Err(e) => Err(format!("{s:?}: {e}")),
+/// Why a command-line value was refused (clap prints it after the flag's name).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ArgError {
+    /// The text is not a number of the expected kind.
+    #[error("{value:?}: {why}")]
+    NotANumber {
+        /// The text given.
+        value: String,
+        /// What the number parser said.
+        why: String,
+    },
+    /// A number outside what the flag takes.
+    #[error("{value} is {expected}")]
+    OutOfRange {
+        /// The number given.
+        value: String,
+        /// What the flag takes, as a phrase (`not a fraction in [0, 1]`).
+        expected: String,
+    },
+    /// Not two comma-separated values.
+    #[error("{0:?}: expected two comma-separated numbers")]
+    NotAPair(String),
+    /// A range whose low end is above its high end.
+    #[error("{value:?}: the range's low end {lo} is above its high end {hi}")]
+    Reversed {
+        /// The text given.
+        value: String,
+        /// Its low end.
+        lo: f64,
+        /// Its high end.
+        hi: f64,
+    },
+}
+
+/// `s` read as a `T`, or [`ArgError::NotANumber`].
+fn number<T: std::str::FromStr>(s: &str) -> Result<T, ArgError>
+where
+    T::Err: std::fmt::Display,
+{
+    s.trim().parse::<T>().map_err(|e| ArgError::NotANumber {
+        value: s.to_string(),
+        why: e.to_string(),
+    })
+}
+
+/// `x` when `ok(x)`, else [`ArgError::OutOfRange`] saying `expected`.
+fn within<T: std::fmt::Display>(
+    x: T,
+    ok: impl FnOnce(&T) -> bool,
+    expected: impl FnOnce() -> String,
+) -> Result<T, ArgError> {
+    if ok(&x) {
+        Ok(x)
+    } else {
+        Err(ArgError::OutOfRange {
+            value: x.to_string(),
+            expected: expected(),
+        })
     }
+}
+
+/// A whole number of at least `N` (counts and sizes).
+pub fn at_least<const N: usize>(s: &str) -> Result<usize, ArgError> {
+    within(
+        number(s)?,
+        |n| *n >= N,
+        || format!("too small: at least {N}"),
+    )
 }
 
 /// A finite number of 0 or more (noise magnitudes, thresholds that may be off).
-pub fn non_negative_finite(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
-        Ok(x) => Err(format!("{x} is not a finite number of 0 or more")),
-        Err(e) => Err(format!("{s:?}: {e}")),
-    }
+pub fn non_negative_finite(s: &str) -> Result<f64, ArgError> {
+    within(
+        number(s)?,
+        |x: &f64| x.is_finite() && *x >= 0.0,
+        || "not a finite number of 0 or more".into(),
+    )
 }
 
 /// A positive, finite number (rates, factors, lengths, time limits).
-pub fn positive_finite(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
-        Ok(x) => Err(format!("{x} is not a positive, finite number")),
-        Err(e) => Err(format!("{s:?}: {e}")),
-    }
+pub fn positive_finite(s: &str) -> Result<f64, ArgError> {
+    within(
+        number(s)?,
+        |x: &f64| x.is_finite() && *x > 0.0,
+        || "not a positive, finite number".into(),
+    )
 }
 
 /// A fraction in [0, 1] (overlaps, probabilities).
-pub fn fraction(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(x) if (0.0..=1.0).contains(&x) => Ok(x),
-        Ok(x) => Err(format!("{x} is not a fraction in [0, 1]")),
-        Err(e) => Err(format!("{s:?}: {e}")),
-    }
+pub fn fraction(s: &str) -> Result<f64, ArgError> {
+    within(
+        number(s)?,
+        |x| (0.0..=1.0).contains(x),
+        || "not a fraction in [0, 1]".into(),
+    )
 }
 
 /// A fraction in [0, 1) (thresholds a value must exceed, such as overlaps).
-pub fn fraction_below_one(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(x) if (0.0..1.0).contains(&x) => Ok(x),
-        Ok(x) => Err(format!(
-            "{x} is not in [0, 1): a value must be able to exceed it"
-        )),
-        Err(e) => Err(format!("{s:?}: {e}")),
-    }
+pub fn fraction_below_one(s: &str) -> Result<f64, ArgError> {
+    within(
+        number(s)?,
+        |x| (0.0..1.0).contains(x),
+        || "not in [0, 1): a value must be able to exceed it".into(),
+    )
 }
 
 /// Two comma-separated values, each read by `one` (`60,30`).
-pub fn pair<T>(s: &str, one: impl Fn(&str) -> Result<T, String>) -> Result<[T; 2], String> {
+pub fn pair<T>(s: &str, one: impl Fn(&str) -> Result<T, ArgError>) -> Result<[T; 2], ArgError> {
     let parts: Vec<&str> = s.split(',').collect();
     let [a, b] = parts[..] else {
-        return Err(format!("{s:?}: expected two comma-separated numbers"));
+        return Err(ArgError::NotAPair(s.to_string()));
     };
     Ok([one(a)?, one(b)?])
 }
 
 /// Two comma-separated whole numbers of 0 or more (`60,30`).
-pub fn whole_pair(s: &str) -> Result<[u32; 2], String> {
-    pair(s, |x| {
-        x.trim().parse::<u32>().map_err(|e| format!("{x:?}: {e}"))
-    })
+pub fn whole_pair(s: &str) -> Result<[u32; 2], ArgError> {
+    pair(s, number::<u32>)
 }
 
 /// A range `lo,hi` of positive finite numbers with `lo <= hi` (`0.3,1.2`).
-pub fn positive_range(s: &str) -> Result<[f64; 2], String> {
+pub fn positive_range(s: &str) -> Result<[f64; 2], ArgError> {
     let [lo, hi] = pair(s, positive_finite)?;
     if lo > hi {
-        return Err(format!(
-            "{s:?}: the range's low end {lo} is above its high end {hi}"
-        ));
+        return Err(ArgError::Reversed {
+            value: s.to_string(),
+            lo,
+            hi,
+        });
     }
     Ok([lo, hi])
 }
@@ -426,14 +485,31 @@ mod tests {
     #[test]
     fn the_shared_parsers_refuse_what_they_name() {
         assert_eq!(at_least::<2>("2"), Ok(2));
-        assert!(at_least::<2>("1").unwrap_err().contains("at least 2"));
+        assert_eq!(
+            at_least::<2>("1").unwrap_err().to_string(),
+            "1 is too small: at least 2"
+        );
+        assert_eq!(
+            at_least::<2>("x").unwrap_err().to_string(),
+            "\"x\": invalid digit found in string"
+        );
         assert!(positive_finite("0").is_err() && positive_finite("inf").is_err());
         assert_eq!(non_negative_finite("0"), Ok(0.0));
         assert!(fraction("1.5").is_err() && fraction("nan").is_err());
         assert!(fraction_below_one("1").is_err() && fraction_below_one("0") == Ok(0.0));
         assert_eq!(positive_range("0.3,1.2"), Ok([0.3, 1.2]));
-        assert!(positive_range("1.2,0.3").unwrap_err().contains("above"));
-        assert!(positive_range("1").unwrap_err().contains("two"));
+        assert_eq!(
+            positive_range("1.2,0.3").unwrap_err().to_string(),
+            "\"1.2,0.3\": the range's low end 1.2 is above its high end 0.3"
+        );
+        assert_eq!(
+            positive_range("1").unwrap_err(),
+            ArgError::NotAPair("1".into())
+        );
+        assert_eq!(
+            fraction_below_one("1").unwrap_err().to_string(),
+            "1 is not in [0, 1): a value must be able to exceed it"
+        );
         assert_eq!(whole_pair("60, 30"), Ok([60, 30]));
         assert!(whole_pair("60,-1").is_err());
     }

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::frame::RgbdFrame;
 use crate::image::{ColorImage, DepthImage, is_valid_depth};
-use crate::intrinsics::Intrinsics;
+use crate::intrinsics::{CameraError, Intrinsics};
 
 /// Distances to the nearest colour edge are clamped here when scoring, pixels.
 pub const EDGE_DISTANCE_CAP_PX: f32 = 10.0;
@@ -62,18 +62,18 @@ impl ColorCamera {
     }
 
     /// Checks that the numbers describe a camera.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), CameraError> {
         let all = [self.fx, self.fy, self.cx, self.cy]
             .into_iter()
             .chain(self.color_from_depth_translation_m);
         if all.clone().any(|v| !v.is_finite()) {
-            return Err("colour camera values must be finite".into());
+            return Err(CameraError::ColorNotFinite);
         }
         if self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(format!(
-                "colour camera focal lengths must be positive, got fx = {}, fy = {}",
-                self.fx, self.fy
-            ));
+            return Err(CameraError::ColorFocalLength {
+                fx: self.fx,
+                fy: self.fy,
+            });
         }
         Ok(())
     }
@@ -527,9 +527,9 @@ mod tests {
         let mut c = ColorCamera::same_as(&Intrinsics::PRIMESENSE_640X480);
         assert!(c.validate().is_ok());
         c.fx = -1.0;
-        assert!(c.validate().unwrap_err().contains("positive"));
+        assert!(c.validate().unwrap_err().to_string().contains("positive"));
         c.fx = 500.0;
         c.color_from_depth_translation_m[1] = f64::NAN;
-        assert!(c.validate().unwrap_err().contains("finite"));
+        assert_eq!(c.validate().unwrap_err(), CameraError::ColorNotFinite);
     }
 }

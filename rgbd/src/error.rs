@@ -9,13 +9,15 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 /// Everything that can go wrong while reading, validating or writing RGB-D data.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// An operating-system error on a named file or folder.
-    #[error("{}: {source}", path.display())]
+    /// An operating-system error on a named file or folder. The system's error is part
+    /// of the message, not a `source()`, so that error chains (`anyhow`'s `{:#}`) do not
+    /// print it twice.
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file or folder.
         path: PathBuf,
-        /// The underlying error.
-        source: std::io::Error,
+        /// The system's error.
+        error: std::io::Error,
     },
     /// A file that exists but cannot be decoded as an image.
     #[error("{}: cannot decode image: {message}", path.display())]
@@ -64,10 +66,10 @@ pub enum Error {
 
 impl Error {
     /// An [`Error::Io`] for `path`.
-    pub fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {
+    pub fn io(path: impl AsRef<Path>, error: std::io::Error) -> Self {
         Self::Io {
             path: path.as_ref().to_path_buf(),
-            source,
+            error,
         }
     }
 
@@ -108,5 +110,18 @@ pub(crate) fn expect_err<T>(r: Result<T>) -> String {
     match r {
         Ok(_) => panic!("expected an error"),
         Err(e) => e.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_io_error_names_its_file_and_says_its_reason_once() {
+        let e = Error::io("/data/x.png", std::io::Error::other("disk on fire"));
+        assert_eq!(e.to_string(), "/data/x.png: disk on fire");
+        // The reason is in the message, not repeated as a source by error chains.
+        assert!(std::error::Error::source(&e).is_none());
     }
 }

@@ -27,21 +27,48 @@ pub struct RgbdFrame {
     pub world_from_camera: Option<Pose>,
 }
 
+/// Why a frame's images and intrinsics do not fit together ([`RgbdFrame::check_sizes`]);
+/// sizes are `[width, height]` in pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SizeMismatch {
+    /// Colour and depth differ in size.
+    #[error(
+        "colour is {}x{} but depth is {}x{}; they must be registered at the same size",
+        .color[0], .color[1], .depth[0], .depth[1]
+    )]
+    ColorDepth {
+        /// The colour image's size.
+        color: [u32; 2],
+        /// The depth image's size.
+        depth: [u32; 2],
+    },
+    /// The intrinsics are for another image size.
+    #[error(
+        "depth is {}x{} but the intrinsics are for {}x{}",
+        .depth[0], .depth[1], .intrinsics[0], .intrinsics[1]
+    )]
+    DepthIntrinsics {
+        /// The depth image's size.
+        depth: [u32; 2],
+        /// The size the intrinsics are for.
+        intrinsics: [u32; 2],
+    },
+}
+
 impl RgbdFrame {
     /// Checks the sizes of colour, depth and intrinsics agree.
-    pub fn check_sizes(&self) -> Result<(), String> {
+    pub fn check_sizes(&self) -> Result<(), SizeMismatch> {
         let (cw, ch) = self.color.dimensions();
-        let (dw, dh) = (self.depth.width, self.depth.height);
-        if (cw, ch) != (dw, dh) {
-            return Err(format!(
-                "colour is {cw}x{ch} but depth is {dw}x{dh}; they must be registered at the same size"
-            ));
+        let depth = [self.depth.width, self.depth.height];
+        if [cw, ch] != depth {
+            return Err(SizeMismatch::ColorDepth {
+                color: [cw, ch],
+                depth,
+            });
         }
-        if (dw, dh) != (self.intrinsics.width, self.intrinsics.height) {
-            return Err(format!(
-                "depth is {dw}x{dh} but the intrinsics are for {}x{}",
-                self.intrinsics.width, self.intrinsics.height
-            ));
+        let intrinsics = [self.intrinsics.width, self.intrinsics.height];
+        if depth != intrinsics {
+            return Err(SizeMismatch::DepthIntrinsics { depth, intrinsics });
         }
         Ok(())
     }

@@ -30,6 +30,42 @@ pub struct Intrinsics {
     pub height: u32,
 }
 
+/// Why numbers describe no usable camera ([`Intrinsics::validate`] and
+/// [`ColorCamera::validate`](crate::color_camera::ColorCamera::validate)).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum CameraError {
+    /// A focal length or principal point is NaN or infinite.
+    #[error("intrinsics must be finite, got {0:?}")]
+    NotFinite(Intrinsics),
+    /// A focal length of 0 or less.
+    #[error("focal lengths must be positive, got fx={fx} fy={fy}")]
+    FocalLength {
+        /// Along x, pixels.
+        fx: f64,
+        /// Along y, pixels.
+        fy: f64,
+    },
+    /// An image with no pixels.
+    #[error("image size must be positive, got {width}x{height}")]
+    EmptyImage {
+        /// Pixels.
+        width: u32,
+        /// Pixels.
+        height: u32,
+    },
+    /// A colour camera value (intrinsics or offset) that is NaN or infinite.
+    #[error("colour camera values must be finite")]
+    ColorNotFinite,
+    /// A colour camera focal length of 0 or less.
+    #[error("colour camera focal lengths must be positive, got fx = {fx}, fy = {fy}")]
+    ColorFocalLength {
+        /// Along x, colour pixels.
+        fx: f64,
+        /// Along y, colour pixels.
+        fy: f64,
+    },
+}
+
 impl Intrinsics {
     /// The PrimeSense / Kinect v1 default that Open3D and TUM's ROS driver use for 640x480.
     pub const PRIMESENSE_640X480: Intrinsics = Intrinsics {
@@ -42,24 +78,24 @@ impl Intrinsics {
     };
 
     /// Checks that the values describe a usable camera.
-    pub fn validate(&self) -> std::result::Result<(), String> {
+    pub fn validate(&self) -> std::result::Result<(), CameraError> {
         let finite = [self.fx, self.fy, self.cx, self.cy]
             .iter()
             .all(|v| v.is_finite());
         if !finite {
-            return Err(format!("intrinsics must be finite, got {self:?}"));
+            return Err(CameraError::NotFinite(*self));
         }
         if self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(format!(
-                "focal lengths must be positive, got fx={} fy={}",
-                self.fx, self.fy
-            ));
+            return Err(CameraError::FocalLength {
+                fx: self.fx,
+                fy: self.fy,
+            });
         }
         if self.width == 0 || self.height == 0 {
-            return Err(format!(
-                "image size must be positive, got {}x{}",
-                self.width, self.height
-            ));
+            return Err(CameraError::EmptyImage {
+                width: self.width,
+                height: self.height,
+            });
         }
         Ok(())
     }
@@ -162,7 +198,8 @@ impl Intrinsics {
             width: int(4, "width")?,
             height: int(5, "height")?,
         };
-        k.validate().map_err(|m| Error::parse(path, line_no, m))?;
+        k.validate()
+            .map_err(|m| Error::parse(path, line_no, m.to_string()))?;
         let scale = if fields.len() == 7 {
             Some(num(6, "depth_scale")?)
         } else {
@@ -187,7 +224,8 @@ impl Intrinsics {
             width,
             height,
         };
-        k.validate().map_err(|msg| Error::invalid(path, msg))?;
+        k.validate()
+            .map_err(|m| Error::invalid(path, m.to_string()))?;
         Ok(k)
     }
 }

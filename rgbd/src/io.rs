@@ -50,11 +50,17 @@ pub struct FileLock {
     path: PathBuf,
 }
 
+/// Who holds a [`FileLock`] that [`FileLock::try_acquire`] could not take: the note the
+/// holder wrote (`pid P on HOST`), or `another process` when it wrote none.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct HeldBy(pub String);
+
 impl FileLock {
-    /// Takes the lock on `path` (created if absent), or says who holds it: `Ok(Err(note))`
-    /// with the holder's note (`pid P on HOST`), without waiting. The holder's note is
-    /// written into the file.
-    pub fn try_acquire(path: &Path) -> Result<std::result::Result<FileLock, String>> {
+    /// Takes the lock on `path` (created if absent), or says who holds it:
+    /// `Ok(Err(HeldBy(note)))` with the holder's note (`pid P on HOST`), without waiting.
+    /// The holder's note is written into the file.
+    pub fn try_acquire(path: &Path) -> Result<std::result::Result<FileLock, HeldBy>> {
         loop {
             let file = Self::open(path)?;
             match file.try_lock() {
@@ -72,11 +78,11 @@ impl FileLock {
                 Err(std::fs::TryLockError::WouldBlock) => {
                     let note = std::fs::read_to_string(path).unwrap_or_default();
                     let note = note.trim();
-                    return Ok(Err(if note.is_empty() {
+                    return Ok(Err(HeldBy(if note.is_empty() {
                         "another process".into()
                     } else {
                         note.to_string()
-                    }));
+                    })));
                 }
                 Err(std::fs::TryLockError::Error(e)) => return Err(Error::io(path, e)),
             }
@@ -166,7 +172,7 @@ mod tests {
         let held = FileLock::try_acquire(&path).unwrap().unwrap();
         let note = FileLock::try_acquire(&path).unwrap().unwrap_err();
         assert!(
-            note.contains(&format!("pid {}", std::process::id())),
+            note.0.contains(&format!("pid {}", std::process::id())),
             "{note}"
         );
         drop(held);

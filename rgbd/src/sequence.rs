@@ -76,7 +76,7 @@ impl Sequence {
         }
         intrinsics
             .validate()
-            .map_err(|m| Error::invalid(&root, m))?;
+            .map_err(|m| Error::invalid(&root, m.to_string()))?;
         let allowed = crate::containment::AllowedRoot::new(&root);
         for r in &records {
             allowed.check(&r.color_path)?;

@@ -61,39 +61,74 @@ pub enum ShardArg {
 }
 
 impl std::str::FromStr for ShardArg {
-    type Err = String;
+    type Err = ShardParseError;
 
     /// `I/N` (1 <= I <= N), `auto` or `auto/N`.
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> Result<Self, ShardParseError> {
         let (i, n) = match s.split_once('/') {
             Some((i, n)) => (i.trim(), Some(n.trim())),
             None => (s.trim(), None),
         };
         let count = n
-            .map(|n| {
-                n.parse::<u32>()
-                    .map_err(|e| format!("shard count {n:?}: {e}"))
-                    .and_then(|n| {
-                        if n == 0 {
-                            Err("the shard count must be at least 1".to_string())
-                        } else {
-                            Ok(n)
-                        }
-                    })
+            .map(|n| match n.parse::<u32>() {
+                Ok(0) => Err(ShardParseError::NoShards),
+                Ok(n) => Ok(n),
+                Err(e) => Err(ShardParseError::Count {
+                    value: n.to_string(),
+                    why: e.to_string(),
+                }),
             })
             .transpose()?;
         if i == "auto" {
             return Ok(ShardArg::Auto { count });
         }
-        let count = count.ok_or("expected I/N (e.g. 1/4), auto or auto/N")?;
-        let index: u32 = i.parse().map_err(|e| format!("shard index {i:?}: {e}"))?;
+        let count = count.ok_or(ShardParseError::Form)?;
+        let index: u32 =
+            i.parse()
+                .map_err(|e: std::num::ParseIntError| ShardParseError::Index {
+                    value: i.to_string(),
+                    why: e.to_string(),
+                })?;
         if index == 0 || index > count {
-            return Err(format!(
-                "shard {index}/{count} is out of range: shards are 1/{count} .. {count}/{count}"
-            ));
+            return Err(ShardParseError::OutOfRange { index, count });
         }
         Ok(ShardArg::Explicit(Shard { index, count }))
     }
+}
+
+/// Why a `--shard` value is not `I/N`, `auto` or `auto/N`.
+#[derive(Clone, Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ShardParseError {
+    /// `N` is not a whole number.
+    #[error("shard count {value:?}: {why}")]
+    Count {
+        /// The text.
+        value: String,
+        /// What the number parser said.
+        why: String,
+    },
+    /// `N` is 0.
+    #[error("the shard count must be at least 1")]
+    NoShards,
+    /// Neither `I/N` nor `auto`.
+    #[error("expected I/N (e.g. 1/4), auto or auto/N")]
+    Form,
+    /// `I` is not a whole number.
+    #[error("shard index {value:?}: {why}")]
+    Index {
+        /// The text.
+        value: String,
+        /// What the number parser said.
+        why: String,
+    },
+    /// `I` outside 1 ..= `N`.
+    #[error("shard {index}/{count} is out of range: shards are 1/{count} .. {count}/{count}")]
+    OutOfRange {
+        /// `I`.
+        index: u32,
+        /// `N`.
+        count: u32,
+    },
 }
 
 /// Why no shard could be decided.
@@ -321,12 +356,11 @@ mod tests {
         for bad in ["0/4", "5/4", "1/0", "3", "a/4", "auto/0", "1/-2"] {
             assert!(bad.parse::<ShardArg>().is_err(), "{bad}");
         }
-        assert!(
-            "5/4"
-                .parse::<ShardArg>()
-                .unwrap_err()
-                .contains("out of range")
+        assert_eq!(
+            "5/4".parse::<ShardArg>().unwrap_err().to_string(),
+            "shard 5/4 is out of range: shards are 1/4 .. 4/4"
         );
+        assert_eq!("auto/0".parse::<ShardArg>(), Err(ShardParseError::NoShards));
     }
 
     #[test]

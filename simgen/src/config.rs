@@ -241,7 +241,7 @@ pub enum GenerateError {
         /// Scene index.
         scene: u32,
         /// Who holds the lock.
-        holder: String,
+        holder: rgbd::io::HeldBy,
         /// The lock file.
         lock: PathBuf,
     },

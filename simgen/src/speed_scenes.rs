@@ -19,13 +19,24 @@ use crate::recipe::{build_scene, with_lights};
 /// The names [`speed_scene`] knows.
 pub const SPEED_SCENES: [&str; 5] = ["diffuse", "glossy", "textured", "sky", "simrgbd"];
 
+/// Why [`speed_scene`] gives no scene.
+#[derive(Debug, thiserror::Error)]
+pub enum SpeedSceneError {
+    /// Not one of [`SPEED_SCENES`].
+    #[error("unknown scene {0:?} (one of {names})", names = SPEED_SCENES.join(", "))]
+    Unknown(String),
+    /// The Sim-RGBD scene's objects did not load.
+    #[error(transparent)]
+    Load(#[from] crate::objects::LoadError),
+}
+
 /// Scene `name` of [`SPEED_SCENES`] and its camera:
 /// - `diffuse`, `glossy`, `textured`, `sky`: [`cornell`], [`cornell_glossy`],
 ///   [`cornell_textured`] and [`open_sky`] from [`cornell_eye`] at 80x60;
 /// - `simrgbd`: scene 0 of [`GenerateConfig::default`] (400 procedural objects between
 ///   the nested boxes, 253k triangles, 3 ceiling lights) from the first camera of its
 ///   first sampled pair, at the configuration's 640x480.
-pub fn speed_scene(name: &str) -> Result<(Scene, PinholeCamera), Box<dyn std::error::Error>> {
+pub fn speed_scene(name: &str) -> Result<(Scene, PinholeCamera), SpeedSceneError> {
     let camera = PinholeCamera {
         intrinsics: rgbd::Intrinsics::PRIMESENSE_640X480.resized(80, 60),
         world_from_camera: look_at(cornell_eye(), Vector3::new(0.0, 0.0, -0.3)),
@@ -46,13 +57,7 @@ pub fn speed_scene(name: &str) -> Result<(Scene, PinholeCamera), Box<dyn std::er
             };
             return Ok((with_lights(&setup.scene, &setup.lights), camera));
         }
-        other => {
-            return Err(format!(
-                "unknown scene {other:?} (one of {})",
-                SPEED_SCENES.join(", ")
-            )
-            .into());
-        }
+        other => return Err(SpeedSceneError::Unknown(other.to_string())),
     };
     Ok((scene, camera))
 }

@@ -84,26 +84,42 @@ impl ModelConfig {
     }
 
     /// Checks the widths against the GroupNorm groups.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ModelConfigError> {
         if !self.image_size.is_multiple_of(1 << (LEVELS - 1)) || self.image_size == 0 {
-            return Err(format!(
-                "image_size {} must be a positive multiple of 4",
-                self.image_size
-            ));
+            return Err(ModelConfigError::ImageSize(self.image_size));
         }
         for c in [self.image_channels, self.feature_dim] {
             if c == 0 || c % self.norm_groups.min(c) != 0 {
-                return Err(format!(
-                    "{c} channels are not divisible into {} groups",
-                    self.norm_groups
-                ));
+                return Err(ModelConfigError::Groups {
+                    channels: c,
+                    groups: self.norm_groups,
+                });
             }
         }
         if self.point_channels < 4 || self.voxel_m <= 0.0 || self.k_v2g == 0 {
-            return Err("point_channels >= 4, voxel_m > 0 and k_v2g >= 1 are required".into());
+            return Err(ModelConfigError::PointBranch);
         }
         Ok(())
     }
+}
+
+/// What [`ModelConfig::validate`] refuses.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum ModelConfigError {
+    /// An image size the U-Net's levels cannot halve down to.
+    #[error("image_size {0} must be a positive multiple of 4")]
+    ImageSize(usize),
+    /// A width that GroupNorm cannot split.
+    #[error("{channels} channels are not divisible into {groups} groups")]
+    Groups {
+        /// The width.
+        channels: usize,
+        /// `norm_groups`.
+        groups: usize,
+    },
+    /// The point branch's settings.
+    #[error("point_channels >= 4, voxel_m > 0 and k_v2g >= 1 are required")]
+    PointBranch,
 }
 
 /// The model.
@@ -278,5 +294,35 @@ impl RegistrationModel {
         let d = self.head.forward(Tensor::cat(vec![pix, pts], 1));
         let norm = d.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-12);
         d / norm
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn configs_the_layers_cannot_build_are_refused_by_reason() {
+        assert_eq!(ModelConfig::paper().validate(), Ok(()));
+        assert_eq!(ModelConfig::compact().validate(), Ok(()));
+        let odd = ModelConfig {
+            image_size: 126,
+            ..ModelConfig::compact()
+        };
+        assert_eq!(odd.validate(), Err(ModelConfigError::ImageSize(126)));
+        let groups = ModelConfig {
+            feature_dim: 30,
+            norm_groups: 8,
+            ..ModelConfig::compact()
+        };
+        assert_eq!(
+            groups.validate().unwrap_err().to_string(),
+            "30 channels are not divisible into 8 groups"
+        );
+        let voxel = ModelConfig {
+            voxel_m: 0.0,
+            ..ModelConfig::compact()
+        };
+        assert_eq!(voxel.validate(), Err(ModelConfigError::PointBranch));
     }
 }

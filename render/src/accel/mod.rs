@@ -132,7 +132,7 @@ impl TriangleMesh {
 
     /// Checks indices and finiteness; degenerate (zero-area) triangles are allowed,
     /// since every backend simply never hits them.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), MeshError> {
         let n = self.positions.len() as u32;
         if let Some((i, t)) = self
             .triangles
@@ -140,19 +140,47 @@ impl TriangleMesh {
             .enumerate()
             .find(|(_, t)| t.iter().any(|&k| k >= n))
         {
-            return Err(format!(
-                "triangle {i} indexes {t:?} but there are {n} vertices"
-            ));
+            return Err(MeshError::Index {
+                triangle: i,
+                indices: *t,
+                vertices: n,
+            });
         }
         if let Some(i) = self
             .positions
             .iter()
             .position(|p| p.iter().any(|c| !c.is_finite()))
         {
-            return Err(format!("vertex {i} is not finite: {:?}", self.positions[i]));
+            return Err(MeshError::NotFinite {
+                vertex: i,
+                position: self.positions[i],
+            });
         }
         Ok(())
     }
+}
+
+/// What [`TriangleMesh::validate`] found wrong.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum MeshError {
+    /// A triangle names a vertex that does not exist.
+    #[error("triangle {triangle} indexes {indices:?} but there are {vertices} vertices")]
+    Index {
+        /// The triangle.
+        triangle: usize,
+        /// Its vertex indices.
+        indices: [u32; 3],
+        /// How many vertices the mesh has.
+        vertices: u32,
+    },
+    /// A vertex with a NaN or infinite coordinate.
+    #[error("vertex {vertex} is not finite: {position:?}")]
+    NotFinite {
+        /// The vertex.
+        vertex: usize,
+        /// Its position.
+        position: [f32; 3],
+    },
 }
 
 /// Closest-hit and occlusion queries over a built scene.
@@ -324,7 +352,7 @@ impl fmt::Display for Backend {
 pub enum AccelError {
     /// The mesh is malformed.
     #[error("invalid mesh: {0}")]
-    InvalidMesh(String),
+    InvalidMesh(MeshError),
     /// The backend is not compiled in.
     #[error("backend {0} is not available in this build (enable the `embree` feature)")]
     Unavailable(Backend),

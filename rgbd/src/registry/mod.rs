@@ -155,8 +155,8 @@ impl Registry {
             let defined_at = (path.to_path_buf(), line_col(text, span.start).0);
             let err = |span: Range<usize>, msg: String| registry_error(path, text, span, &msg);
             let root_spec = entry.root.get_ref().clone();
-            let expanded =
-                expand_vars(&root_spec, &base, env).map_err(|m| err(entry.root.span(), m))?;
+            let expanded = expand_vars(&root_spec, &base, env)
+                .map_err(|m| err(entry.root.span(), m.to_string()))?;
             let root = normalize(&base.join(expanded));
             if let Some(s) = &entry.depth_scale
                 && (!s.get_ref().is_finite() || *s.get_ref() <= 0.0)
@@ -180,7 +180,7 @@ impl Registry {
                     let span = k.span();
                     Some(match k.into_inner() {
                         RawIntrinsics::Values(v) => {
-                            v.validate().map_err(|m| err(span, m))?;
+                            v.validate().map_err(|m| err(span, m.to_string()))?;
                             IntrinsicsSource::Values(v)
                         }
                         RawIntrinsics::File(f) => IntrinsicsSource::File {
@@ -204,7 +204,7 @@ impl Registry {
                 Some(c) => {
                     let span = c.span();
                     let c = c.into_inner();
-                    c.validate().map_err(|m| err(span, m))?;
+                    c.validate().map_err(|m| err(span, m.to_string()))?;
                     Some(c)
                 }
             };

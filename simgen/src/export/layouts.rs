@@ -78,31 +78,43 @@ impl Default for SplitFolders {
 }
 
 impl std::str::FromStr for SplitFolders {
-    type Err = String;
+    type Err = SplitFoldersError;
 
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> Result<Self, SplitFoldersError> {
         let mut out: Vec<(String, String)> = Vec::new();
         for item in s.split(',') {
             let (folder, split) = item
                 .split_once('=')
-                .ok_or_else(|| format!("{item:?}: expected FOLDER=SPLIT, e.g. valid=val"))?;
+                .ok_or_else(|| SplitFoldersError::Form(item.to_string()))?;
             let ok = |n: &str| {
                 !n.is_empty()
                     && n.chars()
                         .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
             };
             if !ok(folder) || !ok(split) {
-                return Err(format!(
-                    "{item:?}: folder and split names are letters, digits, '_' or '-'"
-                ));
+                return Err(SplitFoldersError::Name(item.to_string()));
             }
             if out.iter().any(|(f, _)| f == folder) {
-                return Err(format!("folder {folder:?} is named twice"));
+                return Err(SplitFoldersError::Twice(folder.to_string()));
             }
             out.push((folder.to_string(), split.to_string()));
         }
         Ok(SplitFolders(out))
     }
+}
+
+/// Why a `--split-folders` value is not `FOLDER=SPLIT,...`.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SplitFoldersError {
+    /// An item without `=`.
+    #[error("{0:?}: expected FOLDER=SPLIT, e.g. valid=val")]
+    Form(String),
+    /// A name that is empty or not letters, digits, `_` and `-`.
+    #[error("{0:?}: folder and split names are letters, digits, '_' or '-'")]
+    Name(String),
+    /// A folder given twice.
+    #[error("folder {0:?} is named twice")]
+    Twice(String),
 }
 
 /// How to export.

@@ -26,11 +26,13 @@ pub fn find_files(root: &Path) -> Result<Vec<(String, PathBuf)>, LoadError> {
     super::find_files(root, &["gltf", "glb"])
 }
 
+/// Image `image` of the file at `path` as a texture named `name`.
 fn texture_of(
+    path: &Path,
     image: &gltf::image::Data,
     name: &str,
     cutoff: Option<f32>,
-) -> Result<Texture, String> {
+) -> Result<Texture, LoadError> {
     use gltf::image::Format;
     let (w, h) = (image.width, image.height);
     let px = &image.pixels;
@@ -46,10 +48,15 @@ fn texture_of(
             .chunks_exact(2)
             .flat_map(|c| [c[0], c[0], c[0], c[1]])
             .collect(),
-        other => return Err(format!("{name}: unsupported texture format {other:?}")),
+        other => {
+            return Err(LoadError::new(
+                path,
+                format!("{name}: unsupported texture format {other:?}"),
+            ));
+        }
     };
     if rgba.len() != 4 * n {
-        return Err(format!("{name}: truncated texture"));
+        return Err(LoadError::new(path, format!("{name}: truncated texture")));
     }
     let mut rgba = rgba;
     if let Some(c) = cutoff {
@@ -57,22 +64,26 @@ fn texture_of(
             *a = if f32::from(*a) / 255.0 >= c { 255 } else { 0 };
         }
     }
-    Texture::from_srgb8(w, h, &rgba, name)
+    Texture::from_srgb8(w, h, &rgba, name).map_err(|e| LoadError::new(path, e.to_string()))
 }
 
 /// The file a buffer or image URI names, read as `gltf` reads it: `data:` URIs are
 /// inline (`None`), `file:` and `file://` URIs name a path as written, anything else
 /// with a colon is a scheme `gltf` refuses (`None`, left to it), and the rest is a
-/// percent-encoded path relative to `base`.
-fn named_file(base: &Path, uri: &str) -> Result<Option<PathBuf>, String> {
+/// percent-encoded path relative to `base`. Errors name `path`, the glTF file.
+fn named_file(path: &Path, base: &Path, uri: &str) -> Result<Option<PathBuf>, LoadError> {
     if uri.contains(':') {
         return Ok(uri
             .strip_prefix("file://")
             .or_else(|| uri.strip_prefix("file:"))
             .map(PathBuf::from));
     }
-    let decoded = urlencoding::decode(uri)
-        .map_err(|e| format!("URI {uri:?} is not percent-encoded UTF-8: {e}"))?;
+    let decoded = urlencoding::decode(uri).map_err(|e| {
+        LoadError::new(
+            path,
+            format!("URI {uri:?} is not percent-encoded UTF-8: {e}"),
+        )
+    })?;
     Ok(Some(base.join(&*decoded)))
 }
 
@@ -104,7 +115,7 @@ fn import(path: &Path, root: &Path) -> Result<Imported, LoadError> {
             gltf::image::Source::View { .. } => None,
         }));
     for uri in uris {
-        if let Some(file) = named_file(base, uri).map_err(|m| LoadError::new(path, m))? {
+        if let Some(file) = named_file(path, base, uri)? {
             allowed
                 .check(&file)
                 .map_err(|e| LoadError::new(path, e.to_string()))?;
@@ -274,8 +285,7 @@ fn primitive_material(
                 let img = images
                     .get(idx)
                     .ok_or_else(|| LoadError::new(path, format!("image {idx} is missing")))?;
-                let t = texture_of(img, &format!("{}#image{idx}", path.display()), cutoff)
-                    .map_err(|e| LoadError::new(path, e))?;
+                let t = texture_of(path, img, &format!("{}#image{idx}", path.display()), cutoff)?;
                 textures.push(t);
                 let s = (textures.len() - 1) as u32;
                 slots.insert(key, s);

@@ -68,16 +68,16 @@ impl Object {
     /// Re-centres the bounding box on the origin and scales the longest side to 1;
     /// errors when the object is empty, not finite, or absurdly sized (longest side
     /// outside [1e-4, 1e4] in its file's units).
-    pub fn normalize(&mut self) -> Result<(), String> {
-        let (lo, hi) = self
-            .bounds()
-            .ok_or_else(|| format!("{}: no geometry", self.source))?;
+    pub fn normalize(&mut self) -> Result<(), ShapeError> {
+        let (lo, hi) = self.bounds().ok_or_else(|| ShapeError::Empty {
+            object: self.source.clone(),
+        })?;
         let extent = (0..3).map(|k| hi[k] - lo[k]).fold(0.0f64, f64::max);
         if !extent.is_finite() || !(1e-4..=1e4).contains(&extent) {
-            return Err(format!(
-                "{}: absurd size (longest side {extent} units)",
-                self.source
-            ));
+            return Err(ShapeError::AbsurdSize {
+                object: self.source.clone(),
+                extent,
+            });
         }
         let c: [f64; 3] = std::array::from_fn(|k| (lo[k] + hi[k]) / 2.0);
         let m = shapes::place([0.0; 3], [1.0 / extent; 3])
@@ -89,6 +89,26 @@ impl Object {
         }
         Ok(())
     }
+}
+
+/// Why an object cannot be normalised ([`Object::normalize`]); `object` is its
+/// [`Object::source`].
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ShapeError {
+    /// No triangles.
+    #[error("{object}: no geometry")]
+    Empty {
+        /// The object.
+        object: String,
+    },
+    /// A longest side outside [1e-4, 1e4] units, or not finite.
+    #[error("{object}: absurd size (longest side {extent} units)")]
+    AbsurdSize {
+        /// The object.
+        object: String,
+        /// Its longest side, in its file's units.
+        extent: f64,
+    },
 }
 
 /// Why an object could not be loaded.
@@ -199,9 +219,12 @@ impl FileLibrary {
         root: &Path,
         files: Vec<(String, PathBuf)>,
         load: LoadFn,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, LoadError> {
         if files.is_empty() {
-            return Err(format!("{name}: no object files found"));
+            return Err(LoadError::new(
+                root,
+                format!("{name}: no object files found"),
+            ));
         }
         Ok(FileLibrary {
             name: name.into(),
@@ -227,7 +250,8 @@ impl ObjectLibrary for FileLibrary {
             % self.files.len() as u64) as usize;
         let (category, path) = &self.files[k];
         let mut o = (self.load)(path, category, &self.root)?;
-        o.normalize().map_err(|m| LoadError::new(path, m))?;
+        o.normalize()
+            .map_err(|m| LoadError::new(path, m.to_string()))?;
         Ok(o)
     }
 }

@@ -19,9 +19,15 @@ pub const CATEGORIES: [&str; 13] = [
 ];
 
 /// The procedural library (optionally restricted to some categories).
+#[derive(Debug)]
 pub struct ProceduralLibrary {
     categories: Vec<&'static str>,
 }
+
+/// A category that is not one of [`CATEGORIES`].
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown category {0:?} (known: {known})", known = CATEGORIES.join(", "))]
+pub struct UnknownCategory(pub String);
 
 impl ProceduralLibrary {
     /// Every category.
@@ -32,15 +38,13 @@ impl ProceduralLibrary {
     }
 
     /// Only `names` (each must be one of [`CATEGORIES`]).
-    pub fn with_categories(names: &[String]) -> Result<Self, String> {
+    pub fn with_categories(names: &[String]) -> Result<Self, UnknownCategory> {
         let mut categories = Vec::new();
         for n in names {
             let c = CATEGORIES
                 .iter()
                 .find(|c| **c == n.as_str())
-                .ok_or_else(|| {
-                    format!("unknown category {n:?} (known: {})", CATEGORIES.join(", "))
-                })?;
+                .ok_or_else(|| UnknownCategory(n.clone()))?;
             categories.push(*c);
         }
         Ok(ProceduralLibrary { categories })
@@ -413,7 +417,7 @@ impl ObjectLibrary for ProceduralLibrary {
         let category = self.categories[(h % self.categories.len() as u64) as usize];
         let mut o = make(category, h);
         o.normalize()
-            .map_err(|m| LoadError::new(std::path::Path::new("procedural"), m))?;
+            .map_err(|m| LoadError::new(std::path::Path::new("procedural"), m.to_string()))?;
         Ok(o)
     }
 }
@@ -459,6 +463,8 @@ mod tests {
             (longest - 1.0).abs() < 1e-5,
             "normalised to a unit longest side"
         );
-        assert!(ProceduralLibrary::with_categories(&["teapot".into()]).is_err());
+        let e = ProceduralLibrary::with_categories(&["teapot".into()]).unwrap_err();
+        assert_eq!(e, UnknownCategory("teapot".into()));
+        assert!(e.to_string().contains("known: "), "{e}");
     }
 }

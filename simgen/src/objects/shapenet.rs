@@ -90,7 +90,6 @@ pub fn library(root: &Path, synsets: &[String]) -> Result<FileLibrary, LoadError
         files,
         load_model,
     )
-    .map_err(|m| LoadError::new(root, m))
 }
 
 #[cfg(test)]

@@ -121,27 +121,21 @@ impl ObjectSource {
             }
             ObjectSource::Procedural { categories } => Box::new(
                 ProceduralLibrary::with_categories(categories)
-                    .map_err(|m| LoadError::new(Path::new("procedural"), m))?,
+                    .map_err(|m| LoadError::new(Path::new("procedural"), m.to_string()))?,
             ),
             ObjectSource::Shapenet { root, synsets } => Box::new(shapenet::library(root, synsets)?),
-            ObjectSource::Obj { root } => Box::new(
-                FileLibrary::new(
-                    &format!("obj {}", root.display()),
-                    root,
-                    obj::find_obj_files(root)?,
-                    obj::load_plain,
-                )
-                .map_err(|m| LoadError::new(root, m))?,
-            ),
-            ObjectSource::Gltf { root } => Box::new(
-                FileLibrary::new(
-                    &format!("gltf {}", root.display()),
-                    root,
-                    gltf_files::find_files(root)?,
-                    gltf_files::load,
-                )
-                .map_err(|m| LoadError::new(root, m))?,
-            ),
+            ObjectSource::Obj { root } => Box::new(FileLibrary::new(
+                &format!("obj {}", root.display()),
+                root,
+                obj::find_obj_files(root)?,
+                obj::load_plain,
+            )?),
+            ObjectSource::Gltf { root } => Box::new(FileLibrary::new(
+                &format!("gltf {}", root.display()),
+                root,
+                gltf_files::find_files(root)?,
+                gltf_files::load,
+            )?),
         })
     }
 }
