@@ -1,6 +1,6 @@
 //! The GGX rough conductor (Mitsuba's `roughconductor` with `material = none`):
-//! Fresnel 1, tinted by the base colour, separable Smith shadowing. Its lanes are the
-//! glossy lanes' specular lobe alone.
+//! Fresnel 1, tinted by the base colour, separable Smith shadowing. On the glossy
+//! lanes it is the specular lobe alone (`lane_value`), always picked.
 
 use nalgebra::Vector3;
 
@@ -65,4 +65,12 @@ impl Lobe for ConductorLobe {
     fn sample_local(&self, wo: &Vector3<f64>, u: [f64; 3]) -> Option<Vector3<f64>> {
         Some(ggx::sample_reflection(self.alpha, wo, u[1], u[2]))
     }
+}
+
+/// The conductor's `f` on the glossy lanes ([`super::lanes`]) from the GGX specular
+/// term `spec_f = D G / (4 cos_o cos_i)`: tinted by `color`, with Fresnel 1. The kernel
+/// always picks this lobe (probability 1).
+#[inline(always)]
+pub(super) fn lane_value(color: [f32; 3], spec_f: f32) -> [f32; 3] {
+    color.map(|k| k * spec_f)
 }

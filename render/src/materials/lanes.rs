@@ -1,16 +1,19 @@
 //! The glossy materials on SIMD lanes in single precision, for the wavefront's glossy
-//! lanes: the formulas of [`super::conductor`] and [`super::plastic`] (their
-//! double-precision lobes are the reference the tests compare with), each material
-//! entering as its [`GlossyMaterial`] parameters.
+//! lanes. Each material's part of the formula is in its own file, beside its
+//! double-precision lobe (the reference the tests compare with):
+//! [`super::conductor::lane_value`] (the specular lobe alone, tinted, Fresnel 1) and
+//! [`super::plastic::lane_value`] (a dielectric's Fresnel factor and the coated
+//! diffuse base) with [`super::plastic::lane_specular_probability`]. This kernel owns
+//! what they share: packing, shading frames, the GGX terms and sampling, and the
+//! selection per lane; each material enters it as its [`GlossyMaterial`] parameters.
 //!
 //! The lanes are the glossy paths of a round, packed densely ([`GlossyLanes::load`]):
-//! a pass over them is a loop over blocks of [`W`] lanes without branches (both
-//! lobes of a plastic are computed and one is selected), so that the compiler
+//! a pass over them is a loop over blocks of [`W`] lanes without branches (every
+//! material's value is computed and one is selected), so that the compiler
 //! vectorises it; the coating's transmittance tables are the only scalar lookups, in
-//! passes of their own between the SIMD passes. A conductor is the plastic formula
-//! with the specular lobe alone, tinted, and a Fresnel factor of 1. The passes are
-//! inlined into the wavefront's SIMD clones (`#[inline(always)]`), which compile
-//! them for the CPU's vector width.
+//! passes of their own between the SIMD passes. The passes are inlined into the
+//! wavefront's SIMD clones (`#[inline(always)]`), which compile them for the CPU's
+//! vector width. A new glossy material adds its value to [`eval_local`]'s selection.
 //!
 //! Directions: `wo` points to the viewer, `wi` to the light (unit, world space); `n`
 //! is the shading normal on the side of `wo`.
@@ -19,6 +22,7 @@ use std::f32::consts::{FRAC_1_PI, PI};
 
 use super::frame::unit_circle_f32;
 use super::table::Table;
+use super::{conductor, plastic};
 use crate::lanes::{Lanes3, W, column, dot, frame, load, load3, padded, set_column, store, store3};
 
 /// One glossy material as the lanes read it.
@@ -65,34 +69,12 @@ pub(crate) struct GlossyLanes {
     pub(crate) wi: Lanes3,
 }
 
-/// Unpolarised Fresnel reflectance of the coating ([`super::ggx::fresnel_dielectric`]).
-#[inline(always)]
-fn fresnel_dielectric(cos_i: f32, eta: f32) -> f32 {
-    let sin_t2 = (1.0 - cos_i * cos_i).max(0.0) / (eta * eta);
-    let cos_t = (1.0 - sin_t2).max(0.0).sqrt();
-    let rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t);
-    let rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t);
-    if sin_t2 >= 1.0 {
-        1.0
-    } else {
-        0.5 * (rs * rs + rp * rp)
-    }
-}
-
 /// Smith's masking for GGX, one direction of local cosine `c` (positive).
 #[inline(always)]
 fn smith_g1(c: f32, a2: f32) -> f32 {
     let c2 = c * c;
     let tan2 = (1.0 - c2).max(0.0) / c2;
     2.0 / (1.0 + (1.0 + a2 * tan2).sqrt())
-}
-
-/// The probability of a plastic's specular lobe ([`super::plastic`]'s).
-#[inline(always)]
-fn specular_probability(t_o: f32, specular_weight: f32) -> f32 {
-    let s = (1.0 - t_o) * specular_weight;
-    let d = t_o * (1.0 - specular_weight);
-    if s + d > 0.0 { s / (s + d) } else { 0.0 }
 }
 
 /// The lobes of a block of lanes.
@@ -134,8 +116,8 @@ struct Lobe {
 }
 
 /// `f` (without the cosine) and the density of local directions `wo`, `wi` with the
-/// incident transmittance `t_i`: the lobes' `eval_local` of [`super::conductor`] and
-/// [`super::plastic`].
+/// incident transmittance `t_i`: the shared GGX terms, then each material's value,
+/// selected per lane.
 #[inline(always)]
 fn eval_local(l: &Lobe, wo: [f32; 3], wi: [f32; 3], t_i: f32) -> ([f32; 3], f32) {
     let a2 = l.alpha * l.alpha;
@@ -148,20 +130,10 @@ fn eval_local(l: &Lobe, wo: [f32; 3], wi: [f32; 3], t_i: f32) -> ([f32; 3], f32)
     let c = dot(wo, h).abs();
     let spec_f = distribution * g / (4.0 * wo[2] * wi[2]);
     let pdf_spec = distribution * h[2] / (4.0 * c);
-    let fresnel = if l.plastic {
-        fresnel_dielectric(c, l.eta)
-    } else {
-        1.0
-    };
-    let spec = fresnel * spec_f;
     let diffuse = l.t_o * t_i * l.diffuse_scale;
-    let f = l.color.map(|k| {
-        if l.plastic {
-            spec + k * diffuse
-        } else {
-            k * spec_f
-        }
-    });
+    let coated = plastic::lane_value(l.color, spec_f, c, l.eta, diffuse);
+    let tinted = conductor::lane_value(l.color, spec_f);
+    let f = if l.plastic { coated } else { tinted };
     let pdf = l.p_spec * pdf_spec + (1.0 - l.p_spec) * wi[2] * FRAC_1_PI;
     if wo[2] > 0.0 && wi[2] > 0.0 {
         (f, pdf)
@@ -278,21 +250,21 @@ impl GlossyLanes {
     /// only fixed-size arrays and vectorise).
     #[inline(always)]
     fn lobes(&self, b: usize) -> Lobes {
-        let (t_o, weight, plastic) = (
+        let (t_o, weight, is_plastic) = (
             load(&self.t_o, b),
             load(&self.specular_weight, b),
             load(&self.plastic, b),
         );
         let mut p_spec = [1.0; W];
         for j in 0..W {
-            if plastic[j] != 0.0 {
-                p_spec[j] = specular_probability(t_o[j], weight[j]);
+            if is_plastic[j] != 0.0 {
+                p_spec[j] = plastic::lane_specular_probability(t_o[j], weight[j]);
             }
         }
         Lobes {
             color: load3(&self.color, b),
             alpha: load(&self.alpha, b),
-            plastic,
+            plastic: is_plastic,
             eta: load(&self.eta, b),
             diffuse_scale: load(&self.diffuse_scale, b),
             p_spec,

@@ -14,10 +14,11 @@
 //!   precomputed tables.
 //!
 //! The glossy materials share the GGX microfacet model ([`ggx`]) and one SIMD kernel
-//! ([`lanes`]): it evaluates every glossy lane of a round without branches (a GGX
-//! specular lobe with a dielectric's Fresnel factor or 1, plus a coated diffuse
-//! base), so a glossy material reaches the lanes by giving its parameters of that
-//! formula. A material outside that formula needs a kernel of its own there.
+//! ([`lanes`]): it computes the GGX terms of every glossy lane of a round, then each
+//! material's value from its file (`lane_value`: the conductor's tinted specular lobe,
+//! the plastic's Fresnel-weighted lobe over its coated base) and selects per lane,
+//! without branches. A new glossy material gives its lanes' parameters and its
+//! `lane_value`, and joins that selection.
 //!
 //! All materials are two-sided: the integrator hands them the normal on the side the
 //! view ray arrives from. Directions: `wo` points to the viewer, `wi` to the light

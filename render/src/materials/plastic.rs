@@ -2,7 +2,8 @@
 //! coating's specular lobe plus a diffuse base seen through the coating's directional
 //! transmittance, with the internal reflections of the coating folded into
 //! `1 / (1 - R_internal)`. Its per-render precomputation is the coating's tables
-//! ([`Coating`], memoised process-wide); its lanes are the glossy lanes' full formula.
+//! ([`Coating`], memoised process-wide); on the glossy lanes it is `lane_value` and
+//! `lane_specular_probability`.
 
 use std::collections::HashMap;
 use std::f64::consts::PI;
@@ -114,6 +115,46 @@ fn specular_probability(t_o: f64, specular_weight: f64) -> f64 {
     let s = (1.0 - t_o) * specular_weight;
     let d = t_o * (1.0 - specular_weight);
     if s + d > 0.0 { s / (s + d) } else { 0.0 }
+}
+
+/// The plastic's `f` on the glossy lanes ([`super::lanes`]) from the GGX specular term
+/// `spec_f = D G / (4 cos_o cos_i)`, the cosine `cos_h` between the view and the half
+/// vector, the coating's relative IOR `eta`, and the coated base's factor `diffuse =
+/// t_o t_i / (pi eta^2 (1 - R_internal))`: [`PlasticLobe`]'s value in single
+/// precision.
+#[inline(always)]
+pub(super) fn lane_value(
+    color: [f32; 3],
+    spec_f: f32,
+    cos_h: f32,
+    eta: f32,
+    diffuse: f32,
+) -> [f32; 3] {
+    let spec = lane_fresnel(cos_h, eta) * spec_f;
+    color.map(|k| spec + k * diffuse)
+}
+
+/// [`specular_probability`] on the glossy lanes.
+#[inline(always)]
+pub(super) fn lane_specular_probability(t_o: f32, specular_weight: f32) -> f32 {
+    let s = (1.0 - t_o) * specular_weight;
+    let d = t_o * (1.0 - specular_weight);
+    if s + d > 0.0 { s / (s + d) } else { 0.0 }
+}
+
+/// The coating's unpolarised Fresnel reflectance ([`ggx::fresnel_dielectric`]) on the
+/// glossy lanes.
+#[inline(always)]
+fn lane_fresnel(cos_i: f32, eta: f32) -> f32 {
+    let sin_t2 = (1.0 - cos_i * cos_i).max(0.0) / (eta * eta);
+    let cos_t = (1.0 - sin_t2).max(0.0).sqrt();
+    let rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t);
+    let rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t);
+    if sin_t2 >= 1.0 {
+        1.0
+    } else {
+        0.5 * (rs * rs + rp * rp)
+    }
 }
 
 /// Number of directional-table entries (Mitsuba's `MI_ROUGH_TRANSMITTANCE_RES`).
