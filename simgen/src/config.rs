@@ -140,7 +140,10 @@ impl GenerateConfig {
         } else {
             serde_json::from_str(&text).map_err(at)?
         };
-        config.validate()?;
+        config.validate().map_err(|error| GenerateError::Setting {
+            file: Some(path.to_path_buf()),
+            error,
+        })?;
         Ok(config)
     }
 
@@ -176,53 +179,99 @@ impl GenerateConfig {
         if i < train { "train" } else { "val" }
     }
 
-    /// Checks ranges; the message names the option.
-    pub fn validate(&self) -> Result<(), GenerateError> {
-        let bad = |m: String| Err(GenerateError::Config(m));
+    /// Checks ranges; the error names the setting by its key in the config file and by
+    /// the flag that sets it.
+    pub fn validate(&self) -> Result<(), SettingError> {
+        let bad = |key, flag, value: String, expected| {
+            Err(SettingError {
+                key,
+                flag,
+                value,
+                expected,
+            })
+        };
         if self.scenes == 0 {
-            return bad("--scenes must be at least 1".into());
+            return bad("scenes", "scenes", "0".into(), "at least 1");
         }
         if self.width < 8 || self.height < 8 {
-            return bad(format!(
-                "--width/--height {}x{} is too small (at least 8x8)",
-                self.width, self.height
-            ));
+            let size = format!("{}x{}", self.width, self.height);
+            return bad("width/height", "width/--height", size, "at least 8x8");
         }
-        if self.spp == 0 || self.max_depth == 0 {
-            return bad("--spp and --max-depth must be at least 1".into());
+        if self.spp == 0 {
+            return bad("spp", "spp", "0".into(), "at least 1");
+        }
+        if self.max_depth == 0 {
+            return bad("max_depth", "max-depth", "0".into(), "at least 1");
         }
         if !(0.0..1.0).contains(&self.min_overlap) {
-            return bad(format!(
-                "--min-overlap {} must be in [0, 1)",
-                self.min_overlap
-            ));
+            let v = self.min_overlap.to_string();
+            return bad("min_overlap", "min-overlap", v, "in [0, 1)");
         }
         if !(0.0..=1.0).contains(&self.lighting_change) {
-            return bad(format!(
-                "--lighting-change {} must be in [0, 1]",
-                self.lighting_change
-            ));
+            let v = self.lighting_change.to_string();
+            return bad("lighting_change", "lighting-change", v, "in [0, 1]");
         }
         if self.mode == Mode::Pairs && self.pairs_per_scene == 0 {
-            return bad("--pairs-per-scene must be at least 1".into());
+            return bad(
+                "pairs_per_scene",
+                "pairs-per-scene",
+                "0".into(),
+                "at least 1",
+            );
         }
         if self.mode == Mode::Sequence && self.sequence.frames < 2 {
-            return bad("--sequence-frames must be at least 2".into());
+            let v = self.sequence.frames.to_string();
+            return bad("sequence.frames", "sequence-frames", v, "at least 2");
         }
         let s = self.recipe.object_size_m;
         if !(s[0] > 0.0 && s[0] <= s[1]) {
-            return bad(format!("--object-size-m {s:?} must be 0 < min <= max"));
+            let v = format!("{s:?}");
+            return bad("recipe.object_size_m", "object-size-m", v, "0 < min <= max");
         }
         Ok(())
     }
 }
 
+/// A setting outside its range ([`GenerateConfig::validate`]): its key in a config file
+/// (`simgen.json`, `--config`) and the flag that sets it, with the value and what it
+/// must be.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{key} (--{flag}) is {value}; it must be {expected}")]
+pub struct SettingError {
+    /// The key in the config's JSON (dotted for nested settings).
+    pub key: &'static str,
+    /// The command-line flag, without its dashes.
+    pub flag: &'static str,
+    /// The value given.
+    pub value: String,
+    /// What it must be.
+    pub expected: &'static str,
+}
+
 /// Why generation stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum GenerateError {
-    /// Bad settings.
-    #[error("{0}")]
-    Config(String),
+    /// A setting outside its range, in the config file `file` when it came from one.
+    #[error("{}{error}", file.as_ref().map(|f| format!("{}: ", f.display())).unwrap_or_default())]
+    Setting {
+        /// The config file the setting was read from (none: the command line).
+        file: Option<PathBuf>,
+        /// Which setting.
+        error: SettingError,
+    },
+    /// The output folder holds a dataset made with another configuration.
+    #[error(
+        "{} holds a dataset made with another configuration (hash {existing}, this run {this}); use the same arguments to resume, or another --out",
+        out.display()
+    )]
+    OtherConfiguration {
+        /// The output folder.
+        out: PathBuf,
+        /// The hash in its `simgen.json` (`?` when unreadable).
+        existing: String,
+        /// This run's hash.
+        this: String,
+    },
     /// A file could not be read or written.
     #[error(transparent)]
     Io(#[from] rgbd::Error),
@@ -321,7 +370,13 @@ mod tests {
         };
         std::fs::write(&alone, serde_json::to_string(&bad).unwrap()).unwrap();
         let e = GenerateConfig::load(&alone).unwrap_err().to_string();
-        assert!(e.contains("--min-overlap"), "{e}");
+        assert_eq!(
+            e,
+            format!(
+                "{}: min_overlap (--min-overlap) is 1.5; it must be in [0, 1)",
+                alone.display()
+            )
+        );
     }
 
     #[test]
@@ -335,13 +390,17 @@ mod tests {
         assert_eq!((small.split_of(0), small.split_of(1)), ("train", "val"));
         assert_eq!(c.hash(), GenerateConfig::default().hash());
         assert_ne!(c.hash(), small.hash());
-        assert!(
-            GenerateConfig {
-                min_overlap: 1.5,
-                ..GenerateConfig::default()
-            }
-            .validate()
-            .is_err()
+        let short = GenerateConfig {
+            mode: Mode::Sequence,
+            sequence: SequenceConfig {
+                frames: 1,
+                ..SequenceConfig::default()
+            },
+            ..GenerateConfig::default()
+        };
+        assert_eq!(
+            short.validate().unwrap_err().to_string(),
+            "sequence.frames (--sequence-frames) is 1; it must be at least 2"
         );
     }
 }

@@ -72,12 +72,11 @@ pub fn claim_output(out: &Path, config: &GenerateConfig) -> Result<(), GenerateE
         let existing = std::fs::read_to_string(&path).map_err(|e| rgbd::Error::io(&path, e))?;
         if existing != text {
             let old: serde_json::Value = serde_json::from_str(&existing).unwrap_or_default();
-            return Err(GenerateError::Config(format!(
-                "{} holds a dataset made with another configuration (hash {}, this run {}); use the same arguments to resume, or another --out",
-                out.display(),
-                old["config_hash"].as_str().unwrap_or("?"),
-                config.hash()
-            )));
+            return Err(GenerateError::OtherConfiguration {
+                out: out.to_path_buf(),
+                existing: old["config_hash"].as_str().unwrap_or("?").to_string(),
+                this: config.hash(),
+            });
         }
         return Ok(());
     }

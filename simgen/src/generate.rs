@@ -328,7 +328,9 @@ pub fn run(
     scenes: &[u32],
     progress: &dyn Progress,
 ) -> Result<RunOutcome, GenerateError> {
-    config.validate()?;
+    config
+        .validate()
+        .map_err(|error| GenerateError::Setting { file: None, error })?;
     std::fs::create_dir_all(out).map_err(|e| rgbd::Error::io(out, e))?;
     claim_output(out, config)?;
     let mut outcome = RunOutcome::default();
