@@ -1,10 +1,11 @@
-//! The methods the bench can run, built from their names: `identity`, `oracle`,
-//! `icp`, `fpfh`, `fpfh-svd`, `sift`, trained checkpoints (`f2m:CKPT_DIR`, see
-//! [`registration::learned`]) and external programs (see [`crate::external`]); any of
-//! them followed by `+icp` is refined by `fpfh`'s ICP ([`registration::classic::refine`]).
+//! The methods the bench can run, built from their names: `identity` and `oracle`
+//! (the harness's own), `registration`'s methods ([`registration::methods`]: `icp`,
+//! `fpfh`, `fpfh-svd`, `sift` and trained checkpoints `f2m:CKPT_DIR`), and external
+//! programs (see [`crate::external`]); any of them followed by `+icp` is refined by
+//! `fpfh`'s ICP ([`registration::classic::refine`]).
 
 use registration::classic::refine::IcpRefined;
-use registration::classic::{FpfhMethod, FpfhSvdMethod, IcpMethod, SiftMethod};
+use registration::methods::{Method, classic_settings};
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
 
 use crate::external::ExternalMethod;
@@ -16,21 +17,8 @@ pub enum MethodSpec {
     Identity,
     /// Always the ground truth (the harness's sanity check: 100 % everywhere).
     Oracle,
-    /// Point-to-plane ICP from the identity.
-    Icp,
-    /// FPFH + RANSAC + ICP.
-    Fpfh,
-    /// FPFH + the F2M pose estimator (mutual top-k, randomised weighted SVD, RANSAC) + ICP.
-    FpfhSvd,
-    /// SIFT (OpenCV's, reimplemented) + depth + RANSAC: the paper's classic SIFT row.
-    Sift,
-    /// A checkpoint of the registration model (`f2m:CKPT_DIR`).
-    Learned {
-        /// Name used in tables: `f2m-` and the checkpoint folder's name.
-        name: String,
-        /// The checkpoint folder.
-        checkpoint: std::path::PathBuf,
-    },
+    /// One of `registration`'s methods: a classic baseline or a checkpoint.
+    Registration(Method),
     /// Another method followed by `fpfh`'s ICP (`METHOD+icp`).
     Refined {
         /// `<inner>+icp`.
@@ -108,35 +96,25 @@ impl MethodSpec {
         if let Some(dir) = name.strip_prefix("f2m:") {
             return MethodSpec::learned(std::path::Path::new(dir));
         }
-        Ok(match name {
-            "identity" => MethodSpec::Identity,
-            "oracle" => MethodSpec::Oracle,
-            "icp" => MethodSpec::Icp,
-            "fpfh" => MethodSpec::Fpfh,
-            "fpfh-svd" => MethodSpec::FpfhSvd,
-            "keypoints" => return Err(MethodParseError::Replaced),
-            "sift" => MethodSpec::Sift,
-            other => return Err(MethodParseError::Unknown(other.to_string())),
-        })
+        match name {
+            "identity" => Ok(MethodSpec::Identity),
+            "oracle" => Ok(MethodSpec::Oracle),
+            "keypoints" => Err(MethodParseError::Replaced),
+            other => Method::classic(other)
+                .map(MethodSpec::Registration)
+                .ok_or_else(|| MethodParseError::Unknown(other.to_string())),
+        }
     }
 
     /// A checkpoint, checked now (its configuration and weights load) so a bad path fails
     /// before any pair runs.
     pub fn learned(dir: &std::path::Path) -> Result<MethodSpec, MethodParseError> {
-        registration::train::checkpoint::load_model(dir, &burn::tensor::Device::flex()).map_err(
-            |error| MethodParseError::Checkpoint {
+        Method::learned(dir, crate::external::sanitize)
+            .map(MethodSpec::Registration)
+            .map_err(|error| MethodParseError::Checkpoint {
                 dir: dir.to_path_buf(),
                 error,
-            },
-        )?;
-        let base = dir
-            .file_name()
-            .map(|n| crate::external::sanitize(&n.to_string_lossy()))
-            .unwrap_or_else(|| "checkpoint".into());
-        Ok(MethodSpec::Learned {
-            name: format!("f2m-{base}"),
-            checkpoint: dir.to_path_buf(),
-        })
+            })
     }
 
     /// Parses `NAME=COMMAND`.
@@ -163,44 +141,24 @@ impl MethodSpec {
         match self {
             MethodSpec::Identity => "identity",
             MethodSpec::Oracle => "oracle",
-            MethodSpec::Icp => "icp",
-            MethodSpec::Fpfh => "fpfh",
-            MethodSpec::FpfhSvd => "fpfh-svd",
-            MethodSpec::Sift => "sift",
-            MethodSpec::Learned { name, .. }
-            | MethodSpec::External { name, .. }
-            | MethodSpec::Refined { name, .. } => name,
+            MethodSpec::Registration(m) => m.name(),
+            MethodSpec::External { name, .. } | MethodSpec::Refined { name, .. } => name,
         }
     }
 
     /// What the method's estimates depend on: its kind, settings and toolkit version.
     /// A resumed run refuses estimates made under another fingerprint.
     pub fn fingerprint(&self) -> serde_json::Value {
-        let classic = || {
-            serde_json::to_value(registration::classic::ClassicConfig::default()).expect("config")
-        };
         let settings = match self {
             MethodSpec::Identity | MethodSpec::Oracle => serde_json::Value::Null,
-            MethodSpec::Icp | MethodSpec::Fpfh | MethodSpec::Sift => classic(),
-            MethodSpec::FpfhSvd => {
-                let m = FpfhSvdMethod::default();
-                serde_json::json!({ "classic": classic(), "matching": m.matching })
-            }
-            MethodSpec::Learned { checkpoint, .. } => {
-                use registration::train::checkpoint::{read_config, read_state};
-                serde_json::json!({
-                    "checkpoint": checkpoint,
-                    "config": read_config(checkpoint).ok(),
-                    "state": read_state(checkpoint).ok().flatten(),
-                })
-            }
+            MethodSpec::Registration(m) => m.settings(),
             MethodSpec::External {
                 command, timeout_s, ..
             } => {
                 serde_json::json!({ "command": command, "timeout_s": timeout_s })
             }
             MethodSpec::Refined { inner, .. } => {
-                serde_json::json!({ "inner": inner.fingerprint(), "icp": classic() })
+                serde_json::json!({ "inner": inner.fingerprint(), "icp": classic_settings() })
             }
         };
         serde_json::json!({
@@ -228,23 +186,7 @@ impl MethodSpec {
         match self {
             MethodSpec::Identity => Box::new(Identity),
             MethodSpec::Oracle => Box::new(Oracle),
-            MethodSpec::Icp => Box::new(IcpMethod::default()),
-            MethodSpec::Fpfh => Box::new(FpfhMethod::default()),
-            MethodSpec::FpfhSvd => Box::new(FpfhSvdMethod::default()),
-            MethodSpec::Sift => Box::new(SiftMethod::default()),
-            MethodSpec::Learned { name, checkpoint } => {
-                match registration::learned::LearnedMethod::load(
-                    name,
-                    checkpoint,
-                    &registration::process::compute_device(),
-                ) {
-                    Ok(m) => Box::new(m),
-                    Err(e) => Box::new(Unavailable {
-                        name: name.clone(),
-                        why: format!("{e:#}"),
-                    }),
-                }
-            }
+            MethodSpec::Registration(m) => m.build(),
             MethodSpec::Refined { inner, .. } => Box::new(IcpRefined::new(inner.build(work_dir))),
             MethodSpec::External {
                 name,
@@ -257,23 +199,6 @@ impl MethodSpec {
                 work_dir.join("external").join(name),
             )),
         }
-    }
-}
-
-/// A method that could not be built (a checkpoint that stopped loading after the run
-/// started): every pair is recorded as failed with the reason.
-pub struct Unavailable {
-    name: String,
-    why: String,
-}
-
-impl RegistrationMethod for Unavailable {
-    fn name(&self) -> &str {
-        &self.name
-    }
-
-    fn register(&mut self, _pair: &FramePair) -> Result<Estimate, MethodError> {
-        Err(MethodError::Other(self.why.clone()))
     }
 }
 
@@ -314,7 +239,10 @@ mod tests {
         let externals = [ext.clone()];
         let r = MethodSpec::parse("sift+icp", &externals).unwrap();
         assert_eq!(r.name(), "sift+icp");
-        assert_eq!(r, MethodSpec::refined(MethodSpec::Sift));
+        assert_eq!(
+            r,
+            MethodSpec::refined(MethodSpec::Registration(Method::Sift))
+        );
         let r = MethodSpec::parse("mine+icp", &externals).unwrap();
         assert_eq!(r.name(), "mine+icp");
         assert_eq!(r, MethodSpec::refined(ext));
@@ -324,7 +252,7 @@ mod tests {
             Duration::from_secs(40)
         );
         assert_eq!(
-            MethodSpec::Icp.watchdog_timeout(Duration::from_secs(5)),
+            MethodSpec::Registration(Method::Icp).watchdog_timeout(Duration::from_secs(5)),
             Duration::from_secs(5)
         );
         let err = MethodSpec::parse("nope+icp", &externals).unwrap_err();
@@ -342,11 +270,11 @@ mod tests {
         assert!(err.to_string().contains("replaced by \"sift\""), "{err}");
         // The fingerprint names the inner method, so a resumed run notices a change.
         assert_ne!(
-            MethodSpec::refined(MethodSpec::Icp).fingerprint(),
-            MethodSpec::refined(MethodSpec::Fpfh).fingerprint()
+            MethodSpec::refined(MethodSpec::Registration(Method::Icp)).fingerprint(),
+            MethodSpec::refined(MethodSpec::Registration(Method::Fpfh)).fingerprint()
         );
         assert_eq!(
-            MethodSpec::refined(MethodSpec::Icp)
+            MethodSpec::refined(MethodSpec::Registration(Method::Icp))
                 .build(std::path::Path::new("."))
                 .name(),
             "icp+icp"

@@ -10,6 +10,7 @@ use bench::metrics::psnr3d::PsnrParams;
 use bench::pairs::{PAIR_LIST_VERSION, PairList, PairListKey, PairSource, build_pair_list};
 use bench::protocol::Protocol;
 use bench::runner::{Status, estimates_path, read_estimates, run};
+use registration::methods::Method;
 use rgbd::Registry;
 use rgbd::geometry::overlap::OverlapParams;
 
@@ -163,7 +164,7 @@ fn an_interrupted_run_resumes_without_recomputing() {
         every: 30,
     });
     let dir = tempfile::tempdir().unwrap();
-    let specs = [MethodSpec::Icp];
+    let specs = [MethodSpec::Registration(Method::Icp)];
     let first = run_all(&list, &source, &specs, dir.path());
     assert_eq!(first.computed["icp"], list.pairs.len());
     let path = estimates_path(dir.path(), "icp");
@@ -194,7 +195,7 @@ fn shards_merge_into_the_bytes_of_one_run() {
         spacing: 20,
         every: 30,
     });
-    let specs = [MethodSpec::Icp, MethodSpec::Identity];
+    let specs = [MethodSpec::Registration(Method::Icp), MethodSpec::Identity];
     let names: Vec<String> = specs.iter().map(|s| s.name().to_string()).collect();
     let whole = tempfile::tempdir().unwrap();
     run_all(&list, &source, &specs, whole.path());

@@ -12,7 +12,8 @@
 //! Modules: [`model`] (the network and its host-side geometry), [`train`] (the warm-up
 //! objective and trainer, the unsupervised frame-to-model and frame-to-frame stages on
 //! unposed sequences, checkpoint directories, pose quality for reports), [`learned`] (a checkpoint as a
-//! registration method), [`matching`] (mutual top-k, randomised weighted SVD, RANSAC,
+//! registration method), [`methods`] (the methods by name, as `bench` runs them),
+//! [`matching`] (mutual top-k, randomised weighted SVD, RANSAC,
 //! for any descriptors), [`losses`] (reference circle and correspondence losses with
 //! analytic gradients), [`classic`] (ICP, FPFH, keypoint baselines), [`pose_refinement`]
 //! (initial poses and errors for `f2m optimize-poses`), [`process`] (allocator and
@@ -24,6 +25,7 @@ pub mod classic;
 pub mod learned;
 pub mod losses;
 pub mod matching;
+pub mod methods;
 pub mod model;
 pub mod pose_refinement;
 pub mod process;
