@@ -229,21 +229,41 @@ pub fn run(
         if matches!(stages, Stages::All | Stages::Report) {
             report_stage(config, &dir, &label, &mut setup, progress)?;
         }
-        configs.push(serde_json::json!({
-            "pairs": key,
-            "methods": names,
-            "externals": config.externals,
-            "timeout_s": config.timeout_s,
-            "classic": registration::classic::ClassicConfig::default(),
-            "limit": config.limit,
-        }));
+        configs.push(SettingRecord {
+            classic: registration::classic::ClassicConfig::default(),
+            externals: &config.externals,
+            limit: config.limit,
+            methods: &names,
+            pairs: key,
+            timeout_s: config.timeout_s,
+        });
     }
     if matches!(stages, Stages::All | Stages::Report) {
-        setup.config_json = serde_json::to_string_pretty(&configs).expect("serialisable");
+        // Through a JSON value, whose maps sort their keys at every level.
+        let value = serde_json::to_value(&configs).expect("serialisable");
+        setup.config_json = serde_json::to_string_pretty(&value).expect("serialisable");
         crate::report::write_setup(out, &setup)?;
         progress.note(&format!("report written to {}", out.display()));
     }
     Ok(())
+}
+
+/// What one setting of a job ran with, as `SETUP.md` records it (keys sorted, at
+/// every level).
+#[derive(serde::Serialize)]
+struct SettingRecord<'a> {
+    /// The classic methods' configuration.
+    classic: registration::classic::ClassicConfig,
+    /// `--external NAME=COMMAND` entries.
+    externals: &'a [String],
+    /// Only the first N pairs.
+    limit: Option<usize>,
+    /// Every method's name, externals last.
+    methods: &'a [String],
+    /// What the pair list was computed from.
+    pairs: PairListKey,
+    /// Per-pair timeout, seconds.
+    timeout_s: f64,
 }
 
 /// The methods on the shard's pairs of `list`, into `dir/runs/`.
