@@ -5,7 +5,7 @@
 //! `fpfh`'s ICP ([`registration::classic::refine`]).
 
 use registration::classic::refine::IcpRefined;
-use registration::methods::{Method, classic_settings};
+use registration::methods::{CLASSIC_NAMES, Method, classic_settings};
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
 
 use crate::external::ExternalMethod;
@@ -48,9 +48,10 @@ pub enum MethodParseError {
     Replaced,
     /// No method of that name.
     #[error(
-        "unknown method {0:?} (built in: identity, oracle, icp, fpfh, fpfh-svd, sift; \
+        "unknown method {0:?} (built in: identity, oracle, {classic}; \
          checkpoints as f2m:CKPT_DIR; add programs with --external NAME=COMMAND; \
-         METHOD+icp refines any of them with ICP)"
+         METHOD+icp refines any of them with ICP)",
+        classic = CLASSIC_NAMES.join(", ")
     )]
     Unknown(String),
     /// `f2m:DIR` whose checkpoint does not load.

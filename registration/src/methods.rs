@@ -16,6 +16,9 @@ use crate::learned::LearnedMethod;
 use crate::train::TrainError;
 use crate::train::checkpoint::{load_model, read_config, read_state};
 
+/// The names of the classic methods, as [`Method::classic`] reads them.
+pub const CLASSIC_NAMES: [&str; 4] = ["icp", "fpfh", "fpfh-svd", "sift"];
+
 /// One of this crate's registration methods.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Method {
@@ -141,7 +144,7 @@ mod tests {
 
     #[test]
     fn classic_names_round_trip_and_a_missing_checkpoint_is_refused_by_name() {
-        for name in ["icp", "fpfh", "fpfh-svd", "sift"] {
+        for name in CLASSIC_NAMES {
             let m = Method::classic(name).unwrap();
             assert_eq!(m.name(), name);
             assert_eq!(m.build().name(), name);

@@ -193,9 +193,11 @@ impl GenerateConfig {
         if self.scenes == 0 {
             return bad("scenes", "scenes", "0".into(), "at least 1");
         }
-        if self.width < 8 || self.height < 8 {
-            let size = format!("{}x{}", self.width, self.height);
-            return bad("width/height", "width/--height", size, "at least 8x8");
+        if self.width < 8 {
+            return bad("width", "width", self.width.to_string(), "at least 8");
+        }
+        if self.height < 8 {
+            return bad("height", "height", self.height.to_string(), "at least 8");
         }
         if self.spp == 0 {
             return bad("spp", "spp", "0".into(), "at least 1");
