@@ -1,4 +1,6 @@
-//! Rigid (and similarity) alignment of corresponding points: weighted Kabsch/Umeyama.
+//! Rigid (and similarity) alignment of corresponding points: weighted Kabsch/Umeyama,
+//! the one implementation behind every pose fit of the toolkit (RANSAC hypotheses and
+//! refits, the learned model's randomised weighted SVD, ICP-free evaluations).
 //!
 //! Every step is bounded, so no input can stall a caller (a RANSAC loop calls this
 //! hundreds of thousands of times per pair): non-finite points or a covariance that
@@ -20,7 +22,29 @@ use crate::pose::Pose;
 /// Collinear or coincident points give *a* minimiser (the rotation about the degenerate
 /// axis is then arbitrary but a proper rotation).
 pub fn kabsch(src: &[Point3<f64>], dst: &[Point3<f64>], weights: Option<&[f64]>) -> Option<Pose> {
-    umeyama(src, dst, weights, false).map(|(pose, _)| pose)
+    align(src, dst, weights, Covariance::Weighted, false).map(|(pose, _)| pose)
+}
+
+/// How the cross-covariance weighs each centred pair; the centroids are always the
+/// `w`-weighted means.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Covariance {
+    /// `H = sum w_i (y_i - ȳ)(x_i - x̄)^T`: the weighted least-squares solution.
+    Weighted,
+    /// UR&R's `H = sum w_i^2 (y_i - ȳ)(x_i - x̄)^T` (both centred sets multiplied by the
+    /// weights; METHOD-SOURCES.md §3.2, replicated on request).
+    SquaredWeights,
+}
+
+/// [`kabsch`] with weights and a choice of covariance rule: the learned model's
+/// weighted SVD. Same refusals as [`kabsch`].
+pub fn kabsch_with(
+    src: &[Point3<f64>],
+    dst: &[Point3<f64>],
+    weights: &[f64],
+    covariance: Covariance,
+) -> Option<Pose> {
+    align(src, dst, Some(weights), covariance, false).map(|(pose, _)| pose)
 }
 
 /// Iteration limit of the covariance's 3x3 SVD (its symmetric eigensolver). Finite
@@ -35,6 +59,16 @@ pub fn umeyama(
     src: &[Point3<f64>],
     dst: &[Point3<f64>],
     weights: Option<&[f64]>,
+    with_scale: bool,
+) -> Option<(Pose, f64)> {
+    align(src, dst, weights, Covariance::Weighted, with_scale)
+}
+
+fn align(
+    src: &[Point3<f64>],
+    dst: &[Point3<f64>],
+    weights: Option<&[f64]>,
+    covariance: Covariance,
     with_scale: bool,
 ) -> Option<(Pose, f64)> {
     let n = src.len();
@@ -60,11 +94,15 @@ pub fn umeyama(
     c_dst /= total;
     let mut h = Matrix3::zeros();
     let mut var_src = 0.0;
+    let k = |i: usize| match covariance {
+        Covariance::Weighted => w(i),
+        Covariance::SquaredWeights => w(i) * w(i),
+    };
     for i in 0..n {
         let a = src[i].coords - c_src;
         let b = dst[i].coords - c_dst;
-        h += w(i) * b * a.transpose();
-        var_src += w(i) * a.norm_squared();
+        h += k(i) * b * a.transpose();
+        var_src += k(i) * a.norm_squared();
     }
     h /= total;
     var_src /= total;
@@ -139,6 +177,80 @@ mod tests {
                 assert!(rotation_error_deg(&est, &gt) < 1e-7);
                 assert!(translation_error_m(&est, &gt) < 1e-9);
             }
+        }
+    }
+
+    /// Noisy correspondences with uneven weights: each rule's rotation maximises its own
+    /// objective `sum k_i (y_i - ȳ) . R (x_i - x̄)` (k = w or w²) against small rotations
+    /// about every axis, the two rules give different answers, and both recover an
+    /// exact transform.
+    #[test]
+    fn each_covariance_rule_maximises_its_own_objective() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let gt = random_pose(&mut rng);
+        let n = 40;
+        let src: Vec<Point3<f64>> = (0..n)
+            .map(|_| Point3::new(rng.random(), rng.random(), rng.random::<f64>()))
+            .collect();
+        let noisy: Vec<Point3<f64>> = src
+            .iter()
+            .map(|p| {
+                gt.transform_point(p)
+                    + Vector3::new(rng.random(), rng.random(), rng.random::<f64>()) * 0.2
+            })
+            .collect();
+        let w: Vec<f64> = (0..n).map(|_| rng.random_range(0.05..1.0)).collect();
+        let mean = |pts: &[Point3<f64>]| {
+            let t: f64 = w.iter().sum();
+            pts.iter()
+                .zip(&w)
+                .fold(Vector3::zeros(), |a, (p, w)| a + p.coords * *w)
+                / t
+        };
+        let (ms, md) = (mean(&src), mean(&noisy));
+        let mut rotations = Vec::new();
+        for rule in [Covariance::Weighted, Covariance::SquaredWeights] {
+            let k = |i: usize| match rule {
+                Covariance::Weighted => w[i],
+                Covariance::SquaredWeights => w[i] * w[i],
+            };
+            let objective = |r: &Matrix3<f64>| -> f64 {
+                (0..n)
+                    .map(|i| k(i) * (noisy[i].coords - md).dot(&(r * (src[i].coords - ms))))
+                    .sum()
+            };
+            let est = kabsch_with(&src, &noisy, &w, rule).unwrap();
+            let r = est.rotation_matrix();
+            let best = objective(&r);
+            for axis in [Vector3::x_axis(), Vector3::y_axis(), Vector3::z_axis()] {
+                for angle in [-1e-3, 1e-3] {
+                    let nudged = Rotation3::from_axis_angle(&axis, angle).matrix() * r;
+                    assert!(objective(&nudged) < best, "{rule:?}: not a maximum");
+                }
+            }
+            // The translation maps the weighted source centroid onto the reference's.
+            assert!((r * ms + est.translation() - md).norm() < 1e-12);
+            let exact: Vec<Point3<f64>> = src.iter().map(|p| gt.transform_point(p)).collect();
+            let e = kabsch_with(&src, &exact, &w, rule).unwrap();
+            assert!((e.matrix() - gt.matrix()).abs().max() < 1e-9);
+            rotations.push(r);
+        }
+        let apart = (rotations[0] - rotations[1]).abs().max();
+        assert!(
+            apart > 1e-4,
+            "the rules agree to {apart}: the rule is ignored"
+        );
+        // A mirrored target still gives a proper rotation under both rules.
+        let mirrored: Vec<Point3<f64>> = src.iter().map(|p| Point3::new(-p.x, p.y, p.z)).collect();
+        for rule in [Covariance::Weighted, Covariance::SquaredWeights] {
+            let r = kabsch_with(&src, &mirrored, &w, rule)
+                .unwrap()
+                .rotation_matrix();
+            assert!((r.determinant() - 1.0).abs() < 1e-9, "{rule:?}");
+        }
+        // Vanishing weights are refused under both rules.
+        for rule in [Covariance::Weighted, Covariance::SquaredWeights] {
+            assert!(kabsch_with(&src, &noisy, &vec![0.0; n], rule).is_none());
         }
     }
 
