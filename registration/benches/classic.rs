@@ -14,8 +14,9 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use registration::classic::cloud::PreparedCloud;
 use registration::classic::icp::icp_point_to_plane;
-use registration::classic::keypoints::match_sift;
-use registration::classic::{ClassicConfig, FpfhMethod, IcpMethod, SiftMethod};
+use registration::classic::{self, ClassicConfig};
+use registration::pipeline::Matcher;
+use registration::pipeline::describe::{Described, sift_view};
 use rgbd::preprocess::preprocess_urr;
 use rgbd::{FramePair, Pose, RegistrationMethod, Registry};
 
@@ -48,16 +49,26 @@ fn classic(c: &mut Criterion) {
         b.iter(|| icp_point_to_plane(&s, &r, &Pose::identity(), &config.icp))
     });
     g.bench_function("sift", |b| {
-        b.iter(|| match_sift(&pair.ref_frame, &pair.src_frame, &config.sift))
+        b.iter(|| {
+            let described = Described {
+                reference: sift_view(&pair.ref_frame, &config.sift.sift),
+                src: sift_view(&pair.src_frame, &config.sift.sift),
+            };
+            Matcher::Ratio {
+                ratio: config.sift.ratio,
+                min_matches: 0,
+            }
+            .correspond(&described)
+        })
     });
     g.bench_function("register/icp", |b| {
-        b.iter(|| IcpMethod::default().register(&pair))
+        b.iter(|| classic::icp(&config).register(&pair))
     });
     g.bench_function("register/fpfh", |b| {
-        b.iter(|| FpfhMethod::default().register(&pair))
+        b.iter(|| classic::fpfh(&config).register(&pair))
     });
     g.bench_function("register/sift", |b| {
-        b.iter(|| SiftMethod::default().register(&pair))
+        b.iter(|| classic::sift(&config).register(&pair))
     });
     g.finish();
 }

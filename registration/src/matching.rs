@@ -1,7 +1,8 @@
 //! Pose from per-point descriptors (METHOD.md §3, METHOD-SOURCES.md §3): nearest
 //! neighbours in feature space in both directions, a weight per match, the top k per
 //! side, and a randomised weighted SVD that keeps the hypothesis with the least
-//! weighted residual; optionally refined by correspondence RANSAC. It works with any
+//! weighted residual; optionally refined by correspondence RANSAC ([`crate::ransac`],
+//! seeded with that pose). Every fit is `rgbd::geometry::kabsch`. It works with any
 //! L2-normalised descriptors (the learned model's 32-d features, FPFH, ...), outside
 //! any autodiff graph.
 //!
@@ -13,11 +14,15 @@
 //! alignment at test time: Lowe-ratio weights w = 1 - d1 / d2 over cosine distances,
 //! 100 subsets of 5 %).
 
-use nalgebra::{DMatrix, Matrix3, Point3, Vector3};
+use nalgebra::{DMatrix, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use rgbd::Pose;
+pub use rgbd::geometry::kabsch::Covariance;
+use rgbd::geometry::kabsch::kabsch_with;
+
+use crate::ransac::{RansacConfig, RansacOptions, count_inliers, ransac};
 
 /// How a match is weighted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -26,16 +31,6 @@ pub enum Weighting {
     Distance,
     /// Lowe's ratio `w = 1 - d1 / d2` with `d = max(1 - cos, 1e-9)` (UR&R test time).
     Ratio,
-}
-
-/// How each subset's Procrustes problem weights its points.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum Covariance {
-    /// `H = sum w_i (x_i - x̄)(y_i - ȳ)^T`, the textbook weighted Kabsch.
-    Weighted,
-    /// UR&R's `H = sum w_i^2 (x_i - x̄)(y_i - ȳ)^T` (both centred sets are multiplied by
-    /// the normalised weights; METHOD-SOURCES.md §3.2, replicated on request).
-    SquaredWeights,
 }
 
 /// Matching and pose settings.
@@ -235,48 +230,6 @@ pub fn mutual_top_k(
     out
 }
 
-/// Weighted Procrustes of `(x, y, w)` triples: `R, t` minimising `sum w ||R x + t - y||^2`
-/// (or UR&R's squared-weight variant). `None` when the weights vanish.
-pub fn weighted_procrustes(
-    pairs: &[(Vector3<f64>, Vector3<f64>, f64)],
-    covariance: Covariance,
-) -> Option<Pose> {
-    let total: f64 = pairs.iter().map(|p| p.2).sum();
-    if total <= 0.0 || !total.is_finite() {
-        return None;
-    }
-    let norm = |w: f64| w / (total + 1e-5);
-    let (mut mx, mut my, mut sw) = (Vector3::zeros(), Vector3::zeros(), 0.0);
-    for (x, y, w) in pairs {
-        let w = norm(*w);
-        mx += x * w;
-        my += y * w;
-        sw += w;
-    }
-    mx /= sw;
-    my /= sw;
-    let mut h = Matrix3::zeros();
-    for (x, y, w) in pairs {
-        let w = norm(*w);
-        let k = match covariance {
-            Covariance::Weighted => w,
-            Covariance::SquaredWeights => w * w,
-        };
-        h += (x - mx) * (y - my).transpose() * k;
-    }
-    let svd = h.svd(true, true);
-    let (u, v_t) = (svd.u?, svd.v_t?);
-    let mut v = v_t.transpose();
-    let mut r = v * u.transpose();
-    if r.determinant() < 0.0 {
-        let mut c = v.column_mut(2);
-        c *= -1.0;
-        r = v * u.transpose();
-    }
-    let t = my - r * mx;
-    Some(Pose::from_rotation_matrix(&r, t))
-}
-
 fn to_v(p: &Point3<f32>) -> Vector3<f64> {
     Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z))
 }
@@ -327,13 +280,18 @@ pub fn estimate_pose(
     let m = ((config.subset_ratio * matches.len() as f64) as usize).max(3);
     let mut best: Option<(Pose, f64)> = None;
     for _ in 0..config.subsets.max(1) {
-        let subset: Vec<(Vector3<f64>, Vector3<f64>, f64)> = (0..m)
-            .map(|_| {
-                let c = &matches[rng.random_range(0..matches.len())];
-                (to_v(&src[c.src]), to_v(&reference[c.reference]), c.weight)
-            })
-            .collect();
-        let Some(pose) = weighted_procrustes(&subset, config.covariance) else {
+        let (mut x, mut y, mut w) = (
+            Vec::with_capacity(m),
+            Vec::with_capacity(m),
+            Vec::with_capacity(m),
+        );
+        for _ in 0..m {
+            let c = &matches[rng.random_range(0..matches.len())];
+            x.push(src[c.src].cast::<f64>());
+            y.push(reference[c.reference].cast::<f64>());
+            w.push(c.weight);
+        }
+        let Some(pose) = kabsch_with(&x, &y, &w, config.covariance) else {
             continue;
         };
         let score = weighted_residual(&pose, src, reference, matches);
@@ -349,55 +307,31 @@ pub fn estimate_pose(
             ransac_inliers: None,
         });
     };
-    let inliers_of = |p: &Pose| -> Vec<usize> {
-        let (r, t) = (p.rotation_matrix(), p.translation());
-        (0..matches.len())
-            .filter(|&i| {
-                (r * to_v(&src[matches[i].src]) + t - to_v(&reference[matches[i].reference])).norm()
-                    < tau
-            })
-            .collect()
+    // Correspondence RANSAC on the matched points, seeded with the SVD pose; its
+    // samples continue the subsets' random stream, and it runs its full count.
+    let (x, y): (Vec<Point3<f32>>, Vec<Point3<f32>>) = matches
+        .iter()
+        .map(|c| (src[c.src], reference[c.reference]))
+        .unzip();
+    let ransac_config = RansacConfig {
+        max_distance_m: tau,
+        max_iterations: config.ransac_iterations,
+        confidence: 1.0,
+        ..RansacConfig::default()
     };
-    let mut best_inliers = inliers_of(&pose);
-    let mut best_pose = pose;
-    for _ in 0..config.ransac_iterations {
-        let sample: Vec<_> = (0..3)
-            .map(|_| {
-                let c = &matches[rng.random_range(0..matches.len())];
-                (to_v(&src[c.src]), to_v(&reference[c.reference]), 1.0)
-            })
-            .collect();
-        let Some(p) = weighted_procrustes(&sample, Covariance::Weighted) else {
-            continue;
-        };
-        let inl = inliers_of(&p);
-        if inl.len() > best_inliers.len() {
-            best_inliers = inl;
-            best_pose = p;
-        }
-    }
-    if best_inliers.len() >= 3 {
-        let fit: Vec<_> = best_inliers
-            .iter()
-            .map(|&i| {
-                (
-                    to_v(&src[matches[i].src]),
-                    to_v(&reference[matches[i].reference]),
-                    1.0,
-                )
-            })
-            .collect();
-        if let Some(p) = weighted_procrustes(&fit, Covariance::Weighted) {
-            best_pose = p;
-        }
-    }
+    let options = RansacOptions {
+        checkers: false,
+        refit_inliers: true,
+    };
+    let score = |p: &Pose| Some(count_inliers(&x, &y, p, tau));
+    let refined = ransac(&x, &y, &ransac_config, options, &mut rng, Some(pose), score)
+        .expect("the seed pose is always scored");
     Some(PoseResult {
-        ref_from_src: best_pose,
+        ref_from_src: refined.ref_from_src,
         residual,
-        ransac_inliers: Some(best_inliers.len()),
+        ransac_inliers: Some(refined.inliers),
     })
 }
-
 /// Descriptors in, pose out: [`mutual_top_k`] then [`estimate_pose`]. Points without
 /// depth are marked by `valid = false`.
 #[allow(clippy::too_many_arguments)]
@@ -435,48 +369,6 @@ mod tests {
         );
         // Ratio: d1 = 1 - 0.9 = 0.1, d2 = 1 - 0.5 = 0.5: w = 0.8.
         assert!((weight_of(Weighting::Ratio, 0.9, 0.5) - 0.8).abs() < 1e-6);
-    }
-
-    #[test]
-    fn procrustes_recovers_exact_transforms_under_both_covariance_rules() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let truth = Pose::from_parts(
-            UnitQuaternion::from_euler_angles(0.3, -0.2, 0.9),
-            Vector3::new(0.4, -1.0, 2.0),
-        );
-        let pairs: Vec<_> = (0..30)
-            .map(|_| {
-                let x = Vector3::new(
-                    rng.random_range(-1.0..1.0),
-                    rng.random_range(-1.0..1.0),
-                    rng.random_range(-1.0..1.0),
-                );
-                (
-                    x,
-                    truth.rotation_matrix() * x + truth.translation(),
-                    rng.random_range(0.1..1.0),
-                )
-            })
-            .collect();
-        for cov in [Covariance::Weighted, Covariance::SquaredWeights] {
-            let p = weighted_procrustes(&pairs, cov).unwrap();
-            assert!((p.rotation_matrix() - truth.rotation_matrix()).norm() < 1e-9);
-            assert!((p.translation() - truth.translation()).norm() < 1e-9);
-        }
-        // A reflection-inducing configuration still gives a rotation.
-        let flat: Vec<_> = pairs
-            .iter()
-            .map(|(x, _, w)| (*x, Vector3::new(-x.x, x.y, x.z), *w))
-            .collect();
-        let p = weighted_procrustes(&flat, Covariance::Weighted).unwrap();
-        assert!((p.rotation_matrix().determinant() - 1.0).abs() < 1e-9);
-        assert!(
-            weighted_procrustes(
-                &[(Vector3::x(), Vector3::y(), 0.0); 3],
-                Covariance::Weighted
-            )
-            .is_none()
-        );
     }
 
     /// Two views of one random cloud: the reference is the source moved by `truth`;

@@ -11,8 +11,7 @@ use std::path::{Path, PathBuf};
 
 use rgbd::{Estimate, FramePair, MethodError, RegistrationMethod};
 
-use crate::classic::{ClassicConfig, FpfhMethod, FpfhSvdMethod, IcpMethod, SiftMethod};
-use crate::learned::LearnedMethod;
+use crate::classic::{self, ClassicConfig};
 use crate::train::TrainError;
 use crate::train::checkpoint::{load_model, read_config, read_state};
 
@@ -84,8 +83,8 @@ impl Method {
         match self {
             Method::Icp | Method::Fpfh | Method::Sift => classic_settings(),
             Method::FpfhSvd => {
-                let m = FpfhSvdMethod::default();
-                serde_json::json!({ "classic": classic_settings(), "matching": m.matching })
+                let matching = classic::fpfh_svd_matching(&ClassicConfig::default());
+                serde_json::json!({ "classic": classic_settings(), "matching": matching })
             }
             Method::Learned { checkpoint, .. } => serde_json::json!({
                 "checkpoint": checkpoint,
@@ -99,12 +98,18 @@ impl Method {
     /// every pair as failed with the reason, so that a run goes on with the others.
     pub fn build(&self) -> Box<dyn RegistrationMethod> {
         match self {
-            Method::Icp => Box::new(IcpMethod::default()),
-            Method::Fpfh => Box::new(FpfhMethod::default()),
-            Method::FpfhSvd => Box::new(FpfhSvdMethod::default()),
-            Method::Sift => Box::new(SiftMethod::default()),
+            Method::Icp => Box::new(classic::icp(&ClassicConfig::default())),
+            Method::Fpfh => Box::new(classic::fpfh(&ClassicConfig::default())),
+            Method::FpfhSvd => {
+                let config = ClassicConfig::default();
+                Box::new(classic::fpfh_svd(
+                    &config,
+                    &classic::fpfh_svd_matching(&config),
+                ))
+            }
+            Method::Sift => Box::new(classic::sift(&ClassicConfig::default())),
             Method::Learned { name, checkpoint } => {
-                match LearnedMethod::load(name, checkpoint, &crate::process::compute_device()) {
+                match crate::learned::load(name, checkpoint, &crate::process::compute_device()) {
                     Ok(m) => Box::new(m),
                     Err(e) => Box::new(Unavailable {
                         name: name.clone(),

@@ -3,9 +3,9 @@
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
-use rgbd::PointCloud;
 use rgbd::geometry::knn::NearestNeighbors;
 use rgbd::geometry::voxel::voxel_downsample;
+use rgbd::{PointCloud, Pose};
 
 /// A down-sampled cloud with unit normals (oriented towards the camera at the origin)
 /// and its k-d tree.
@@ -83,4 +83,28 @@ pub fn estimate_normals(
             n
         })
         .collect()
+}
+
+/// Fitness and RMSE of `ref_from_src` (Open3D's `EvaluateRegistration`): the fraction
+/// of source points with a reference point within `max_distance_m`, and their RMS
+/// distance.
+pub fn evaluate(
+    src: &PreparedCloud,
+    reference: &PreparedCloud,
+    ref_from_src: &Pose,
+    max_distance_m: f64,
+) -> (f64, f64) {
+    let max = max_distance_m as f32;
+    let (mut n, mut sq) = (0usize, 0.0f64);
+    for p in &src.points {
+        if let Some(nn) = reference.tree.nearest(&ref_from_src.transform_point_f32(p))
+            && nn.distance <= max
+        {
+            n += 1;
+            sq += f64::from(nn.distance).powi(2);
+        }
+    }
+    let fitness = n as f64 / src.len().max(1) as f64;
+    let rmse = if n == 0 { 0.0 } else { (sq / n as f64).sqrt() };
+    (fitness, rmse)
 }

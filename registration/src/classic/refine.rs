@@ -1,18 +1,18 @@
 //! Refinement as a stage any method can take: `METHOD+icp` runs METHOD and then the
-//! point-to-plane ICP that [`super::FpfhMethod`] ends with (the same clouds and stages,
+//! point-to-plane ICP that [`super::fpfh()`] ends with (the same clouds and stages,
 //! [`super::ClassicConfig`]) from METHOD's estimate, so a learned or external method
 //! can be compared with `fpfh` on equal terms.
 //!
 //! A failure of METHOD is the refined method's failure (there is nothing to refine).
 //! The correspondences are METHOD's (they give the inlier ratio); the timings are
-//! METHOD's stages followed by `icp`.
+//! METHOD's stages followed by `refine` (the clouds' preparation included).
 
 use std::time::Instant;
 
 use rgbd::{Estimate, FramePair, MethodError, RegistrationMethod};
 
 use super::ClassicConfig;
-use super::icp::icp_point_to_plane;
+use crate::pipeline::{Prepared, Refiner, Stage};
 
 /// `inner` followed by ICP.
 pub struct IcpRefined {
@@ -42,12 +42,17 @@ impl RegistrationMethod for IcpRefined {
     fn register(&mut self, pair: &FramePair) -> Result<Estimate, MethodError> {
         let coarse = self.inner.register(pair)?;
         let t0 = Instant::now();
-        let (r, s) = self.config.prepare(pair)?;
-        let refined = icp_point_to_plane(&s, &r, &coarse.est_ref_from_src, &self.config.icp);
-        let mut e = Estimate::new(refined.ref_from_src);
+        let prepared = Prepared {
+            clouds: Some(self.config.clouds().prepare(pair)?),
+            model_input: None,
+        };
+        let refined = Refiner::Icp(self.config.icp.clone())
+            .refine(&prepared, &coarse.est_ref_from_src)?
+            .expect("ICP refines");
+        let mut e = Estimate::new(refined);
         e.correspondences = coarse.correspondences;
         e.timings = coarse.timings;
-        e.timings.push(("icp".into(), t0.elapsed()));
+        e.timings.push((Stage::Refine.name().into(), t0.elapsed()));
         Ok(e)
     }
 }
@@ -114,7 +119,7 @@ mod tests {
             r1 < 0.5 * r0 && t1 < 0.5 * t0,
             "{r0} -> {r1} deg, {t0} -> {t1} m"
         );
-        assert_eq!(e.timings.last().map(|t| t.0.as_str()), Some("icp"));
+        assert_eq!(e.timings.last().map(|t| t.0.as_str()), Some("refine"));
         let mut f = IcpRefined::new(Box::new(Fails));
         assert!(matches!(
             f.register(&pair),

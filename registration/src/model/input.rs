@@ -19,9 +19,9 @@
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use rgbd::geometry::knn::NearestNeighbors;
+use rgbd::geometry::voxel::{GridOrigin, voxel_centroids};
 use rgbd::preprocess::normalized_color_chw;
 use rgbd::{Intrinsics, RgbdFrame};
-use rustc_hash::FxHashMap;
 
 use super::ModelConfig;
 
@@ -537,51 +537,15 @@ fn point_to_pixels(
 }
 
 /// KPConv's grid subsampling: one barycentre per occupied cell of edge `cell_m`, the
-/// grid anchored at `floor(min / cell) cell`; cells in (z, y, x) order.
+/// grid anchored at `floor(min / cell) cell`; cells in (z, y, x) order
+/// ([`rgbd::geometry::voxel`], the toolkit's one voxel grid).
 pub fn grid_subsample(points: &[Point3<f32>], cell_m: f64) -> Vec<Point3<f32>> {
-    if points.is_empty() {
-        return Vec::new();
-    }
-    let mut lo = Vector3::repeat(f64::INFINITY);
-    for p in points {
-        lo = lo.inf(&p.coords.cast::<f64>());
-    }
-    let origin = lo.map(|c| (c / cell_m).floor() * cell_m);
-    let mut slots: FxHashMap<(i64, i64, i64), usize> = FxHashMap::default();
-    type Cell = (i64, i64, i64);
-    let mut acc: Vec<(Vector3<f64>, u32, Cell)> = Vec::new();
-    for p in points {
-        let q = (p.coords.cast::<f64>() - origin) / cell_m;
-        let key = (q.z.floor() as i64, q.y.floor() as i64, q.x.floor() as i64);
-        let slot = *slots.entry(key).or_insert_with(|| {
-            acc.push((Vector3::zeros(), 0, key));
-            acc.len() - 1
-        });
-        acc[slot].0 += p.coords.cast::<f64>();
-        acc[slot].1 += 1;
-    }
-    acc.sort_by_key(|a| a.2);
-    acc.into_iter()
-        .map(|(s, n, _)| Point3::from((s / f64::from(n)).cast::<f32>()))
-        .collect()
+    voxel_centroids(points, cell_m, GridOrigin::CellMultipleBelowMin)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn grid_subsampling_takes_barycentres_per_cell() {
-        let pts = [
-            Point3::new(0.01f32, 0.01, 0.01),
-            Point3::new(0.03, 0.01, 0.01),
-            Point3::new(0.07, 0.01, 0.01),
-        ];
-        // Origin floor(0.01 / 0.05) * 0.05 = 0: cells [0, 0.05) and [0.05, 0.1).
-        let out = grid_subsample(&pts, 0.05);
-        assert_eq!(out.len(), 2);
-        assert!((out[0].x - 0.02).abs() < 1e-6 && (out[1].x - 0.07).abs() < 1e-6);
-    }
 
     #[test]
     fn neighbour_stacking_offsets_views_and_pads_with_the_shadow() {

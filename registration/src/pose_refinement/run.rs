@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::report::{Report, keyframe_line};
 use super::{RelativeErrors, chained_registration, perturbed_chain};
-use crate::classic::{FpfhMethod, IcpMethod};
+use crate::classic::{self, ClassicConfig};
 use crate::train::unsupervised::Recovery;
 
 /// How the keyframes' initial poses are made.
@@ -216,7 +216,7 @@ fn initial_poses(
             Vec::new(),
         ),
         InitialPoses::Icp => {
-            let mut icp = IcpMethod::default();
+            let mut icp = classic::icp(&ClassicConfig::default());
             let (poses, failures) = chained_registration(keyframes, &first, &mut icp);
             (poses, "frame-to-frame ICP, chained".into(), failures)
         }
@@ -362,7 +362,7 @@ fn refine(
             return None;
         }
         let pair = rgbd::FramePair::new(frames[i - 1].clone(), frames[i].clone());
-        match FpfhMethod::default().register(&pair) {
+        match classic::fpfh(&ClassicConfig::default()).register(&pair) {
             Ok(e) => Some(("fpfh recovery".into(), e.est_ref_from_src)),
             Err(e) => {
                 log::warn!("keyframe {i}: the fpfh recovery registration failed: {e}");

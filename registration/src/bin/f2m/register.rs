@@ -31,7 +31,6 @@ pub(crate) struct RegisterArgs {
 }
 
 pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Result<()> {
-    use registration::learned::LearnedMethod;
     let sequence = open_sequence(datasets, &args.dataset, args.sequence.as_deref())?;
     let load = |id: &str| -> Result<RgbdFrame> {
         let i = sequence
@@ -40,15 +39,17 @@ pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Resu
         Ok(rgbd::preprocess::preprocess_urr(&sequence.load(i)?))
     };
     let pair = rgbd::FramePair::new(load(&args.reference)?, load(&args.src)?);
-    let method = LearnedMethod::load(
+    let method = registration::learned::load(
         "f2m",
         &args.checkpoint,
         &registration::process::compute_device(),
     )?;
-    let (pose, correspondences, timings) = method
-        .estimate(&pair)
+    let estimate = method
+        .run(&pair)
         .map_err(|e| anyhow::anyhow!("registration failed: {e}"))?;
-    let m = pose.ref_from_src.matrix();
+    let pose = estimate.est_ref_from_src;
+    let correspondences = estimate.correspondences.unwrap_or_default();
+    let m = pose.matrix();
     println!("ref_from_src (row-major 4x4; maps source-camera points into the reference camera):");
     for r in 0..4 {
         println!(
@@ -59,21 +60,29 @@ pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Resu
             m[(r, 3)]
         );
     }
-    let t: Vec<String> = timings
+    let t: Vec<String> = estimate
+        .timings
         .iter()
         .map(|(n, d)| format!("{n} {:.3} s", d.as_secs_f64()))
         .collect();
+    // The estimator's score: the mean weighted distance of the moved correspondences.
+    let residual_m = correspondences
+        .iter()
+        .map(|c| {
+            f64::from(c.weight) * f64::from((pose.transform_point_f32(&c.src) - c.reference).norm())
+        })
+        .sum::<f64>()
+        / correspondences.len().max(1) as f64;
     log::info!(
-        "{} correspondences, weighted residual {:.4} m; {}",
+        "{} correspondences, weighted residual {residual_m:.4} m; {}",
         correspondences.len(),
-        pose.residual,
         t.join(", ")
     );
     if let Some(gt) = pair.gt_ref_from_src {
         log::info!(
             "against the ground truth: rotation error {:.2} deg, translation error {:.1} cm",
-            rgbd::geometry::pose_error::rotation_error_deg(&pose.ref_from_src, &gt),
-            100.0 * rgbd::geometry::pose_error::translation_error_m(&pose.ref_from_src, &gt)
+            rgbd::geometry::pose_error::rotation_error_deg(&pose, &gt),
+            100.0 * rgbd::geometry::pose_error::translation_error_m(&pose, &gt)
         );
     }
     if let Some(dir) = &args.ply {
@@ -83,7 +92,7 @@ pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Resu
             .write_ply(&dir.join("ref.ply"))?;
         let mut src = pair.src_frame.point_cloud();
         for p in &mut src.positions {
-            *p = pose.ref_from_src.transform_point_f32(p);
+            *p = pose.transform_point_f32(p);
         }
         src.normals = None;
         src.write_ply(&dir.join("src_in_ref.ply"))?;

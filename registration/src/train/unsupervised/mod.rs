@@ -79,7 +79,7 @@ pub enum LossChoice {
 #[serde(rename_all = "lowercase")]
 pub enum Recovery {
     /// FPFH + RANSAC + ICP between the keyframe and the previous one
-    /// (`classic::FpfhMethod`'s defaults, the frames at full resolution).
+    /// (`classic::fpfh`'s defaults, the frames at full resolution).
     Fpfh,
     /// None: the keyframe is skipped (the default of configurations written before
     /// this setting existed, which had none).

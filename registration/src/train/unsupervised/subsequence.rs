@@ -9,7 +9,7 @@ use rgbd::RegistrationMethod as _;
 use rgbd::preprocess::preprocess_urr;
 use rgbd::{FramePair, Pose, RgbdFrame, Sequence};
 
-use crate::classic::FpfhMethod;
+use crate::classic::{self, ClassicConfig};
 use crate::learned::features_and_pose;
 use crate::matching::MatchConfig;
 use crate::model::input::ModelInput;
@@ -315,7 +315,7 @@ fn start_poses(
 /// keyframes that fail the gate.
 fn fpfh_recovery(frames: &[RgbdFrame], i: usize) -> Option<(String, Pose)> {
     let pair = FramePair::new(frames[i - 1].clone(), frames[i].clone());
-    match FpfhMethod::default().register(&pair) {
+    match classic::fpfh(&ClassicConfig::default()).register(&pair) {
         Ok(e) => Some(("fpfh recovery".into(), e.est_ref_from_src)),
         Err(e) => {
             log::warn!(
