@@ -280,10 +280,10 @@ fn bench_job(registry: &Registry, job: &JobArgs, stages: Stages) -> Result<ExitC
     }
     let env = |k: &str| std::env::var(k).ok();
     let shard = rgbd::shard::resolve(job.shard, &env)?;
-    if job.shard.is_none() && stages == Stages::Run && rgbd::shard::in_slurm_array(&env) {
-        log::warn!(
-            "this is a Slurm array task but no --shard was given: it runs every pair (give --shard auto to split them)"
-        );
+    if stages == Stages::Run
+        && let Some(warning) = rgbd::shard::unsharded_array_warning(job.shard, &env, "every pair")
+    {
+        log::warn!("{warning}");
     }
     let command = rgbd::provenance::shell_words(&std::env::args().collect::<Vec<_>>());
     let bars = Bars::default();

@@ -312,6 +312,20 @@ pub fn in_slurm_array(var: &dyn Fn(&str) -> Option<String>) -> bool {
     var("SLURM_ARRAY_TASK_ID").is_some()
 }
 
+/// The warning for a Slurm array task started without `--shard` (`arg` is `None`):
+/// every task would do all of `work` ("every scene", "every pair"). `None` otherwise.
+pub fn unsharded_array_warning(
+    arg: Option<ShardArg>,
+    var: &dyn Fn(&str) -> Option<String>,
+    work: &str,
+) -> Option<String> {
+    (arg.is_none() && in_slurm_array(var)).then(|| {
+        format!(
+            "this is a Slurm array task but no --shard was given: it does {work} (give --shard auto to split them)"
+        )
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -503,5 +517,20 @@ mod tests {
         );
         assert!(e.to_string().contains("--shard 1/4 disagrees"), "{e}");
         assert!(in_slurm_array(&slurm_task(1, 0, 3)) && !in_slurm_array(&none));
+        assert_eq!(
+            unsharded_array_warning(None, &slurm_task(1, 0, 3), "every pair").as_deref(),
+            Some(
+                "this is a Slurm array task but no --shard was given: it does every pair (give --shard auto to split them)"
+            )
+        );
+        assert_eq!(
+            unsharded_array_warning(
+                Some(ShardArg::Auto { count: None }),
+                &slurm_task(1, 0, 3),
+                "x"
+            ),
+            None
+        );
+        assert_eq!(unsharded_array_warning(None, &none, "x"), None);
     }
 }

@@ -268,10 +268,8 @@ fn run_generate(a: GenerateArgs) -> Result<()> {
     let lib = config.objects_from.open()?;
     let env = |k: &str| std::env::var(k).ok();
     let shard = rgbd::shard::resolve(a.shard, &env)?;
-    if a.shard.is_none() && rgbd::shard::in_slurm_array(&env) {
-        log::warn!(
-            "this is a Slurm array task but no --shard was given: it generates every scene (give --shard auto to split them)"
-        );
+    if let Some(warning) = rgbd::shard::unsharded_array_warning(a.shard, &env, "every scene") {
+        log::warn!("{warning}");
     }
     let mine: Vec<u32> = (0..config.scenes)
         .filter(|&i| shard.owns(u64::from(i)))
