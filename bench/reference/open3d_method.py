@@ -4,19 +4,21 @@ as bench's own baselines (registration::classic::ClassicConfig), for side-by-sid
     bench ... --external 'open3d-icp=python3 bench/reference/open3d_method.py icp' \
               --external 'open3d-fpfh=python3 bench/reference/open3d_method.py fpfh'
 
-bench appends the pair-list and output paths. Open3D runs single-threaded with a
-fixed seed (its multi-threaded RANSAC is not reproducible; METHOD-SOURCES.md §11).
-Each output line carries "seconds": the registration time without start-up.
+bench appends the pair-list and output paths; with `--external-worker` instead of
+`--external` the script starts once per bench thread and answers pair after pair on
+its pipes (external_protocol.py). Open3D runs single-threaded, seeded afresh for every
+pair (its multi-threaded RANSAC is not reproducible; METHOD-SOURCES.md §11). Each output
+line carries "seconds": the registration time without start-up.
 """
-import json
 import os
 import sys
-import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import open3d as o3d  # noqa: E402
+
+import external_protocol  # noqa: E402
 
 VOXEL_M = 0.025
 NORMAL_RADIUS_M = 0.05
@@ -61,25 +63,19 @@ def fpfh(src, ref):
     return icp(src, ref, result.transformation)
 
 
-def main(method, pairs_path, out_path):
-    o3d.utility.random.seed(77)
+def main(method, paths):
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-    out = []
-    for text in open(pairs_path):
-        if not text.strip():
-            continue
-        line = json.loads(text)
-        t0 = time.perf_counter()
+
+    def register(line):
         src, ref = cloud(line, "src"), cloud(line, "ref")
         T = icp(src, ref, np.eye(4)) if method == "icp" else fpfh(src, ref)
-        out.append({"pair_id": line["pair_id"], "est_ref_from_src": np.asarray(T).tolist(),
-                    "seconds": time.perf_counter() - t0})
-    with open(out_path, "w") as f:
-        for o in out:
-            f.write(json.dumps(o) + "\n")
+        return {"est_ref_from_src": np.asarray(T).tolist()}
+
+    external_protocol.serve(register, lambda: o3d.utility.random.seed(77), paths,
+                            "usage: open3d_method.py icp|fpfh [PAIRS.jsonl OUT.jsonl]")
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 4 or sys.argv[1] not in ("icp", "fpfh"):
-        sys.exit("usage: open3d_method.py icp|fpfh PAIRS.jsonl OUT.jsonl")
-    main(*sys.argv[1:])
+    if len(sys.argv) < 2 or sys.argv[1] not in ("icp", "fpfh"):
+        sys.exit("usage: open3d_method.py icp|fpfh [PAIRS.jsonl OUT.jsonl]")
+    main(sys.argv[1], sys.argv[2:])

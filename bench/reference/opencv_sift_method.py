@@ -1,26 +1,28 @@
 """OpenCV's SIFT + Open3D's correspondence RANSAC as a bench `external` method: the
-independent counterpart of bench's `sift` (registration::classic::SiftMethod), with the
+independent counterpart of bench's `sift` (`registration::classic::sift`), with the
 same settings, for side-by-side runs:
 
     bench ... --external 'opencv-sift=python3 bench/reference/opencv_sift_method.py'
 
-bench appends the pair-list and output paths. Per pair: `cv2.SIFT_create()` with its
+bench appends the pair-list and output paths; with `--external-worker` instead of
+`--external` the script starts once per bench thread and answers pair after pair on its
+pipes (external_protocol.py), seeded afresh for every pair. Per pair: `cv2.SIFT_create()` with its
 defaults on each grey image, brute-force L2 matching with Lowe's ratio test (0.8),
 matched pixels back-projected with their depth (fewer than 6 is a failure), then
 Open3D's `registration_ransac_based_on_correspondence` (3.75 cm, 100k iterations at
 0.999, single-threaded and seeded) and a point-to-point refit on its inliers.
 Each output line carries "seconds": the registration time without start-up.
 """
-import json
 import os
 import sys
-import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import open3d as o3d  # noqa: E402
+
+import external_protocol  # noqa: E402
 
 RATIO = 0.8
 MIN_MATCHES = 6
@@ -70,27 +72,19 @@ def register(line):
     return T
 
 
-def main(pairs_path, out_path):
-    o3d.utility.random.seed(77)
+def main(paths):
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     cv2.setNumThreads(1)
-    out = []
-    for text in open(pairs_path):
-        if not text.strip():
-            continue
-        line = json.loads(text)
-        t0 = time.perf_counter()
+
+    def answer(line):
         try:
-            row = {"est_ref_from_src": np.asarray(register(line)).tolist()}
+            return {"est_ref_from_src": np.asarray(register(line)).tolist()}
         except ValueError as e:
-            row = {"error": str(e)}
-        out.append({"pair_id": line["pair_id"], **row, "seconds": time.perf_counter() - t0})
-    with open(out_path, "w") as f:
-        for o in out:
-            f.write(json.dumps(o) + "\n")
+            return {"error": str(e)}
+
+    external_protocol.serve(answer, lambda: o3d.utility.random.seed(77), paths,
+                            "usage: opencv_sift_method.py [PAIRS.jsonl OUT.jsonl]")
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3:
-        sys.exit("usage: opencv_sift_method.py PAIRS.jsonl OUT.jsonl")
-    main(*sys.argv[1:])
+    main(sys.argv[1:])

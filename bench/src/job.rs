@@ -13,6 +13,7 @@ use rgbd::progress::Progress;
 use rgbd::shard::Shard;
 use serde::{Deserialize, Serialize};
 
+use crate::external::Invocation;
 use crate::methods::MethodSpec;
 use crate::metrics::Metric;
 use crate::metrics::psnr3d::{PsnrConvention, PsnrParams};
@@ -66,8 +67,11 @@ pub struct JobConfig {
     pub splits: Vec<SplitKind>,
     /// Methods by name (`identity`, `icp`, `f2m:CKPT`, `METHOD+icp`, ...).
     pub methods: Vec<String>,
-    /// External methods, `NAME=COMMAND`.
+    /// External methods, `NAME=COMMAND`, one process per pair.
     pub externals: Vec<String>,
+    /// External worker programs, `NAME=COMMAND`, one process per bench thread.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub external_workers: Vec<String>,
     /// Per-pair timeout of every method, seconds.
     pub timeout_s: f64,
     /// 3D-PSNR convention.
@@ -100,10 +104,14 @@ impl JobConfig {
                 self.timeout_s
             )));
         }
-        let externals = self
-            .externals
+        let per_pair = self.externals.iter().map(|e| (e, Invocation::PerPair));
+        let workers = self
+            .external_workers
             .iter()
-            .map(|e| MethodSpec::external(e, self.timeout_s))
+            .map(|e| (e, Invocation::Worker));
+        let externals = per_pair
+            .chain(workers)
+            .map(|(e, invocation)| MethodSpec::external(e, invocation, self.timeout_s))
             .collect::<Result<Vec<_>, _>>()?;
         let mut specs = self
             .methods
@@ -116,7 +124,7 @@ impl JobConfig {
         for s in &specs {
             if !seen.insert(s.name().to_string()) {
                 return Err(JobError::Config(format!(
-                    "method {} is listed twice (in --methods or --external)",
+                    "method {} is listed twice (in --methods, --external or --external-worker)",
                     s.name()
                 )));
             }
@@ -232,6 +240,7 @@ pub fn run(
         configs.push(SettingRecord {
             classic: registration::classic::ClassicConfig::default(),
             externals: &config.externals,
+            external_workers: &config.external_workers,
             limit: config.limit,
             methods: &names,
             pairs: key,
@@ -256,6 +265,9 @@ struct SettingRecord<'a> {
     classic: registration::classic::ClassicConfig,
     /// `--external NAME=COMMAND` entries.
     externals: &'a [String],
+    /// `--external-worker NAME=COMMAND` entries.
+    #[serde(skip_serializing_if = "<[String]>::is_empty")]
+    external_workers: &'a [String],
     /// Only the first N pairs.
     limit: Option<usize>,
     /// Every method's name, externals last.

@@ -102,7 +102,7 @@ struct JobArgs {
     /// by hand); only --out and --shard may be given beside it.
     #[arg(long, value_name = "FILE", conflicts_with_all = [
         "dataset", "dataset_split", "setting", "protocol", "every", "split", "methods",
-        "external", "timeout_s", "psnr_convention", "limit",
+        "external", "external_worker", "timeout_s", "psnr_convention", "limit",
     ])]
     config: Option<PathBuf>,
     /// Dataset name, as in the registry.
@@ -132,9 +132,15 @@ struct JobArgs {
         default_value = "identity,oracle,icp,fpfh,sift"
     )]
     methods: Vec<String>,
-    /// An external method, NAME=COMMAND (repeatable; see `bench::external`).
+    /// An external method, NAME=COMMAND, started once per pair with the pair-list and
+    /// output paths appended (repeatable; see `bench::external`).
     #[arg(long, value_name = "NAME=COMMAND")]
     external: Vec<String>,
+    /// An external worker program, NAME=COMMAND, started once per bench thread: it reads
+    /// one pair line at a time on stdin and answers each with one line on stdout
+    /// (repeatable; see `bench::external`).
+    #[arg(long, value_name = "NAME=COMMAND")]
+    external_worker: Vec<String>,
     /// Per-pair timeout of every method, seconds: a pair past it is recorded as failed
     /// and the run goes on (see `bench::watchdog`).
     #[arg(long, default_value_t = 120.0, value_parser = positive_finite)]
@@ -265,6 +271,7 @@ fn job_config(job: &JobArgs) -> Result<JobConfig> {
         splits: job.split.clone(),
         methods: job.methods.clone(),
         externals: job.external.clone(),
+        external_workers: job.external_worker.clone(),
         timeout_s: job.timeout_s,
         psnr_convention: job.psnr_convention,
         limit: job.limit,

@@ -8,7 +8,7 @@ use registration::classic::refine::IcpRefined;
 use registration::methods::{CLASSIC_NAMES, Method, classic_settings};
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
 
-use crate::external::ExternalMethod;
+use crate::external::{ExternalMethod, Invocation};
 
 /// A method, by name, as the command line and result files spell it.
 #[derive(Clone, Debug, PartialEq)]
@@ -32,6 +32,8 @@ pub enum MethodSpec {
         name: String,
         /// Shell command (see [`crate::external`]).
         command: String,
+        /// One process per pair, or one worker process per bench thread.
+        invocation: Invocation,
         /// Per-pair timeout, seconds.
         timeout_s: f64,
     },
@@ -62,8 +64,8 @@ pub enum MethodParseError {
         /// Why it does not load.
         error: registration::train::TrainError,
     },
-    /// `--external` without `=`.
-    #[error("--external expects NAME=COMMAND, got {0:?}")]
+    /// `--external` or `--external-worker` without `=`.
+    #[error("--external and --external-worker expect NAME=COMMAND, got {0:?}")]
     ExternalForm(String),
     /// An external name that is not `[A-Za-z0-9._-]+`.
     #[error("external method name {0:?} must be [A-Za-z0-9._-]+")]
@@ -118,8 +120,12 @@ impl MethodSpec {
             })
     }
 
-    /// Parses `NAME=COMMAND`.
-    pub fn external(arg: &str, timeout_s: f64) -> Result<MethodSpec, MethodParseError> {
+    /// Parses `NAME=COMMAND`, a program started as `invocation` says.
+    pub fn external(
+        arg: &str,
+        invocation: Invocation,
+        timeout_s: f64,
+    ) -> Result<MethodSpec, MethodParseError> {
         let (name, command) = arg
             .split_once('=')
             .ok_or_else(|| MethodParseError::ExternalForm(arg.to_string()))?;
@@ -133,6 +139,7 @@ impl MethodSpec {
         Ok(MethodSpec::External {
             name: name.into(),
             command: command.into(),
+            invocation,
             timeout_s,
         })
     }
@@ -154,9 +161,18 @@ impl MethodSpec {
             MethodSpec::Identity | MethodSpec::Oracle => serde_json::Value::Null,
             MethodSpec::Registration(m) => m.settings(),
             MethodSpec::External {
-                command, timeout_s, ..
+                command,
+                invocation,
+                timeout_s,
+                ..
             } => {
-                serde_json::json!({ "command": command, "timeout_s": timeout_s })
+                let mut settings =
+                    serde_json::json!({ "command": command, "timeout_s": timeout_s });
+                // Per-pair programs keep the fingerprint they had before workers existed.
+                if *invocation == Invocation::Worker {
+                    settings["invocation"] = "worker".into();
+                }
+                settings
             }
             MethodSpec::Refined { inner, .. } => {
                 serde_json::json!({ "inner": inner.fingerprint(), "icp": classic_settings() })
@@ -192,10 +208,12 @@ impl MethodSpec {
             MethodSpec::External {
                 name,
                 command,
+                invocation,
                 timeout_s,
             } => Box::new(ExternalMethod::new(
                 name,
                 command,
+                *invocation,
                 std::time::Duration::from_secs_f64(*timeout_s),
                 work_dir.join("external").join(name),
             )),
@@ -236,7 +254,7 @@ mod tests {
 
     #[test]
     fn refinement_parses_for_builtins_and_externals_and_names_its_inner_method() {
-        let ext = MethodSpec::external("mine=python3 x.py", 30.0).unwrap();
+        let ext = MethodSpec::external("mine=python3 x.py", Invocation::PerPair, 30.0).unwrap();
         let externals = [ext.clone()];
         let r = MethodSpec::parse("sift+icp", &externals).unwrap();
         assert_eq!(r.name(), "sift+icp");
@@ -279,6 +297,25 @@ mod tests {
                 .build(std::path::Path::new("."))
                 .name(),
             "icp+icp"
+        );
+    }
+
+    /// A per-pair program's fingerprint is the one it had before worker programs
+    /// existed (runs made then still resume); the same command as a worker differs.
+    #[test]
+    fn an_external_fingerprint_names_a_worker_only() {
+        let per_pair = MethodSpec::external("m=prog", Invocation::PerPair, 30.0).unwrap();
+        let worker = MethodSpec::external("m=prog", Invocation::Worker, 30.0).unwrap();
+        assert_eq!(
+            per_pair.fingerprint()["settings"],
+            serde_json::json!({ "command": "prog", "timeout_s": 30.0 })
+        );
+        assert_eq!(worker.fingerprint()["settings"]["invocation"], "worker");
+        assert_ne!(per_pair.fingerprint(), worker.fingerprint());
+        let err = MethodSpec::external("prog", Invocation::Worker, 30.0).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "--external and --external-worker expect NAME=COMMAND, got \"prog\""
         );
     }
 }

@@ -1,9 +1,11 @@
 //! The harness on real pairs: sanity methods score what they must, failures of an
-//! external method are recorded on exactly the pairs it failed, runs resume.
+//! external method (per-pair or worker) are recorded on exactly the pairs it failed,
+//! runs resume.
 
 use std::path::Path;
 
 use bench::eval::evaluate;
+use bench::external::Invocation;
 use bench::methods::MethodSpec;
 use bench::metrics::Metric;
 use bench::metrics::psnr3d::PsnrParams;
@@ -127,7 +129,12 @@ esac
         ),
     )
     .unwrap();
-    let spec = MethodSpec::external(&format!("flaky=sh {}", script.display()), 2.0).unwrap();
+    let spec = MethodSpec::external(
+        &format!("flaky=sh {}", script.display()),
+        Invocation::PerPair,
+        2.0,
+    )
+    .unwrap();
     run_all(&list, &source, std::slice::from_ref(&spec), dir.path());
     let records = read_estimates(&estimates_path(dir.path(), "flaky")).unwrap();
     assert_eq!(records.len(), list.pairs.len(), "nothing is dropped");
@@ -155,6 +162,97 @@ esac
     )
     .unwrap();
     assert!(dir.path().join("table_all.tex").is_file(), "{warnings:?}");
+}
+
+/// A worker program is started once per bench thread, not per pair: it answers pair
+/// after pair over its pipes, and a crash, a hang, garbage or an answer for another pair
+/// fails exactly that pair, with its reason, and restarts the program for the next one.
+#[test]
+fn a_worker_program_serves_many_pairs_and_fails_only_the_bad_ones() {
+    let (source, list) = icl(Protocol::AllPairs {
+        spacing: 20,
+        every: 20,
+    });
+    assert!(list.pairs.len() >= 9, "{}", list.pairs.len());
+    let dir = tempfile::tempdir().unwrap();
+    let starts = dir.path().join("starts.txt");
+    let script = dir.path().join("worker.sh");
+    let bad: Vec<&String> = list.pairs[..4].iter().map(|p| &p.src_id).collect();
+    std::fs::write(
+        &script,
+        format!(
+            r#"#!/bin/sh
+echo started >> "{starts}"
+[ "$F2M_PROTOCOL" = worker ] || exit 9
+while IFS= read -r line; do
+  id=$(printf '%s\n' "$line" | sed 's/.*"pair_id":"\([^"]*\)".*/\1/')
+  case "$id" in
+    *:{crash}) echo "boom on $id" >&2; exit 3 ;;
+    *:{hang}) exec sleep 30 ;;
+    *:{garbage}) echo "this is not json" ;;
+    *:{other}) echo '{{"pair_id": "someone else", "error": "x"}}' ;;
+    *) echo ""; printf '{{"pair_id": "%s", "est_ref_from_src": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]], "seconds": 0.5}}\n' "$id" ;;
+  esac
+done
+"#,
+            starts = starts.display(),
+            crash = bad[0],
+            hang = bad[1],
+            garbage = bad[2],
+            other = bad[3],
+        ),
+    )
+    .unwrap();
+    let spec = MethodSpec::external(
+        &format!("served=sh {}", script.display()),
+        Invocation::Worker,
+        2.0,
+    )
+    .unwrap();
+    let threads = 2;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| run_all(&list, &source, std::slice::from_ref(&spec), dir.path()));
+    let records = read_estimates(&estimates_path(dir.path(), "served")).unwrap();
+    assert_eq!(records.len(), list.pairs.len(), "nothing is dropped");
+    for (i, r) in records.iter().enumerate() {
+        assert_eq!(r.status == Status::Failed, i < 4, "pair {i}: {r:?}");
+        if i >= 4 {
+            assert_eq!(r.est_ref_from_src, Some(rgbd::Pose::identity()), "pair {i}");
+        }
+    }
+    let error = |i: usize| records[i].error.clone().unwrap();
+    assert!(
+        error(0).contains("the worker exited before answering") && error(0).contains("boom on"),
+        "{}",
+        error(0)
+    );
+    assert!(error(1).contains("timed out"), "{}", error(1));
+    assert!(
+        error(2).contains("no parseable output line"),
+        "{}",
+        error(2)
+    );
+    assert!(
+        error(3).contains("answered for pair someone else"),
+        "{}",
+        error(3)
+    );
+    // One start per thread, and one more after each of the four failures at most.
+    let started = std::fs::read_to_string(&starts).unwrap().lines().count();
+    assert!(
+        (1..=threads + 4).contains(&started) && started < list.pairs.len(),
+        "{started} starts for {} pairs",
+        list.pairs.len()
+    );
+    // The timings name the exchange and the program's own time.
+    let timings = std::fs::read_to_string(dir.path().join("served.timings.csv")).unwrap();
+    assert!(
+        timings.contains("exchange=") && timings.contains("method=0.5"),
+        "{timings}"
+    );
 }
 
 #[test]
