@@ -55,63 +55,12 @@ fn write_scannet(d: &Path, frames: &[RgbdFrame]) {
 
 /// A 7-Scenes sequence `seq-01` of `frames` under `d`.
 fn write_seven_scenes(d: &Path, frames: &[RgbdFrame]) {
-    let seq = d.join("seq-01");
-    let enc = rgbd::formats::seven_scenes::depth_encoding();
-    for (i, f) in frames.iter().enumerate() {
-        write_color(&seq.join(format!("frame-{i:06}.color.png")), &f.color).unwrap();
-        write_depth_png(
-            &seq.join(format!("frame-{i:06}.depth.png")),
-            &f.depth,
-            enc.scale,
-        )
-        .unwrap();
-        let m = f.world_from_camera.unwrap().matrix();
-        let rows: Vec<String> = (0..4)
-            .map(|r| {
-                (0..4)
-                    .map(|c| m[(r, c)].to_string())
-                    .collect::<Vec<_>>()
-                    .join("\t")
-            })
-            .collect();
-        std::fs::write(seq.join(format!("frame-{i:06}.pose.txt")), rows.join("\n")).unwrap();
-    }
+    rgbd::formats::seven_scenes::write_sequence(&d.join("seq-01"), frames).unwrap();
 }
 
 /// A ScanNet++ iPhone capture of `frames` under `d`.
 fn write_scannetpp(d: &Path, frames: &[RgbdFrame]) {
-    let k = camera();
-    let mut entries = Vec::new();
-    for (i, f) in frames.iter().enumerate() {
-        let id = format!("frame_{i:06}");
-        write_color(&d.join(format!("iphone/rgb/{id}.jpg")), &f.color).unwrap();
-        write_depth_png(&d.join(format!("iphone/depth/{id}.png")), &f.depth, 1000.0).unwrap();
-        let m = f.world_from_camera.unwrap().matrix();
-        let rows: Vec<String> = (0..4)
-            .map(|r| {
-                format!(
-                    "[{}, {}, {}, {}]",
-                    m[(r, 0)],
-                    m[(r, 1)],
-                    m[(r, 2)],
-                    m[(r, 3)]
-                )
-            })
-            .collect();
-        entries.push(format!(
-            "\"{id}\": {{\"aligned_pose\": [{}], \"intrinsic\": [[{}, 0, {}], [0, {}, {}], [0, 0, 1]]}}",
-            rows.join(", "),
-            k.fx,
-            k.cx,
-            k.fy,
-            k.cy
-        ));
-    }
-    std::fs::write(
-        d.join("iphone/pose_intrinsic_imu.json"),
-        format!("{{\n{}\n}}\n", entries.join(",\n")),
-    )
-    .unwrap();
+    rgbd::formats::scannetpp::write_scene(d, frames).unwrap();
 }
 
 /// One broken dataset: its name, format, writer, extra registry lines, how it is
@@ -208,7 +157,7 @@ fn cases() -> Vec<Case> {
                 let t = std::fs::read_to_string(&p).unwrap();
                 std::fs::write(
                     &p,
-                    t.replacen("\"aligned_pose\": [", "\"aligned_pose\": [,", 1),
+                    t.replacen("\"aligned_pose\":[", "\"aligned_pose\":[,", 1),
                 )
                 .unwrap();
             },

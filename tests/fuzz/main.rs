@@ -326,43 +326,10 @@ fn fuzz_scannet_scene() {
 
 #[test]
 fn fuzz_scannetpp_json() {
-    use rgbd::image::{write_color, write_depth_png};
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("0a5c013435");
-    let fs = frames();
-    let k = fs[0].intrinsics;
-    let mut entries = Vec::new();
-    for (i, f) in fs.iter().enumerate() {
-        let id = format!("frame_{i:06}");
-        write_color(&root.join(format!("iphone/rgb/{id}.jpg")), &f.color).unwrap();
-        write_depth_png(
-            &root.join(format!("iphone/depth/{id}.png")),
-            &f.depth,
-            1000.0,
-        )
-        .unwrap();
-        let m = f.world_from_camera.unwrap().matrix();
-        let rows: Vec<String> = (0..4)
-            .map(|r| {
-                format!(
-                    "[{}, {}, {}, {}]",
-                    m[(r, 0)],
-                    m[(r, 1)],
-                    m[(r, 2)],
-                    m[(r, 3)]
-                )
-            })
-            .collect();
-        entries.push(format!(
-            r#""{id}": {{"aligned_pose": [{}], "intrinsic": [[{}, 0, {}], [0, {}, {}], [0, 0, 1]]}}"#,
-            rows.join(", "),
-            k.fx,
-            k.cx,
-            k.fy,
-            k.cy
-        ));
-    }
-    let json = format!("{{{}}}", entries.join(",\n"));
+    rgbd::formats::scannetpp::write_scene(&root, &frames()).unwrap();
+    let json = std::fs::read_to_string(root.join("iphone/pose_intrinsic_imu.json")).unwrap();
     let path = root.join("iphone/pose_intrinsic_imu.json");
     fuzz("scannetpp", vec![json.into_bytes()], |b| {
         write(&path, b);
@@ -376,26 +343,11 @@ fn fuzz_scannetpp_json() {
 
 #[test]
 fn fuzz_seven_scenes_and_3dmatch_rgbd() {
-    use rgbd::image::{write_color, write_depth_png};
     let dir = tempfile::tempdir().unwrap();
     let seq = dir.path().join("chess/seq-01");
     let fs = frames();
-    let encoding = rgbd::formats::seven_scenes::depth_encoding();
-    let mut pose0 = Vec::new();
-    for (i, f) in fs.iter().enumerate() {
-        write_color(&seq.join(format!("frame-{i:06}.color.png")), &f.color).unwrap();
-        write_depth_png(
-            &seq.join(format!("frame-{i:06}.depth.png")),
-            &f.depth,
-            encoding.scale,
-        )
-        .unwrap();
-        let text = pose_rows(&f.world_from_camera.unwrap()).replace(' ', "\t") + "\n";
-        write(&seq.join(format!("frame-{i:06}.pose.txt")), text.as_bytes());
-        if i == 0 {
-            pose0 = text.into_bytes();
-        }
-    }
+    rgbd::formats::seven_scenes::write_sequence(&seq, &fs).unwrap();
+    let pose0 = std::fs::read(seq.join("frame-000000.pose.txt")).unwrap();
     let k = fs[0].intrinsics;
     let intrinsics = format!("{} 0 {}\n0 {} {}\n0 0 1\n", k.fx, k.cx, k.fy, k.cy).into_bytes();
     let names = [

@@ -107,3 +107,31 @@ pub struct ReadOptions {
     /// `poses.txt`.
     pub keep_unposed: bool,
 }
+
+/// What every writer of a one-camera layout checks of each frame it writes: colour and
+/// depth of one size, and the intrinsics of the first frame (`first` holds them once
+/// seen). The error names `root` and the frame.
+pub(crate) fn check_writable(
+    root: &Path,
+    frame: &crate::frame::RgbdFrame,
+    first: &mut Option<Intrinsics>,
+) -> Result<()> {
+    use crate::error::Error;
+    frame
+        .check_sizes()
+        .map_err(|m| Error::invalid(root, format!("frame {}: {m}", frame.id)))?;
+    match first {
+        None => *first = Some(frame.intrinsics),
+        Some(k) if *k != frame.intrinsics => {
+            return Err(Error::invalid(
+                root,
+                format!(
+                    "frame {}: intrinsics differ from the first frame's",
+                    frame.id
+                ),
+            ));
+        }
+        Some(_) => {}
+    }
+    Ok(())
+}

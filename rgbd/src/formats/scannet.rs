@@ -106,22 +106,7 @@ pub fn write_scene<'a>(
     let mut count = 0;
     let mut intrinsics = None;
     for (i, frame) in frames.into_iter().enumerate() {
-        frame
-            .check_sizes()
-            .map_err(|m| Error::invalid(root, format!("frame {}: {m}", frame.id)))?;
-        match intrinsics {
-            None => intrinsics = Some(frame.intrinsics),
-            Some(k) if k != frame.intrinsics => {
-                return Err(Error::invalid(
-                    root,
-                    format!(
-                        "frame {}: intrinsics differ from the first frame's",
-                        frame.id
-                    ),
-                ));
-            }
-            Some(_) => {}
-        }
+        super::check_writable(root, frame, &mut intrinsics)?;
         write_color(&root.join(format!("color/{i}.jpg")), &frame.color)?;
         write_depth_png(&root.join(format!("depth/{i}.png")), &frame.depth, 1000.0)?;
         let pose_text = match &frame.world_from_camera {

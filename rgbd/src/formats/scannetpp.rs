@@ -126,11 +126,76 @@ fn matrix3(v: &Value) -> Option<[f64; 9]> {
     numbers(v)?.try_into().ok()
 }
 
+/// Writes frames as one ScanNet++ iPhone scene under `root` (`root/iphone/`), every file
+/// atomically: `rgb/frame_NNNNNN.jpg` (JPEG at the frame's resolution), `depth/`
+/// (16-bit millimetres) and `pose_intrinsic_imu.json`, one frame per line, with its
+/// `aligned_pose` (camera-to-world; none for a frame without a pose, which readers
+/// drop) and `intrinsic` (the frame's: colour and depth share its grid). Frames are
+/// numbered 0, 1, ... in order and must share the first one's intrinsics. Returns the
+/// frames written.
+pub fn write_scene<'a>(
+    root: &Path,
+    frames: impl IntoIterator<Item = &'a crate::frame::RgbdFrame>,
+) -> Result<usize> {
+    let iphone = root.join("iphone");
+    let mut first = None;
+    let mut entries = Vec::new();
+    for (i, frame) in frames.into_iter().enumerate() {
+        super::check_writable(root, frame, &mut first)?;
+        let id = format!("frame_{i:06}");
+        crate::image::write_color(&iphone.join(format!("rgb/{id}.jpg")), &frame.color)?;
+        crate::image::write_depth_png(
+            &iphone.join(format!("depth/{id}.png")),
+            &frame.depth,
+            1000.0,
+        )?;
+        let k = frame.intrinsics;
+        let mut entry = serde_json::json!({
+            "intrinsic": [[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]],
+        });
+        if let Some(pose) = &frame.world_from_camera {
+            let m = pose.row_major();
+            entry["aligned_pose"] = (0..4).map(|r| m[4 * r..4 * r + 4].to_vec()).collect();
+        }
+        entries.push(format!("{}: {entry}", Value::from(id)));
+    }
+    let text = format!("{{\n{}\n}}\n", entries.join(",\n"));
+    crate::io::atomic_write_bytes(&iphone.join("pose_intrinsic_imu.json"), text.as_bytes())?;
+    Ok(entries.len())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::image::{write_color, write_depth_png};
     use crate::synthetic::room_frame;
+
+    /// What `write_scene` writes, `open` reads back: the posed frames, depth to the
+    /// millimetre, the intrinsics and the poses to 1e-9; the unposed frame is dropped.
+    #[test]
+    fn written_scenes_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("0a5c013435");
+        let k = Intrinsics::PRIMESENSE_640X480.resized(64, 48);
+        let mut frames: Vec<_> = (0..3).map(|i| room_frame(i, &k, 2.0)).collect();
+        frames[1].world_from_camera = None;
+        assert_eq!(write_scene(&root, &frames).unwrap(), 3);
+        let json = std::fs::read_to_string(root.join("iphone/pose_intrinsic_imu.json")).unwrap();
+        assert_eq!(json.lines().count(), 5, "one frame per line: {json}");
+        let seq = open("0a5c013435", &root, &ReadOptions::default()).unwrap();
+        assert_eq!(seq.len(), 2);
+        assert_eq!(seq.notes.len(), 1);
+        assert_eq!(seq.intrinsics, k);
+        for (loaded, written) in [(0, &frames[0]), (1, &frames[2])] {
+            let f = seq.load(loaded).unwrap();
+            assert_eq!(f.depth, written.depth);
+            let (a, b) = (
+                f.world_from_camera.unwrap(),
+                written.world_from_camera.unwrap(),
+            );
+            assert!((a.matrix() - b.matrix()).abs().max() < 1e-9);
+        }
+    }
 
     #[test]
     fn reads_frames_with_aligned_poses_and_scaled_intrinsics() {

@@ -119,11 +119,77 @@ pub fn open(name: &str, seq_root: &Path, options: &ReadOptions) -> Result<Sequen
     Ok(seq)
 }
 
+/// Writes frames as one sequence folder `seq_root` (`<scene>/seq-XX`) of the 7-Scenes
+/// and 3DMatch RGB-D layout, every file atomically: `frame-XXXXXX.color.png`,
+/// `frame-XXXXXX.depth.png` (16-bit millimetres, 0 where invalid) and
+/// `frame-XXXXXX.pose.txt` (4x4 camera-to-world; a frame without a pose gets `-inf`
+/// rows, which readers drop). Frames are numbered 0, 1, ... in order and must share
+/// the first one's intrinsics, which the layout does not store: give them in the
+/// registry (or a 640x480 scene's `camera-intrinsics.txt`). Returns the frames written.
+pub fn write_sequence<'a>(
+    seq_root: &Path,
+    frames: impl IntoIterator<Item = &'a crate::frame::RgbdFrame>,
+) -> Result<usize> {
+    let scale = depth_encoding().scale;
+    let mut first = None;
+    let mut count = 0;
+    for (i, frame) in frames.into_iter().enumerate() {
+        super::check_writable(seq_root, frame, &mut first)?;
+        let file = |kind: &str| seq_root.join(format!("frame-{i:06}.{kind}"));
+        crate::image::write_color(&file("color.png"), &frame.color)?;
+        crate::image::write_depth_png(&file("depth.png"), &frame.depth, scale)?;
+        let pose = match &frame.world_from_camera {
+            Some(p) => crate::formats::text::format_matrix(p),
+            None => "-inf -inf -inf -inf\n".repeat(4),
+        };
+        crate::io::atomic_write_bytes(&file("pose.txt"), pose.as_bytes())?;
+        count += 1;
+    }
+    Ok(count)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::image::{write_color, write_depth_png};
     use crate::synthetic::room_frame;
+
+    /// What `write_sequence` writes, `open` reads back: the frames with poses, their
+    /// depth to the millimetre, colour exactly (PNG) and poses to 1e-9; the unposed
+    /// frame is dropped with its note. Frames of other intrinsics are refused.
+    #[test]
+    fn written_sequences_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let seq_root = dir.path().join("chess/seq-01");
+        let k = SEVEN_SCENES_INTRINSICS.resized(64, 48);
+        let mut frames: Vec<_> = (0..3).map(|i| room_frame(i, &k, 2.0)).collect();
+        frames[1].world_from_camera = None;
+        assert_eq!(write_sequence(&seq_root, &frames).unwrap(), 3);
+        let options = ReadOptions {
+            intrinsics: Some(k),
+            ..ReadOptions::default()
+        };
+        let seq = open("chess/seq-01", &seq_root, &options).unwrap();
+        assert_eq!(seq.len(), 2);
+        assert_eq!(seq.notes, vec!["1 frames dropped: non-finite pose"]);
+        for (loaded, written) in [(0, &frames[0]), (1, &frames[2])] {
+            let f = seq.load(loaded).unwrap();
+            assert_eq!(f.depth, written.depth);
+            assert_eq!(f.color, written.color);
+            let (a, b) = (
+                f.world_from_camera.unwrap(),
+                written.world_from_camera.unwrap(),
+            );
+            assert!((a.matrix() - b.matrix()).abs().max() < 1e-9);
+        }
+        let other = room_frame(3, &k.resized(32, 24), 2.0);
+        let err = write_sequence(&dir.path().join("x"), [&frames[0], &other]).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("intrinsics differ from the first frame's"),
+            "{err}"
+        );
+    }
 
     #[test]
     fn reads_sequences_drops_inf_poses_and_reorthonormalises() {
