@@ -363,6 +363,38 @@ mod tests {
         )
         .unwrap();
         assert_eq!((r.ref_from_src, r.inliers, r.iterations), (truth(), 30, 0));
+        // With samples: one beats a wrong initial pose (the identity scores no inlier)...
+        let sampled = RansacConfig {
+            max_iterations: 500,
+            ..config
+        };
+        let identity_score = count_inliers(&src, &reference, &Pose::identity(), 0.01);
+        assert_eq!(identity_score, 0);
+        let r = ransac(
+            &src,
+            &reference,
+            &sampled,
+            RansacOptions::default(),
+            &mut rng,
+            Some(Pose::identity()),
+            inliers_score(&src, &reference, 0.01),
+        )
+        .unwrap();
+        assert_eq!(r.inliers, 30);
+        assert!(rotation_error_deg(&r.ref_from_src, &truth()) < 0.01);
+        assert_ne!(r.ref_from_src, Pose::identity());
+        // ...while samples that only tie the exact truth's 30 inliers leave it standing.
+        let r = ransac(
+            &src,
+            &reference,
+            &sampled,
+            RansacOptions::default(),
+            &mut rng,
+            Some(truth()),
+            inliers_score(&src, &reference, 0.01),
+        )
+        .unwrap();
+        assert_eq!((r.ref_from_src, r.inliers), (truth(), 30));
         // Without an initial pose and without samples there is no answer.
         assert!(
             ransac(

@@ -28,7 +28,9 @@ pub struct Estimate {
     /// The correspondences the estimate came from, if the method has them (used for
     /// the inlier ratio).
     pub correspondences: Option<Vec<Correspondence>>,
-    /// Named timings of the method's stages (e.g. `features`, `ransac`).
+    /// Named timings of the method's stages (`registration::pipeline`'s `prepare`,
+    /// `describe`, `match`, `estimate`, `refine`; an external program's `process` or
+    /// `exchange` and its own `method`).
     pub timings: Vec<(String, Duration)>,
 }
 

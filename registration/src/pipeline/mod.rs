@@ -417,5 +417,12 @@ mod tests {
         assert_eq!(seed.of(&ab), Seed::PerPair(77).of(&ab));
         assert_ne!(seed.of(&ab), Seed::PerPair(78).of(&ab));
         assert_eq!(Seed::Fixed(5).of(&ab), 5);
+        // The value is FNV-1a 64 of "a", a zero byte and "b" from 0xcbf29ce484222325 ^ 77
+        // (computed apart, in Python): the seeds every earlier run of the classic methods
+        // drew from, so their results do not move.
+        let (mut a, mut b) = (frame(0), frame(1));
+        a.id = "a".into();
+        b.id = "b".into();
+        assert_eq!(seed.of(&FramePair::new(a, b)), 16628204720513529161);
     }
 }

@@ -216,6 +216,23 @@ mod tests {
 
     /// Against brute force: each output point is the mean of the input points whose
     /// `floor((p - origin) / cell)` is its cell, cells in (z, y, x) order, on both grids.
+    /// A point on a cell boundary falls where Open3D's division puts it: with 2.5 cm
+    /// cells from 0, x = 6.25 cm is (6.25 + 1.25) / 2.5 = 2.9999999999999996 cells in, so
+    /// cell 2, while multiplying by the inverse cell (40) gives exactly 3.
+    #[test]
+    fn a_boundary_point_falls_where_division_puts_it() {
+        let (cell, x) = (0.025, 0.0625f32);
+        let pts = [Point3::origin(), Point3::new(x, 0.0, 0.0)];
+        let grid = VoxelGrid::fit(&pts, cell, GridOrigin::HalfCellBelowMin).unwrap();
+        assert_eq!(grid.cell(&pts[1]), (0, 0, 2));
+        let by_inverse = ((f64::from(x) - grid.origin.x) * (1.0 / cell)).floor();
+        assert_eq!(by_inverse, 3.0, "the fixture separates the two formulas");
+        assert_eq!(
+            voxel_centroids(&pts, cell, GridOrigin::HalfCellBelowMin).len(),
+            2
+        );
+    }
+
     #[test]
     fn centroids_equal_a_brute_force_grouping() {
         use rand::{Rng, SeedableRng};
@@ -234,10 +251,23 @@ mod tests {
             GridOrigin::CellMultipleBelowMin,
         ] {
             let cell = 0.13;
-            let grid = VoxelGrid::fit(&pts, cell, origin).unwrap();
+            // The grouping is written out here, not taken from the grid under test.
+            let lo = pts
+                .iter()
+                .fold(pts[0], |lo, p| lo.inf(p))
+                .coords
+                .cast::<f64>();
+            let start = match origin {
+                GridOrigin::HalfCellBelowMin => lo.map(|c| c - cell / 2.0),
+                GridOrigin::CellMultipleBelowMin => lo.map(|c| (c / cell).floor() * cell),
+            };
+            let index = |p: &Point3<f32>| {
+                let i = |a: usize| ((f64::from(p[a]) - start[a]) / cell).floor() as i64;
+                (i(2), i(1), i(0))
+            };
             let mut groups: std::collections::BTreeMap<Cell, Vec<Point3<f32>>> = Default::default();
             for p in &pts {
-                groups.entry(grid.cell(p)).or_default().push(*p);
+                groups.entry(index(p)).or_default().push(*p);
             }
             let out = voxel_centroids(&pts, cell, origin);
             assert_eq!(out.len(), groups.len(), "{origin:?}");

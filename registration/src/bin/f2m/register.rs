@@ -65,7 +65,8 @@ pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Resu
         .iter()
         .map(|(n, d)| format!("{n} {:.3} s", d.as_secs_f64()))
         .collect();
-    // The estimator's score: the mean weighted distance of the moved correspondences.
+    // The mean weighted distance of the correspondences moved by the final pose (after
+    // the test-time RANSAC refit, so not the weighted SVD's own residual).
     let residual_m = correspondences
         .iter()
         .map(|c| {
@@ -74,7 +75,7 @@ pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Resu
         .sum::<f64>()
         / correspondences.len().max(1) as f64;
     log::info!(
-        "{} correspondences, weighted residual {residual_m:.4} m; {}",
+        "{} correspondences, weighted residual under the final pose {residual_m:.4} m; {}",
         correspondences.len(),
         t.join(", ")
     );
