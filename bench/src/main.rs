@@ -124,8 +124,8 @@ struct JobArgs {
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = SplitKind::ALL.to_vec())]
     split: Vec<SplitKind>,
     /// Methods: identity, oracle, icp, fpfh, fpfh-svd, sift, and trained checkpoints as
-    /// f2m:CKPT_DIR (`f2m train`); METHOD+icp refines any of them, or an --external by its
-    /// name, with fpfh's ICP (e.g. f2m:CKPT+icp).
+    /// f2m:CKPT_DIR (`f2m train`); METHOD+icp refines any of them, or an --external or
+    /// --external-worker by its name, with fpfh's ICP (e.g. f2m:CKPT+icp).
     #[arg(
         long,
         value_delimiter = ',',

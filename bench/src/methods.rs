@@ -51,7 +51,8 @@ pub enum MethodParseError {
     /// No method of that name.
     #[error(
         "unknown method {0:?} (built in: identity, oracle, {classic}; \
-         checkpoints as f2m:CKPT_DIR; add programs with --external NAME=COMMAND; \
+         checkpoints as f2m:CKPT_DIR; add programs with --external NAME=COMMAND \
+         or --external-worker NAME=COMMAND; \
          METHOD+icp refines any of them with ICP)",
         classic = CLASSIC_NAMES.join(", ")
     )]

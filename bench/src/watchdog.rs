@@ -32,16 +32,25 @@ pub struct Watched {
 struct Worker {
     pairs: mpsc::Sender<FramePair>,
     answers: mpsc::Receiver<Answer>,
+    /// Disconnects when the thread has ended, its method dropped.
+    ended: mpsc::Receiver<()>,
 }
+
+/// How long the end of a run waits for a method's thread to drop its method (an
+/// external worker program gets 5 s to exit on end of input).
+const END_WAIT: Duration = Duration::from_secs(10);
 
 impl Worker {
     fn spawn(name: &str, factory: &Factory) -> Worker {
         let (pair_tx, pair_rx) = mpsc::channel::<FramePair>();
         let (answer_tx, answer_rx) = mpsc::channel::<Answer>();
+        let (ended_tx, ended) = mpsc::channel::<()>();
         let factory = Arc::clone(factory);
         std::thread::Builder::new()
             .name(format!("bench-{name}"))
             .spawn(move || {
+                // Declared first, dropped last: after the method.
+                let _ended = ended_tx;
                 let mut method = factory();
                 // Ends when the watchdog drops its sender (a timeout, or the run's end).
                 for pair in pair_rx {
@@ -65,6 +74,19 @@ impl Worker {
         Worker {
             pairs: pair_tx,
             answers: answer_rx,
+            ended,
+        }
+    }
+}
+
+impl Drop for Watched {
+    /// Ends the method's thread and waits (at most [`END_WAIT`]) until it has dropped
+    /// the method, so that what the method holds (an external worker program) is shut
+    /// down before the run goes on. An abandoned thread is not waited for.
+    fn drop(&mut self) {
+        if let Some(worker) = self.worker.take() {
+            drop(worker.pairs);
+            let _ = worker.ended.recv_timeout(END_WAIT);
         }
     }
 }

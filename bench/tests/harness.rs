@@ -167,17 +167,18 @@ esac
 /// A worker program is started once per bench thread, not per pair: it answers pair
 /// after pair over its pipes, and a crash, a hang, garbage or an answer for another pair
 /// fails exactly that pair, with its reason, and restarts the program for the next one.
+/// A program that quits after answering a pair fails no pair.
 #[test]
 fn a_worker_program_serves_many_pairs_and_fails_only_the_bad_ones() {
     let (source, list) = icl(Protocol::AllPairs {
         spacing: 20,
         every: 20,
     });
-    assert!(list.pairs.len() >= 9, "{}", list.pairs.len());
+    assert!(list.pairs.len() >= 10, "{}", list.pairs.len());
     let dir = tempfile::tempdir().unwrap();
     let starts = dir.path().join("starts.txt");
     let script = dir.path().join("worker.sh");
-    let bad: Vec<&String> = list.pairs[..4].iter().map(|p| &p.src_id).collect();
+    let bad: Vec<&String> = list.pairs[..5].iter().map(|p| &p.src_id).collect();
     std::fs::write(
         &script,
         format!(
@@ -191,6 +192,7 @@ while IFS= read -r line; do
     *:{hang}) exec sleep 30 ;;
     *:{garbage}) echo "this is not json" ;;
     *:{other}) echo '{{"pair_id": "someone else", "error": "x"}}' ;;
+    *:{quit}) printf '{{"pair_id": "%s", "est_ref_from_src": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}\n' "$id"; exit 0 ;;
     *) echo ""; printf '{{"pair_id": "%s", "est_ref_from_src": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]], "seconds": 0.5}}\n' "$id" ;;
   esac
 done
@@ -200,6 +202,7 @@ done
             hang = bad[1],
             garbage = bad[2],
             other = bad[3],
+            quit = bad[4],
         ),
     )
     .unwrap();
@@ -240,10 +243,11 @@ done
         "{}",
         error(3)
     );
-    // One start per thread, and one more after each of the four failures at most.
+    // One start per thread, and at most one more after each failure, one more for the
+    // crash's retry and one after the quit.
     let started = std::fs::read_to_string(&starts).unwrap().lines().count();
     assert!(
-        (1..=threads + 4).contains(&started) && started < list.pairs.len(),
+        (1..=threads + 6).contains(&started) && started < list.pairs.len(),
         "{started} starts for {} pairs",
         list.pairs.len()
     );

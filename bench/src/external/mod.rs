@@ -26,28 +26,34 @@
 //! per pair. The command runs through `sh -c` with `F2M_PROTOCOL=worker` set and no
 //! paths appended; bench writes one input line per pair to its standard input and
 //! waits for one output line on its standard output (flushed after each line), then
-//! writes the next. End of input means the run is over: the program exits (it is
-//! killed after 5 s otherwise). Standard error is the program's log; its last lines go
-//! into failure messages. A pair that times out, makes the program exit, or gets an
-//! answer that does not parse or names another pair is a recorded failure of that pair,
-//! and the program is killed and started afresh for the next one. The first pair's time
-//! includes the program's start-up.
+//! writes the next. Standard output carries answers only (blank lines are skipped):
+//! the program logs to standard error, whose last lines go into failure messages. End
+//! of input means the run is over: the program exits, and is killed after 5 s
+//! otherwise. A pair that times out, or gets an answer that does not parse or names
+//! another pair, is a recorded failure of that pair, and the program is killed and
+//! started afresh for the next one. A program found dead before a pair is sent is
+//! replaced first; one that dies on a pair is given the pair once more, fresh (it may
+//! have died of an earlier pair), and the pair fails only if the fresh one dies too,
+//! so a failure never depends on which pairs a thread ran before. The retry shares the
+//! pair's timeout. The first pair's time includes the program's start-up.
+//!
+//! Every program runs in a process group of its own, and a kill (timeout, a worker that
+//! misbehaves) reaches the whole group ([`child`]).
 
-use std::collections::VecDeque;
-use std::io::{BufRead, BufReader, Read, Write};
+mod child;
+mod worker;
+
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Stdio};
-use std::sync::{Arc, Mutex, mpsc};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
 use serde::Deserialize;
 
+use worker::{Failure, WorkerProcess};
+
 /// Depth scale of the frames handed to external programs (0.2 mm steps).
 pub const EXTERNAL_DEPTH_SCALE: f64 = 5000.0;
-
-/// How long a worker program may take to exit once its input has ended.
-const WORKER_EXIT_GRACE: Duration = Duration::from_secs(5);
 
 /// How bench starts an external program.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -163,38 +169,35 @@ impl ExternalMethod {
             format!("{} '{p}' '{o}'", self.command)
         };
         let started = Instant::now();
-        let mut child = Command::new("sh")
-            .arg("-c")
-            .arg(format!("exec {command}"))
-            .env("F2M_PAIRS", &p)
-            .env("F2M_OUT", &o)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| MethodError::External(format!("cannot start `{command}`: {e}")))?;
+        let (mut process, log) = child::spawn(
+            &command,
+            &[("F2M_PAIRS", &p), ("F2M_OUT", &o)],
+            Stdio::null(),
+            Stdio::null(),
+        )?;
         let status = loop {
-            if let Some(status) = child
+            if let Some(status) = process
                 .try_wait()
                 .map_err(|e| MethodError::External(e.to_string()))?
             {
                 break status;
             }
             if started.elapsed() > self.timeout {
-                let _ = child.kill();
-                let _ = child.wait();
+                child::kill(&mut process);
+                log::warn!(
+                    "{}: pair {pair_id} passed the {:.0} s timeout; the program's last log lines: {}",
+                    self.name,
+                    self.timeout.as_secs_f64(),
+                    log.now()
+                );
                 return Err(MethodError::Timeout(self.timeout));
             }
             std::thread::sleep(Duration::from_millis(5));
         };
         if !status.success() {
-            let mut stderr = String::new();
-            if let Some(mut e) = child.stderr.take() {
-                let _ = e.read_to_string(&mut stderr);
-            }
-            let tail: String = stderr.lines().rev().take(3).collect::<Vec<_>>().join(" | ");
             return Err(MethodError::External(format!(
-                "exit status {status}: {tail}"
+                "exit status {status}: {}",
+                log.at_end()
             )));
         }
         let text = std::fs::read_to_string(&out)
@@ -209,33 +212,66 @@ impl ExternalMethod {
         Ok((answer.to_string(), started.elapsed()))
     }
 
-    /// The pair through this thread's worker program (started when there is none): its
-    /// output line and the time of the exchange. On any failure the program is killed,
-    /// so that the next pair starts a fresh one.
+    /// The pair through this thread's worker program: its output line and the time of
+    /// the exchange. A program found dead is replaced before the pair is sent; one that
+    /// dies on the pair gets it once more, fresh, within the same timeout. On any
+    /// failure the program is killed, so that the next pair starts a fresh one.
     fn run_worker(&mut self, pair_id: &str, line: &str) -> Result<(String, Duration), MethodError> {
         let started = Instant::now();
-        if self.worker.is_none() {
-            self.worker = Some(WorkerProcess::start(&self.command)?);
-        }
-        let worker = self.worker.as_mut().expect("started above");
-        let answer = worker.exchange(line, self.timeout).and_then(|answer| {
-            match serde_json::from_str::<OutputLine>(&answer) {
-                Ok(x) if x.pair_id == pair_id => Ok(answer),
-                Ok(x) => Err(MethodError::External(format!(
-                    "the worker answered for pair {} when asked for {pair_id}",
-                    x.pair_id
-                ))),
-                Err(e) => Err(MethodError::External(format!(
-                    "no parseable output line for pair {pair_id}: {e}"
-                ))),
-            }
-        });
-        if answer.is_err()
-            && let Some(w) = self.worker.take()
+        let deadline = started + self.timeout;
+        if let Some(w) = &mut self.worker
+            && let Some(status) = w.exit_status()
         {
-            w.kill();
+            log::warn!(
+                "{}: the worker program exited after its last answer ({status}): {}; starting it again",
+                self.name,
+                w.log_at_end()
+            );
+            self.worker = None;
         }
-        Ok((answer?, started.elapsed()))
+        loop {
+            let fresh = self.worker.is_none();
+            if fresh {
+                self.worker = Some(WorkerProcess::start(&self.command)?);
+            }
+            let w = self.worker.as_mut().expect("started above");
+            let failure = match w.exchange(line, deadline, self.timeout) {
+                Ok(answer) => match serde_json::from_str::<OutputLine>(&answer) {
+                    Ok(x) if x.pair_id == pair_id => return Ok((answer, started.elapsed())),
+                    Ok(x) => MethodError::External(format!(
+                        "the worker answered for pair {} when asked for {pair_id}",
+                        x.pair_id
+                    )),
+                    Err(e) => MethodError::External(format!(
+                        "no parseable output line for pair {pair_id}: {e}; it answered {}; its last log lines: {}",
+                        worker::quoted(&answer),
+                        w.log_now()
+                    )),
+                },
+                Err(Failure::Exited(e)) if !fresh => {
+                    log::warn!(
+                        "{}: the worker program ended on pair {pair_id} ({e}); giving the pair to a fresh one",
+                        self.name
+                    );
+                    self.worker.take().expect("present").kill();
+                    continue;
+                }
+                Err(Failure::Exited(e)) => e,
+                Err(Failure::Other(e)) => {
+                    if matches!(e, MethodError::Timeout(_)) {
+                        log::warn!(
+                            "{}: pair {pair_id} passed the {:.0} s timeout; the program's last log lines: {}",
+                            self.name,
+                            self.timeout.as_secs_f64(),
+                            w.log_now()
+                        );
+                    }
+                    e
+                }
+            };
+            self.worker.take().expect("present").kill();
+            return Err(failure);
+        }
     }
 }
 
@@ -277,145 +313,6 @@ impl RegistrationMethod for ExternalMethod {
                 .push(("method".into(), Duration::from_secs_f64(s)));
         }
         Ok(est)
-    }
-}
-
-/// A running worker program: its input pipe, its output lines (read by a thread, so
-/// that a wait can time out) and the last lines of its standard error.
-struct WorkerProcess {
-    child: Child,
-    stdin: Option<ChildStdin>,
-    lines: mpsc::Receiver<std::io::Result<String>>,
-    stderr_tail: Arc<Mutex<VecDeque<String>>>,
-}
-
-impl WorkerProcess {
-    fn start(command: &str) -> Result<WorkerProcess, MethodError> {
-        let mut child = Command::new("sh")
-            .arg("-c")
-            .arg(format!("exec {command}"))
-            .env("F2M_PROTOCOL", "worker")
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| MethodError::External(format!("cannot start `{command}`: {e}")))?;
-        let stdout = child.stdout.take().expect("piped");
-        let stderr = child.stderr.take().expect("piped");
-        let (tx, lines) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines() {
-                let end = line.is_err();
-                if tx.send(line).is_err() || end {
-                    break;
-                }
-            }
-        });
-        let stderr_tail = Arc::new(Mutex::new(VecDeque::new()));
-        let tail = Arc::clone(&stderr_tail);
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                let mut t = tail.lock().expect("stderr tail");
-                if t.len() == 3 {
-                    t.pop_front();
-                }
-                t.push_back(line);
-            }
-        });
-        Ok(WorkerProcess {
-            stdin: child.stdin.take(),
-            child,
-            lines,
-            stderr_tail,
-        })
-    }
-
-    /// Sends `line` and waits up to `timeout` for the next non-empty output line.
-    fn exchange(&mut self, line: &str, timeout: Duration) -> Result<String, MethodError> {
-        let stdin = self.stdin.as_mut().expect("open until drop");
-        if stdin
-            .write_all(format!("{line}\n").as_bytes())
-            .and_then(|_| stdin.flush())
-            .is_err()
-        {
-            return Err(self.exited("before reading the pair"));
-        }
-        let deadline = Instant::now() + timeout;
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(Ok(answer)) if answer.trim().is_empty() => continue,
-                Ok(Ok(answer)) => return Ok(answer),
-                Ok(Err(e)) => {
-                    return Err(MethodError::External(format!(
-                        "reading the worker's output: {e}"
-                    )));
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => return Err(MethodError::Timeout(timeout)),
-                Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    return Err(self.exited("before answering"));
-                }
-            }
-        }
-    }
-
-    /// The error of a program that ended `when`: its exit status and last log lines.
-    fn exited(&mut self, when: &str) -> MethodError {
-        // It closed its pipes; one that lingers after that is killed.
-        let since = Instant::now();
-        let status = loop {
-            match self.child.try_wait() {
-                Ok(Some(s)) => break s.to_string(),
-                Ok(None) if since.elapsed() < Duration::from_secs(1) => {
-                    std::thread::sleep(Duration::from_millis(5));
-                }
-                Ok(None) => {
-                    let _ = self.child.kill();
-                    break "killed: it had closed its pipes but not exited".to_string();
-                }
-                Err(e) => break e.to_string(),
-            }
-        };
-        // The log reader may still be draining the last lines.
-        std::thread::sleep(Duration::from_millis(20));
-        let tail: Vec<String> = self
-            .stderr_tail
-            .lock()
-            .expect("stderr tail")
-            .iter()
-            .rev()
-            .cloned()
-            .collect();
-        MethodError::External(format!(
-            "the worker exited {when} (exit status {status}): {}",
-            tail.join(" | ")
-        ))
-    }
-
-    /// Ends the program now.
-    fn kill(mut self) {
-        self.stdin = None;
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for WorkerProcess {
-    /// Closes the input (the run is over) and gives the program
-    /// [`WORKER_EXIT_GRACE`] to exit before killing it.
-    fn drop(&mut self) {
-        if self.stdin.take().is_none() {
-            return;
-        }
-        let since = Instant::now();
-        while since.elapsed() < WORKER_EXIT_GRACE {
-            if !matches!(self.child.try_wait(), Ok(None)) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 
