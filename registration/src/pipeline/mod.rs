@@ -313,7 +313,6 @@ impl RegistrationMethod for Pipeline {
 mod tests {
     use super::*;
     use crate::classic::{self, ClassicConfig};
-    use crate::ransac::RansacOptions;
     use rgbd::Intrinsics;
     use rgbd::geometry::pose_error::{rotation_error_deg, translation_error_m};
     use rgbd::synthetic::room_frame;
@@ -362,8 +361,9 @@ mod tests {
         }
     }
 
-    /// Stages combine beyond the named methods: FPFH through Lowe's ratio test and
-    /// correspondence RANSAC with a refit, then ICP, registers a 20-degree motion.
+    /// Stages combine beyond the named methods: FPFH through Lowe's ratio test into
+    /// `sift`'s estimate stage (correspondence RANSAC with a refit), then ICP,
+    /// registers a 20-degree motion.
     #[test]
     fn stage_choices_combine_beyond_the_named_methods() {
         let p = pair(10);
@@ -373,14 +373,7 @@ mod tests {
                 ratio: 0.9,
                 min_matches: 6,
             },
-            estimate: Estimator::Ransac {
-                config: config.ransac,
-                options: RansacOptions {
-                    checkers: false,
-                    refit_inliers: true,
-                },
-                score: RansacScore::Inliers { min: 3 },
-            },
+            estimate: classic::sift(&config).estimate,
             ..classic::fpfh(&config)
         };
         let e = pipeline.run(&p).unwrap();
