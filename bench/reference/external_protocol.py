@@ -1,4 +1,4 @@
-"""bench's external-method protocol (bench/src/external.rs) for the reference scripts,
+"""bench's external-method protocol (bench/src/external/mod.rs) for the reference scripts,
 in both of its invocations:
 
 - per pair (`bench --external NAME=COMMAND`, or a whole `bench export` list by hand):

@@ -1,6 +1,6 @@
 //! The registration model and its warm-up trainer: determinism, an overfitting run on
-//! two pairs of the analytic room, and `f2m train` / `f2m register` end to end on a
-//! tiny Sim-RGBD-style dataset written to a temporary folder.
+//! two pairs of the analytic room, and `f2m train` / `f2m register` / `f2m serve` end to
+//! end on a tiny Sim-RGBD-style dataset written to a temporary folder.
 
 use std::path::Path;
 
@@ -252,6 +252,74 @@ fn f2m_train_resumes_and_its_checkpoint_registers() {
         text(&o)
     );
     registers_with(&registry, &ckpt, &dir.path().join("ply"));
+    serves_with(&ckpt, &dir.path().join("served"));
+}
+
+/// `f2m serve` with checkpoint `ckpt` answers each pair line on its own line, with the
+/// very pose the checkpoint gives in process on the same files; a pair whose file is
+/// missing gets an error answer and the next pair still runs; a line that is not a pair
+/// line ends it with a message naming the line.
+fn serves_with(ckpt: &Path, dir: &Path) {
+    use rgbd::exchange::{AnswerLine, PairLine};
+    use std::io::Write;
+    let k = Intrinsics::PRIMESENSE_640X480.resized(64, 48);
+    let pair = |a, b| {
+        let p = |i| rgbd::preprocess::preprocess_urr(&room_frame(i, &k, 4.0));
+        FramePair::new(p(a), p(b))
+    };
+    let good = PairLine::write(&dir.join("a"), "t:0:1", &pair(0, 1), 5000.0).unwrap();
+    let broken = PairLine::write(&dir.join("b"), "t:2:3", &pair(2, 3), 5000.0).unwrap();
+    std::fs::remove_file(&broken.src_depth).unwrap();
+    let again = PairLine {
+        pair_id: "t:0:1-again".into(),
+        ..good.clone()
+    };
+    let input = [
+        good.to_json(),
+        broken.to_json(),
+        again.to_json(),
+        "not json".into(),
+    ];
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_f2m"))
+        .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    stdin
+        .write_all((input.join("\n") + "\n").as_bytes())
+        .unwrap();
+    drop(stdin);
+    let o = child.wait_with_output().unwrap();
+    assert!(!o.status.success(), "the last line is not a pair line");
+    assert!(
+        text(&o).contains("input line 4: not a pair line"),
+        "{}",
+        text(&o)
+    );
+    let answers: Vec<AnswerLine> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(answers.len(), 3, "{}", text(&o));
+    let in_process =
+        registration::learned::load("f2m", ckpt, &registration::process::compute_device())
+            .unwrap()
+            .run(&good.load().unwrap())
+            .unwrap()
+            .est_ref_from_src;
+    // The same pose, up to the 1 ULP that serde_json's number parser may lose.
+    for (answer, id) in [(&answers[0], "t:0:1"), (&answers[2], "t:0:1-again")] {
+        assert_eq!(answer.pair_id, id);
+        let served = rgbd::Pose::try_from(answer.est_ref_from_src.unwrap()).unwrap();
+        let gap = (served.matrix() - in_process.matrix()).abs().max();
+        assert!(gap < 1e-12, "{id}: {gap}");
+    }
+    assert_eq!(answers[1].pair_id, "t:2:3");
+    let error = answers[1].error.as_deref().unwrap();
+    assert!(error.contains("src_depth.png"), "{error}");
 }
 
 /// `f2m register` with checkpoint `ckpt` prints a rigid 4x4 and writes the clouds

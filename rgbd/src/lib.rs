@@ -4,7 +4,8 @@
 //! [`RgbdFrame`], [`Sequence`] (frames decoded lazily), [`FramePair`] and [`PointCloud`],
 //! plus the geometry each needs once ([`geometry`]), the readers and writers of the
 //! layouts users bring ([`formats`]), the dataset registry ([`registry`]) and the
-//! [`RegistrationMethod`] trait, and what the toolkit's commands share around them: atomic
+//! [`RegistrationMethod`] trait with the lines external methods exchange ([`exchange`]),
+//! and what the toolkit's commands share around them: atomic
 //! writes and locks ([`io`]), shards of a job ([`shard`]), progress ([`progress`]) and
 //! provenance ([`provenance`]). It depends on no sibling crate, no learning framework
 //! and no ray tracer.
@@ -45,6 +46,7 @@ pub mod cloud;
 pub mod color_camera;
 pub mod containment;
 pub mod error;
+pub mod exchange;
 pub mod formats;
 pub mod frame;
 pub mod geometry;

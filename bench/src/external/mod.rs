@@ -3,7 +3,8 @@
 //!
 //! For each pair the bench writes a folder with the two 128x128 frames
 //! (`ref_color.png`, `ref_depth.png`, `src_color.png`, `src_depth.png`; depth 16-bit
-//! with 5000 units per metre, 0 = invalid) and `pairs.jsonl`, one line:
+//! with 5000 units per metre, 0 = invalid) and `pairs.jsonl`, one line
+//! ([`rgbd::exchange::PairLine`]; answers are [`rgbd::exchange::AnswerLine`]s):
 //!
 //! ```json
 //! {"pair_id": "...", "ref_color": "/abs/ref_color.png", "ref_depth": "...",
@@ -47,8 +48,8 @@ use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
+use rgbd::exchange::{AnswerLine, PairLine};
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
-use serde::Deserialize;
 
 use worker::{Failure, WorkerProcess};
 
@@ -96,17 +97,6 @@ impl ExternalMethod {
     }
 }
 
-#[derive(Deserialize)]
-struct OutputLine {
-    pair_id: String,
-    #[serde(default)]
-    est_ref_from_src: Option<[[f64; 4]; 4]>,
-    #[serde(default)]
-    error: Option<String>,
-    #[serde(default)]
-    seconds: Option<f64>,
-}
-
 /// A folder name for a pair id.
 pub fn sanitize(id: &str) -> String {
     id.chars()
@@ -120,25 +110,6 @@ pub fn sanitize(id: &str) -> String {
         .collect()
 }
 
-/// Writes the two frames of `pair` into `dir` and returns the pair's input line
-/// (the JSON object described in the module doc).
-pub fn stage_pair(dir: &Path, pair_id: &str, pair: &FramePair) -> rgbd::Result<serde_json::Value> {
-    let mut line = serde_json::json!({
-        "pair_id": pair_id,
-        "depth_scale": EXTERNAL_DEPTH_SCALE,
-        "intrinsics": pair.src_frame.intrinsics,
-    });
-    for (tag, frame) in [("ref", &pair.ref_frame), ("src", &pair.src_frame)] {
-        let color = dir.join(format!("{tag}_color.png"));
-        let depth = dir.join(format!("{tag}_depth.png"));
-        rgbd::image::write_color(&color, &frame.color)?;
-        rgbd::image::write_depth_png(&depth, &frame.depth, EXTERNAL_DEPTH_SCALE)?;
-        line[format!("{tag}_color")] = color.display().to_string().into();
-        line[format!("{tag}_depth")] = depth.display().to_string().into();
-    }
-    Ok(line)
-}
-
 impl ExternalMethod {
     /// Writes the pair's frames into a fresh folder: the folder and the input line.
     fn stage(&self, pair: &FramePair, pair_id: &str) -> Result<(PathBuf, String), MethodError> {
@@ -147,8 +118,8 @@ impl ExternalMethod {
         let dir = self
             .work_dir
             .join(format!("{}-{n}-{}", std::process::id(), sanitize(pair_id)));
-        let line = stage_pair(&dir, pair_id, pair).map_err(staging)?;
-        Ok((dir, line.to_string()))
+        let line = PairLine::write(&dir, pair_id, pair, EXTERNAL_DEPTH_SCALE).map_err(staging)?;
+        Ok((dir, line.to_json()))
     }
 
     /// One process for this pair: its output line and the wall time.
@@ -205,7 +176,7 @@ impl ExternalMethod {
         let answer = text
             .lines()
             .filter(|l| !l.trim().is_empty())
-            .find(|l| serde_json::from_str::<OutputLine>(l).is_ok_and(|x| x.pair_id == pair_id))
+            .find(|l| serde_json::from_str::<AnswerLine>(l).is_ok_and(|x| x.pair_id == pair_id))
             .ok_or_else(|| {
                 MethodError::External(format!("no parseable output line for pair {pair_id}"))
             })?;
@@ -236,7 +207,7 @@ impl ExternalMethod {
             }
             let w = self.worker.as_mut().expect("started above");
             let failure = match w.exchange(line, deadline, self.timeout) {
-                Ok(answer) => match serde_json::from_str::<OutputLine>(&answer) {
+                Ok(answer) => match serde_json::from_str::<AnswerLine>(&answer) {
                     Ok(x) if x.pair_id == pair_id => return Ok((answer, started.elapsed())),
                     Ok(x) => MethodError::External(format!(
                         "the worker answered for pair {} when asked for {pair_id}",
@@ -291,7 +262,7 @@ impl RegistrationMethod for ExternalMethod {
             Invocation::PerPair => self.run_per_pair(&dir, &pair_id, &line)?,
             Invocation::Worker => self.run_worker(&pair_id, &line)?,
         };
-        let answer: OutputLine = serde_json::from_str(&answer).expect("parsed above");
+        let answer: AnswerLine = serde_json::from_str(&answer).expect("parsed above");
         if let Some(e) = answer.error {
             return Err(MethodError::External(format!("method reported: {e}")));
         }
@@ -331,11 +302,15 @@ pub fn export_pairs(
         .par_iter()
         .map(|record| {
             let pair = source.load(record)?;
-            let mut line =
-                stage_pair(&dir.join(sanitize(&record.pair_id)), &record.pair_id, &pair)?;
-            line["gt_ref_from_src"] = serde_json::to_value(record.gt_ref_from_src).expect("pose");
+            let mut line = PairLine::write(
+                &dir.join(sanitize(&record.pair_id)),
+                &record.pair_id,
+                &pair,
+                EXTERNAL_DEPTH_SCALE,
+            )?;
+            line.gt_ref_from_src = Some(record.gt_ref_from_src);
             on_pair();
-            Ok(line.to_string())
+            Ok(line.to_json())
         })
         .collect::<rgbd::Result<Vec<String>>>()?;
     let path = dir.join("pairs.jsonl");

@@ -3,7 +3,9 @@
 //! `f2m train --stage warmup --dataset NAME --out CKPT_DIR` trains the registration
 //! model on a Sim-RGBD dataset with ground-truth correspondences (resumable: rerun the
 //! same command); `f2m register --checkpoint CKPT_DIR --dataset NAME --ref ID --src ID`
-//! registers two frames with a checkpoint and prints `ref_from_src`.
+//! registers two frames with a checkpoint and prints `ref_from_src`; `f2m serve
+//! --checkpoint CKPT_DIR` registers pair after pair for another program, as a worker of
+//! bench's external-method protocol (`bench --external-worker`).
 //!
 //! `f2m train --stage f2m|f2f --dataset NAME [--init-checkpoint CKPT] --out CKPT_DIR`
 //! fine-tunes the model on a dataset's unposed sequences, frame-to-model (poses refined
@@ -19,6 +21,7 @@
 
 mod optimize;
 mod register;
+mod serve;
 mod train;
 mod unsupervised;
 
@@ -34,6 +37,7 @@ use rgbd::Registry;
 
 use optimize::{OptimizeArgs, run_optimize};
 use register::{RegisterArgs, run_register};
+use serve::{ServeArgs, run_serve};
 use train::{TrainArgs, run_train};
 
 /// The F2M registration model and frame-to-model pose optimisation.
@@ -54,6 +58,9 @@ enum Command {
     Train(TrainArgs),
     /// Register two frames with a trained checkpoint.
     Register(RegisterArgs),
+    /// Register pairs read from standard input with a checkpoint, one answer line per
+    /// pair on standard output (bench's external worker protocol).
+    Serve(ServeArgs),
     /// Refine the keyframe poses of a sequence against a neural implicit field.
     OptimizePoses(OptimizeArgs),
 }
@@ -65,6 +72,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Train(args) => run_train(cli.datasets.as_deref(), args),
         Command::Register(args) => run_register(cli.datasets.as_deref(), args),
+        Command::Serve(args) => run_serve(args),
         Command::OptimizePoses(args) => run_optimize(cli.datasets.as_deref(), args),
     };
     match result {
