@@ -6,9 +6,9 @@
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader};
 use std::os::unix::process::CommandExt;
-use std::process::{Child, ChildStderr, Command, Stdio};
+use std::process::{Child, ChildStderr, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex, mpsc};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use rgbd::MethodError;
 
@@ -38,6 +38,23 @@ pub(super) fn spawn(
         .map_err(|e| MethodError::External(format!("cannot start `{command}`: {e}")))?;
     let tail = StderrTail::drain(child.stderr.take().expect("piped"));
     Ok((child, tail))
+}
+
+/// Waits at most `within` for the program to exit: its status, or `None` while it runs.
+pub(super) fn wait_for_exit(
+    child: &mut Child,
+    within: Duration,
+) -> std::io::Result<Option<ExitStatus>> {
+    let since = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait()? {
+            return Ok(Some(status));
+        }
+        if since.elapsed() >= within {
+            return Ok(None);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
 }
 
 /// Kills the program and everything in its process group, and reaps it.

@@ -128,7 +128,7 @@ impl ExternalMethod {
         dir: &Path,
         pair_id: &str,
         line: &str,
-    ) -> Result<(String, Duration), MethodError> {
+    ) -> Result<(AnswerLine, Duration), MethodError> {
         let pairs = dir.join("pairs.jsonl");
         rgbd::io::atomic_write_bytes(&pairs, format!("{line}\n").as_bytes()).map_err(staging)?;
         let out = dir.join("out.jsonl");
@@ -146,24 +146,17 @@ impl ExternalMethod {
             Stdio::null(),
             Stdio::null(),
         )?;
-        let status = loop {
-            if let Some(status) = process
-                .try_wait()
-                .map_err(|e| MethodError::External(e.to_string()))?
-            {
-                break status;
-            }
-            if started.elapsed() > self.timeout {
-                child::kill(&mut process);
-                log::warn!(
-                    "{}: pair {pair_id} passed the {:.0} s timeout; the program's last log lines: {}",
-                    self.name,
-                    self.timeout.as_secs_f64(),
-                    log.now()
-                );
-                return Err(MethodError::Timeout(self.timeout));
-            }
-            std::thread::sleep(Duration::from_millis(5));
+        let Some(status) = child::wait_for_exit(&mut process, self.timeout)
+            .map_err(|e| MethodError::External(e.to_string()))?
+        else {
+            child::kill(&mut process);
+            log::warn!(
+                "{}: pair {pair_id} passed the {:.0} s timeout; the program's last log lines: {}",
+                self.name,
+                self.timeout.as_secs_f64(),
+                log.now()
+            );
+            return Err(MethodError::Timeout(self.timeout));
         };
         if !status.success() {
             return Err(MethodError::External(format!(
@@ -176,18 +169,23 @@ impl ExternalMethod {
         let answer = text
             .lines()
             .filter(|l| !l.trim().is_empty())
-            .find(|l| serde_json::from_str::<AnswerLine>(l).is_ok_and(|x| x.pair_id == pair_id))
+            .filter_map(|l| serde_json::from_str::<AnswerLine>(l).ok())
+            .find(|x| x.pair_id == pair_id)
             .ok_or_else(|| {
                 MethodError::External(format!("no parseable output line for pair {pair_id}"))
             })?;
-        Ok((answer.to_string(), started.elapsed()))
+        Ok((answer, started.elapsed()))
     }
 
     /// The pair through this thread's worker program: its output line and the time of
     /// the exchange. A program found dead is replaced before the pair is sent; one that
     /// dies on the pair gets it once more, fresh, within the same timeout. On any
     /// failure the program is killed, so that the next pair starts a fresh one.
-    fn run_worker(&mut self, pair_id: &str, line: &str) -> Result<(String, Duration), MethodError> {
+    fn run_worker(
+        &mut self,
+        pair_id: &str,
+        line: &str,
+    ) -> Result<(AnswerLine, Duration), MethodError> {
         let started = Instant::now();
         let deadline = started + self.timeout;
         if let Some(w) = &mut self.worker
@@ -208,7 +206,7 @@ impl ExternalMethod {
             let w = self.worker.as_mut().expect("started above");
             let failure = match w.exchange(line, deadline, self.timeout) {
                 Ok(answer) => match serde_json::from_str::<AnswerLine>(&answer) {
-                    Ok(x) if x.pair_id == pair_id => return Ok((answer, started.elapsed())),
+                    Ok(x) if x.pair_id == pair_id => return Ok((x, started.elapsed())),
                     Ok(x) => MethodError::External(format!(
                         "the worker answered for pair {} when asked for {pair_id}",
                         x.pair_id
@@ -262,7 +260,6 @@ impl RegistrationMethod for ExternalMethod {
             Invocation::PerPair => self.run_per_pair(&dir, &pair_id, &line)?,
             Invocation::Worker => self.run_worker(&pair_id, &line)?,
         };
-        let answer: AnswerLine = serde_json::from_str(&answer).expect("parsed above");
         if let Some(e) = answer.error {
             return Err(MethodError::External(format!("method reported: {e}")));
         }

@@ -118,19 +118,13 @@ impl WorkerProcess {
     /// The error of a program that ended `when`: its exit status and last log lines.
     fn exited(&mut self, when: &str) -> MethodError {
         // It closed its pipes; one that lingers after that is killed.
-        let since = Instant::now();
-        let status = loop {
-            match self.child.try_wait() {
-                Ok(Some(s)) => break s.to_string(),
-                Ok(None) if since.elapsed() < Duration::from_secs(1) => {
-                    std::thread::sleep(Duration::from_millis(5));
-                }
-                Ok(None) => {
-                    child::kill(&mut self.child);
-                    break "killed: it had closed its pipes but not exited".to_string();
-                }
-                Err(e) => break e.to_string(),
+        let status = match child::wait_for_exit(&mut self.child, Duration::from_secs(1)) {
+            Ok(Some(s)) => s.to_string(),
+            Ok(None) => {
+                child::kill(&mut self.child);
+                "killed: it had closed its pipes but not exited".to_string()
             }
+            Err(e) => e.to_string(),
         };
         MethodError::External(format!(
             "the worker exited {when} (exit status {status}): {}",
@@ -162,13 +156,8 @@ impl Drop for WorkerProcess {
         if self.stdin.take().is_none() {
             return;
         }
-        let since = Instant::now();
-        while since.elapsed() < EXIT_GRACE {
-            if !matches!(self.child.try_wait(), Ok(None)) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(5));
+        if matches!(child::wait_for_exit(&mut self.child, EXIT_GRACE), Ok(None)) {
+            child::kill(&mut self.child);
         }
-        child::kill(&mut self.child);
     }
 }
