@@ -419,7 +419,7 @@ fn check(registry: &Registry, name: &str, split: Option<&str>) -> Result<ExitCod
 #[cfg(test)]
 mod flag_audit {
     use clap::CommandFactory;
-    use rgbd::cli::audit_numeric_flags;
+    use rgbd::cli::{HOSTILE_VALUES, audit_numeric_flags, probe_parser};
 
     #[test]
     fn every_number_flag_refuses_values_out_of_its_range_when_parsed() {
@@ -427,5 +427,17 @@ mod flag_audit {
         assert!(audit.problems.is_empty(), "{}", audit.problems.join("\n"));
         // --setting, --every, --timeout-s, --limit in each of the five job commands.
         assert!(audit.numeric.len() >= 21, "{:?}", audit.numeric);
+    }
+
+    #[test]
+    fn no_flag_value_reaches_a_panic_in_the_parser() {
+        let probe = probe_parser(&super::Cli::command());
+        assert!(probe.problems.is_empty(), "{}", probe.problems.join("\n"));
+        assert!(probe.commands.len() >= 5, "{:?}", probe.commands);
+        assert!(
+            probe.runs >= 80 * HOSTILE_VALUES.len(),
+            "bench: {} runs",
+            probe.runs
+        );
     }
 }

@@ -192,18 +192,6 @@ fn zero_spacings_and_strides_are_usage_errors_not_panics() {
     assert!(!out.exists(), "nothing was written");
 }
 
-#[test]
-fn no_flag_value_reaches_a_panic_in_the_real_binary() {
-    let probe = rgbd::cli::probe_binary(Path::new(env!("CARGO_BIN_EXE_bench"))).unwrap();
-    assert!(probe.problems.is_empty(), "{}", probe.problems.join("\n"));
-    assert!(probe.commands.len() >= 5, "{:?}", probe.commands);
-    eprintln!(
-        "bench: {} commands, {} runs",
-        probe.commands.len(),
-        probe.runs
-    );
-}
-
 /// `bench run` SIGKILLed at five points and rerun after each ends with the bytes of an
 /// uninterrupted run: the pair list and every method's estimates (the timings CSV,
 /// which records each attempt, excepted).

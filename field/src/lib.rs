@@ -8,7 +8,9 @@
 //!
 //! Conventions are `rgbd`'s; Co-SLAM's OpenGL camera frame is converted at this
 //! crate's boundary. Tensors are burn 0.22's (LEARNING.md): the Flex CPU backend by
-//! default, the device chosen at run time.
+//! default, the device chosen at run time. The crate moves to libtorch (tch 0.26.0):
+//! [`device`] already resolves `--device` against libtorch and reports what it finds,
+//! and `build.rs` links libtorch (see `scripts/setup-torch`).
 //!
 //! Modules, in dependency order: [`encoding`] (tiny-cuda-nn's hash grid, as a direct
 //! reference and as a differentiable tensor module, and the one-blob encoding),
@@ -22,6 +24,7 @@
 #![deny(missing_docs)]
 
 pub mod decoder;
+pub mod device;
 pub mod encoding;
 pub mod exposure;
 pub mod losses;

@@ -253,15 +253,3 @@ fn field_settings_that_cannot_be_right_are_refused_by_name() {
     }
     assert!(!out.exists(), "nothing was written");
 }
-
-#[test]
-fn no_flag_value_reaches_a_panic_in_the_real_binary() {
-    let probe = rgbd::cli::probe_binary(Path::new(env!("CARGO_BIN_EXE_f2m"))).unwrap();
-    assert!(probe.problems.is_empty(), "{}", probe.problems.join("\n"));
-    assert!(probe.commands.len() >= 4, "{:?}", probe.commands);
-    eprintln!(
-        "f2m: {} commands, {} runs",
-        probe.commands.len(),
-        probe.runs
-    );
-}

@@ -242,14 +242,14 @@ pub fn audit_numeric_flags(cmd: &clap::Command, allow: &[(&str, Accepts)]) -> Au
     audit
 }
 
-/// What [`probe_binary`] ran and found.
+/// What [`probe_parser`] ran and found.
 #[derive(Debug, Default)]
 pub struct Probe {
-    /// Every (sub)command whose `--help` was read, as `subcommand path`.
+    /// Every (sub)command probed, as `subcommand path`.
     pub commands: Vec<String>,
-    /// Invocations run.
+    /// Command lines parsed.
     pub runs: usize,
-    /// Every invocation that did not end in a clean usage error.
+    /// Every command line that did not end in a clean usage error.
     pub problems: Vec<String>,
 }
 
@@ -272,97 +272,65 @@ pub const HOSTILE_VALUES: [&str; 14] = [
     "\u{feff}1",
 ];
 
-/// The subcommands and the value-taking `--flags` that `help` (a `--help` text)
-/// lists.
-fn help_entries(help: &str) -> (Vec<String>, Vec<String>) {
-    let (mut commands, mut flags) = (Vec::new(), Vec::new());
-    let mut in_commands = false;
-    for line in help.lines() {
-        if line.starts_with("Commands:") {
-            in_commands = true;
-            continue;
-        }
-        if in_commands {
-            match line
-                .strip_prefix("  ")
-                .and_then(|l| l.split_whitespace().next())
-            {
-                Some(name) if !line.starts_with("   ") => {
-                    if name != "help" {
-                        commands.push(name.to_string());
-                    }
-                    continue;
-                }
-                _ => in_commands = !line.trim().is_empty() && line.starts_with("   "),
-            }
-        }
-        let t = line.trim_start();
-        let t = match t.split_once(", ") {
-            Some((short, rest)) if short.len() == 2 && short.starts_with('-') => rest,
-            _ => t,
-        };
-        if let Some(rest) = t.strip_prefix("--") {
-            let end = rest.find([' ', '=']).unwrap_or(rest.len());
-            let (name, tail) = rest.split_at(end);
-            if (tail.starts_with(" <") || tail.starts_with(" [<") || tail.starts_with("=<"))
-                && name != "help"
-            {
-                flags.push(name.to_string());
-            }
-        }
-    }
-    (commands, flags)
-}
-
-/// Runs `bin` over every value-taking flag of every subcommand its `--help` lists,
-/// once per [`HOSTILE_VALUES`] entry, each followed by an argument no command takes
-/// (so that nothing is executed when the value is accepted). Every run must end in
-/// a usage error (exit code 2) with an `error:` line, never a panic or a signal.
-pub fn probe_binary(bin: &std::path::Path) -> std::io::Result<Probe> {
-    use std::process::Command;
+/// Parses, with a binary's own `clap` command `cmd`, every value-taking `--flag` of every
+/// subcommand, once per [`HOSTILE_VALUES`] entry, each followed by an argument no command
+/// takes (so that the command line can only be a usage error, as in the binary, where
+/// nothing would run). Each must end in a usage error (exit code 2) that renders an
+/// `error:` line, never a panic in a value parser.
+///
+/// In process rather than by running the binary hundreds of times: the learning binaries
+/// link libtorch, whose loading costs about a second per process start.
+pub fn probe_parser(cmd: &clap::Command) -> Probe {
+    let mut root = cmd.clone();
+    // Propagates global flags to the subcommands, as parsing does.
+    root.build();
     let mut probe = Probe::default();
-    let mut stack = vec![Vec::<String>::new()];
-    while let Some(path) = stack.pop() {
-        let out = Command::new(bin).args(&path).arg("--help").output()?;
-        let help = String::from_utf8_lossy(&out.stdout).into_owned();
-        if !out.status.success() {
-            probe
-                .problems
-                .push(format!("{} --help: {}", path.join(" "), out.status));
-            continue;
-        }
-        let (commands, flags) = help_entries(&help);
-        for c in commands {
+    let mut stack = vec![(Vec::<String>::new(), root.clone())];
+    while let Some((path, sub)) = stack.pop() {
+        for s in sub.get_subcommands().filter(|s| s.get_name() != "help") {
             let mut p = path.clone();
-            p.push(c);
-            stack.push(p);
+            p.push(s.get_name().to_string());
+            stack.push((p, s.clone()));
         }
+        let flags = sub
+            .get_arguments()
+            .filter(|a| a.get_action().takes_values())
+            .filter_map(|a| a.get_long());
         for flag in flags {
             for value in HOSTILE_VALUES {
-                let out = Command::new(bin)
-                    .args(&path)
-                    .arg(format!("--{flag}={value}"))
-                    .arg("--no-such-flag-f2m-probe")
-                    .output()?;
+                let mut argv = vec![root.get_name().to_string()];
+                argv.extend(path.iter().cloned());
+                argv.push(format!("--{flag}={value}"));
+                argv.push("--no-such-flag-f2m-probe".to_string());
                 probe.runs += 1;
-                let stderr = String::from_utf8_lossy(&out.stderr);
-                if out.status.code() != Some(2)
-                    || !stderr.contains("error:")
-                    || stderr.contains("panicked")
-                {
-                    probe.problems.push(format!(
-                        "{} --{flag}={value:?}: {} {}",
-                        path.join(" "),
-                        out.status,
-                        stderr.lines().next().unwrap_or("")
-                    ));
+                let parsed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    root.clone().try_get_matches_from(&argv)
+                }));
+                let problem = match parsed {
+                    Err(_) => Some("panicked".to_string()),
+                    Ok(Ok(_)) => Some("parsed without an error".to_string()),
+                    Ok(Err(e)) => {
+                        let text = e.render().to_string();
+                        (e.exit_code() != 2 || !text.contains("error:")).then(|| {
+                            format!(
+                                "exit code {}: {}",
+                                e.exit_code(),
+                                text.lines().next().unwrap_or("")
+                            )
+                        })
+                    }
+                };
+                if let Some(problem) = problem {
+                    probe
+                        .problems
+                        .push(format!("{} --{flag}={value:?}: {problem}", path.join(" ")));
                 }
             }
         }
         probe.commands.push(path.join(" "));
     }
     probe.commands.sort();
-    Ok(probe)
+    probe
 }
 
 /// Starts `command` (output discarded) and SIGKILLs it `after` once `ready()` holds
@@ -472,14 +440,26 @@ mod tests {
     }
 
     #[test]
-    fn help_texts_give_their_subcommands_and_value_flags() {
-        let mut cmd = toy().subcommand(Command::new("sub").about("a\nlong\nabout"));
-        let help = cmd.render_long_help().to_string();
-        let (commands, flags) = help_entries(&help);
-        assert_eq!(commands, ["run", "sub"], "{help}");
-        assert_eq!(flags, ["name", "count", "rate", "loose", "seed"], "{help}");
-        let short = toy().render_help().to_string();
-        assert_eq!(help_entries(&short).1.len(), 5, "{short}");
+    fn the_probe_walks_every_command_and_finds_a_panicking_parser() {
+        let calm = probe_parser(&toy());
+        assert!(calm.problems.is_empty(), "{}", calm.problems.join("\n"));
+        assert_eq!(calm.commands, ["", "run"]);
+        // 5 flags at the root, 2 under run, each with every hostile value.
+        assert_eq!(calm.runs, 7 * HOSTILE_VALUES.len());
+        let touchy = toy().subcommand(
+            Command::new("sub").arg(Arg::new("ratio").long("ratio").value_parser(
+                |v: &str| -> Result<f64, String> {
+                    let x: f64 = v.parse().map_err(|e| format!("{e}"))?;
+                    assert!(x >= 0.0, "a negative ratio");
+                    Ok(x)
+                },
+            )),
+        );
+        let found = probe_parser(&touchy);
+        let p = found.problems.join("\n");
+        // "-1", "-inf" and "nan" reach the assert; the rest are refused by the parse.
+        assert_eq!(found.problems.len(), 3, "{p}");
+        assert!(p.contains("sub --ratio=\"-1\": panicked"), "{p}");
     }
 
     #[test]

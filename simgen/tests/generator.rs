@@ -397,18 +397,6 @@ fn logs_that_are_not_a_terminal_get_progress_lines() {
     assert_eq!(total, "8", "2 scenes x 2 pairs x 2 frames: {line}");
 }
 
-#[test]
-fn no_flag_value_reaches_a_panic_in_the_real_binary() {
-    let probe = rgbd::cli::probe_binary(Path::new(env!("CARGO_BIN_EXE_simgen"))).unwrap();
-    assert!(probe.problems.is_empty(), "{}", probe.problems.join("\n"));
-    assert!(probe.commands.len() >= 3, "{:?}", probe.commands);
-    eprintln!(
-        "simgen: {} commands, {} runs",
-        probe.commands.len(),
-        probe.runs
-    );
-}
-
 /// The object-file rows of the bad-input corpus, through the real binary: an MTL
 /// colour with two numbers (tobj panics on it), a glTF node that is its own child,
 /// and a glTF buffer outside the library. Each stops the run with an error naming

@@ -18,7 +18,11 @@
 //! (`field::optimize_poses`) and writes them as a TUM trajectory (what evo reads), with a
 //! JSON record of the run beside it and, when the sequence has ground truth, a Markdown
 //! table of relative keyframe pose errors before and after.
+//!
+//! `f2m doctor [--device DEVICE]` prints the libtorch release the binary links, whether
+//! CUDA and cuDNN are available, and the device chosen.
 
+mod doctor;
 mod optimize;
 mod register;
 mod serve;
@@ -35,6 +39,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use rgbd::Registry;
 
+use doctor::{DoctorArgs, run_doctor};
 use optimize::{OptimizeArgs, run_optimize};
 use register::{RegisterArgs, run_register};
 use serve::{ServeArgs, run_serve};
@@ -63,6 +68,9 @@ enum Command {
     Serve(ServeArgs),
     /// Refine the keyframe poses of a sequence against a neural implicit field.
     OptimizePoses(OptimizeArgs),
+    /// Print the libtorch this binary links, what it finds (CUDA, cuDNN, threads) and the
+    /// device `--device` resolves to.
+    Doctor(DoctorArgs),
 }
 
 fn main() -> ExitCode {
@@ -74,6 +82,7 @@ fn main() -> ExitCode {
         Command::Register(args) => run_register(cli.datasets.as_deref(), args),
         Command::Serve(args) => run_serve(args),
         Command::OptimizePoses(args) => run_optimize(cli.datasets.as_deref(), args),
+        Command::Doctor(args) => run_doctor(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -97,7 +106,7 @@ pub(crate) fn open_sequence(
 #[cfg(test)]
 mod flag_audit {
     use clap::CommandFactory;
-    use rgbd::cli::{Accepts, audit_numeric_flags};
+    use rgbd::cli::{Accepts, HOSTILE_VALUES, audit_numeric_flags, probe_parser};
 
     #[test]
     fn every_number_flag_refuses_values_out_of_its_range_when_parsed() {
@@ -123,5 +132,17 @@ mod flag_audit {
         );
         assert!(audit.problems.is_empty(), "{}", audit.problems.join("\n"));
         assert!(audit.numeric.len() >= 35, "{:?}", audit.numeric);
+    }
+
+    #[test]
+    fn no_flag_value_reaches_a_panic_in_the_parser() {
+        let probe = probe_parser(&super::Cli::command());
+        assert!(probe.problems.is_empty(), "{}", probe.problems.join("\n"));
+        assert!(probe.commands.len() >= 5, "{:?}", probe.commands);
+        assert!(
+            probe.runs >= 65 * HOSTILE_VALUES.len(),
+            "f2m: {} runs",
+            probe.runs
+        );
     }
 }

@@ -477,7 +477,7 @@ fn main() -> Result<()> {
 #[cfg(test)]
 mod flag_audit {
     use clap::CommandFactory;
-    use rgbd::cli::{Accepts, audit_numeric_flags};
+    use rgbd::cli::{Accepts, HOSTILE_VALUES, audit_numeric_flags, probe_parser};
 
     #[test]
     fn every_number_flag_refuses_values_out_of_its_range_when_parsed() {
@@ -495,5 +495,17 @@ mod flag_audit {
         );
         assert!(audit.problems.is_empty(), "{}", audit.problems.join("\n"));
         assert!(audit.numeric.len() >= 18, "{:?}", audit.numeric);
+    }
+
+    #[test]
+    fn no_flag_value_reaches_a_panic_in_the_parser() {
+        let probe = probe_parser(&super::Cli::command());
+        assert!(probe.problems.is_empty(), "{}", probe.problems.join("\n"));
+        assert!(probe.commands.len() >= 3, "{:?}", probe.commands);
+        assert!(
+            probe.runs >= 35 * HOSTILE_VALUES.len(),
+            "simgen: {} runs",
+            probe.runs
+        );
     }
 }
