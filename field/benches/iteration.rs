@@ -2,8 +2,9 @@
 //! keyframe, 32 + 21 samples, 16 levels x 2 features, table 2^19 per level as in
 //! LEARNING.md's hash step), on frames of the analytic room at 640 x 480.
 //!
-//! `cargo bench -p field --bench iteration [-- ITERS [LOG2_TABLE]]` prints seconds per
-//! iteration (median over ITERS, default 6, after one warm-up). LEARNING.md's reference
+//! `cargo bench -p field --bench iteration [-- ITERS [LOG2_TABLE] [--device=DEVICE]]`
+//! prints seconds per iteration (median over ITERS, default 6, after one warm-up), on
+//! DEVICE (`auto|cpu|cuda[:N]`, default cpu). LEARNING.md's reference
 //! for the comparable hash-grid step is PyTorch 2.13 on the CPU: 1.02 s.
 
 use std::time::Instant;
@@ -11,8 +12,7 @@ use std::time::Instant;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-use burn::module::Module;
-use burn::tensor::Device;
+use field::device::Device;
 use field::optimize::{OptimizeConfig, Progress};
 use field::optimize_poses;
 use rgbd::synthetic::room_frame;
@@ -24,6 +24,12 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
+    field::process::keep_freed_memory();
+    let choice: field::device::DeviceChoice = std::env::args()
+        .find_map(|a| a.strip_prefix("--device=").map(str::to_string))
+        .map_or(Ok(field::device::DeviceChoice::Cpu), |d| d.parse())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let device = choice.resolve().unwrap_or_else(|e| panic!("{e}"));
     let args: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with("--"))
@@ -39,12 +45,18 @@ fn main() {
     let mut base = OptimizeConfig::default();
     base.field.log2_table = log2_table;
     println!(
-        "field iteration benchmark: {} rays x {} samples per keyframe, table 2^{log2_table}, {} threads",
+        "field iteration benchmark: {} rays x {} samples per keyframe, table 2^{log2_table}, {} threads (rayon), {} (libtorch {}), on {device:?}",
         base.rays_per_keyframe,
         base.sampling.per_ray(),
-        rayon::current_num_threads()
+        rayon::current_num_threads(),
+        tch::get_num_threads(),
+        field::device::LIBTORCH_VERSION
     );
-    parts(base.rays_per_keyframe * base.sampling.per_ray(), log2_table);
+    parts(
+        base.rays_per_keyframe * base.sampling.per_ray(),
+        log2_table,
+        device,
+    );
     if args.get(2).map(String::as_str) == Some("parts") {
         return;
     }
@@ -66,7 +78,7 @@ fn main() {
         for _ in 0..2 {
             let t = Instant::now();
             let mut per_keyframe = Vec::new();
-            optimize_poses(&frames[..2], &poses[..2], &config, &Device::flex(), |p| {
+            optimize_poses(&frames[..2], &poses[..2], &config, device, |p| {
                 if let Progress::Keyframe { diagnostics, .. } = p {
                     per_keyframe.push(if tracking > 0 {
                         diagnostics.tracking_s
@@ -88,11 +100,13 @@ fn main() {
 }
 
 /// Forward + backward time of each piece of the field at `n` points, seconds (median of 3).
-fn parts(n: usize, log2_table: u32) {
-    use burn::tensor::{Tensor, TensorData};
+fn parts(n: usize, log2_table: u32, device: Device) {
     use field::decoder::one_blob_tensor;
+    use field::optim::{Adam, AdamConfig};
+    use field::pose::PoseDeltas;
+    use field::tensor::{from_host, gradients};
     use field::{Bounds, Field, FieldConfig};
-    let device = Device::flex().autodiff();
+    use tch::{Kind, Tensor};
     let bounds = Bounds {
         min_m: [-4.2, -3.2, -1.7],
         max_m: [4.2, 3.2, 1.7],
@@ -101,12 +115,15 @@ fn parts(n: usize, log2_table: u32) {
         log2_table,
         ..FieldConfig::default()
     };
-    let field = Field::new(bounds, &config, 1, &device);
-    let frozen = field.clone().no_grad();
+    let field = Field::new(bounds, &config, 1, device);
+    let frozen = field.frozen();
     let pts: Vec<f32> = (0..3 * n)
         .map(|i| ((i * 7919) % 10007) as f32 / 10007.0)
         .collect();
-    let x = || Tensor::<2>::from_data(TensorData::new(pts.clone(), [n, 3]), &device).require_grad();
+    let x = || from_host(&pts, &[n, 3], device).set_requires_grad(true);
+    let backward = |loss: &Tensor, inputs: &[&Tensor]| {
+        let _ = gradients(loss, inputs);
+    };
     let time = |label: &str, f: &dyn Fn()| {
         let mut t = Vec::new();
         for _ in 0..3 {
@@ -119,52 +136,61 @@ fn parts(n: usize, log2_table: u32) {
     println!("pieces at {n} points (forward + backward):");
     time("hash grid, table frozen (tracking)", &|| {
         let x = x();
-        let _ = frozen.grid.forward(x.clone()).sum().backward();
+        backward(&frozen.grid.forward(&x).sum(Kind::Float), &[&x]);
     });
     time("hash grid, table trained (mapping)", &|| {
         let x = x();
-        let _ = field.grid.forward(x.clone()).sum().backward();
+        backward(
+            &field.grid.forward(&x).sum(Kind::Float),
+            &[&x, &field.grid.table],
+        );
     });
     time("one-blob", &|| {
         let x = x();
-        let _ = one_blob_tensor(x.clone(), 16).sum().backward();
+        backward(&one_blob_tensor(&x, 16).sum(Kind::Float), &[&x]);
     });
     time("decoders", &|| {
-        let g = Tensor::<2>::ones([n, 32], &device).require_grad();
-        let b = Tensor::<2>::ones([n, 48], &device).require_grad();
-        let (s, c) = field.decoders.forward(g, b);
-        let _ = (s.sum() + c.sum()).backward();
+        let g = Tensor::ones([n as i64, 32], (Kind::Float, device)).set_requires_grad(true);
+        let b = Tensor::ones([n as i64, 48], (Kind::Float, device)).set_requires_grad(true);
+        let (s, c) = field.decoders.forward(&g, &b);
+        let mut inputs = vec![&g, &b];
+        inputs.extend(field.decoders.weights());
+        backward(&(s.sum(Kind::Float) + c.sum(Kind::Float)), &inputs);
     });
     // LEARNING.md's step (c) with this field: points through a learnable pose, the
     // query, an MSE on the SDF, backward, Adam on the table, the decoders and the pose.
     {
-        use burn::optim::{AdamConfig, GradientsParams};
-        use field::pose::PoseDeltas;
-        let mut f = field.clone();
-        let mut deltas = PoseDeltas::identity(1, &device);
-        let mut opt_grid = AdamConfig::new().init();
-        let mut opt_dec = AdamConfig::new().init();
-        let mut opt_pose = AdamConfig::new().init();
+        let mut f = field.shallow_clone();
+        let mut deltas = PoseDeltas::identity(1, device);
+        let mut opt_field = Adam::new(AdamConfig::default());
+        let mut opt_pose = Adam::new(AdamConfig::default());
         let base = [Pose::identity()];
-        let target = Tensor::<2>::ones([n, 1], &device).mul_scalar(0.3);
+        let target = Tensor::ones([n as i64, 1], (Kind::Float, device)) * 0.3;
         let mut t = Vec::new();
         for _ in 0..4 {
             let s = Instant::now();
             let (r, tr) = deltas.compose(&base);
-            let p = Tensor::<2>::from_data(TensorData::new(pts.clone(), [n, 3]), &device)
-                .mul_scalar(8.0)
-                .add_scalar(-4.0);
-            let world = p.matmul(r.reshape([3, 3]).transpose()) + tr;
-            let (sdf, _) = f.query(world);
-            let e = sdf - target.clone();
-            let loss = (e.clone() * e).mean();
-            let mut grads = loss.backward();
-            let gg = GradientsParams::from_module(&mut grads, &f.grid);
-            let gd = GradientsParams::from_module(&mut grads, &f.decoders);
-            let gp = GradientsParams::from_module(&mut grads, &deltas);
-            f.grid = opt_grid.step(0.01, f.grid, gg);
-            f.decoders = opt_dec.step(0.01, f.decoders, gd);
-            deltas = opt_pose.step(1e-3, deltas, gp);
+            let p = from_host(&pts, &[n, 3], device) * 8.0 - 4.0;
+            let world = p.matmul(&r.reshape([3, 3]).tr()) + tr;
+            let (sdf, _) = f.query(&world);
+            let e = sdf - &target;
+            let loss = (&e * &e).mean(Kind::Float);
+            let params = f.parameters();
+            let mut inputs = params.to_vec();
+            inputs.extend([&deltas.rotation, &deltas.translation]);
+            let mut g = gradients(&loss, &inputs);
+            let pose_g = g.split_off(5);
+            let stepped = opt_field.step(0.01, &params, &g);
+            let poses = opt_pose.step(1e-3, &[&deltas.rotation, &deltas.translation], &pose_g);
+            let mut stepped = stepped.into_iter();
+            f.grid.table = stepped.next().unwrap();
+            f.decoders =
+                field::decoder::Decoders::from_weights([0; 4].map(|_| stepped.next().unwrap()));
+            let mut poses = poses.into_iter();
+            deltas = PoseDeltas {
+                rotation: poses.next().unwrap(),
+                translation: poses.next().unwrap(),
+            };
             t.push(s.elapsed().as_secs_f64());
         }
         println!(
@@ -175,7 +201,9 @@ fn parts(n: usize, log2_table: u32) {
     }
     time("whole query (trained)", &|| {
         let x = x();
-        let (s, c) = field.query(x);
-        let _ = (s.sum() + c.sum()).backward();
+        let (s, c) = field.query(&x);
+        let mut inputs = vec![&x];
+        inputs.extend(field.parameters());
+        backward(&(s.sum(Kind::Float) + c.sum(Kind::Float)), &inputs);
     });
 }

@@ -17,7 +17,7 @@ use std::path::PathBuf;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-use burn::tensor::Device;
+use field::device::Device;
 use field::{Bounds, FrameToModel, OptimizeConfig};
 use nalgebra::{Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -84,8 +84,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let bounds =
         Bounds::from_depth(&frames, &truth, 8, mapping.bounds_margin_m).ok_or("no depth")?;
-    let device = Device::flex();
-    let mut session = FrameToModel::new(&frames[0], truth[0], bounds, &mapping, &device)?;
+    let device = Device::Cpu;
+    let mut session = FrameToModel::new(&frames[0], truth[0], bounds, &mapping, device)?;
     for i in 1..n {
         session.add_keyframe(&frames[i], truth[i])?;
     }

@@ -3,11 +3,10 @@
 //! (in truncation units) and 15 geometry features; the colour MLP maps [one-blob 48 |
 //! geometry 15] through 32 hidden units to RGB through a sigmoid.
 
-use burn::module::{Module, Param};
-use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::{relu, sigmoid};
-use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
+use tch::{Device, Kind, Tensor};
+
+use crate::tensor::{delta, from_host, to_host};
 
 /// Decoder widths.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -27,13 +26,17 @@ impl Default for DecoderConfig {
     }
 }
 
-/// The two MLPs.
-#[derive(Module, Debug)]
+/// The two MLPs, as `[in, out]` weight matrices (`y = x W`, no bias).
+#[derive(Debug)]
 pub struct Decoders {
-    sdf_hidden: Linear,
-    sdf_out: Linear,
-    color_hidden: Linear,
-    color_out: Linear,
+    /// `[grid + blob, hidden]`.
+    pub sdf_hidden: Tensor,
+    /// `[hidden, 1 + geo_features]`.
+    pub sdf_out: Tensor,
+    /// `[blob + geo_features, hidden]`.
+    pub color_hidden: Tensor,
+    /// `[hidden, 3]`.
+    pub color_out: Tensor,
 }
 
 impl Decoders {
@@ -45,19 +48,16 @@ impl Decoders {
         blob_dim: usize,
         config: &DecoderConfig,
         seed: u64,
-        device: &Device,
+        device: Device,
     ) -> Self {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut linear = |i: usize, o: usize| {
-            let mut layer = LinearConfig::new(i, o).with_bias(false).init(device);
             let bound = 1.0 / (i as f32).sqrt();
             let w: Vec<f32> = (0..i * o)
                 .map(|_| rng.random_range(-bound..bound))
                 .collect();
-            layer.weight =
-                Param::from_tensor(Tensor::from_data(TensorData::new(w, [i, o]), device));
-            layer
+            from_host(&w, &[i, o], device).set_requires_grad(true)
         };
         Decoders {
             sdf_hidden: linear(grid_dim + blob_dim, config.hidden),
@@ -67,34 +67,60 @@ impl Decoders {
         }
     }
 
-    /// The sum of every weight (non-finite when any weight is).
-    pub fn weight_sum(&self) -> Tensor<1> {
+    /// The four weight matrices, in a fixed order (the optimiser's slots).
+    pub fn weights(&self) -> [&Tensor; 4] {
         [
             &self.sdf_hidden,
             &self.sdf_out,
             &self.color_hidden,
             &self.color_out,
         ]
-        .into_iter()
-        .map(|l| l.weight.val().sum())
-        .reduce(|a, b| a + b)
-        .expect("four layers")
+    }
+
+    /// Decoders with `weights` (in [`Decoders::weights`]' order).
+    pub fn from_weights(weights: [Tensor; 4]) -> Self {
+        let [sdf_hidden, sdf_out, color_hidden, color_out] = weights;
+        Decoders {
+            sdf_hidden,
+            sdf_out,
+            color_hidden,
+            color_out,
+        }
+    }
+
+    /// Decoders sharing these weights, through `f` (a detach, a copy).
+    pub fn map(&self, f: impl Fn(&Tensor) -> Tensor) -> Self {
+        Self::from_weights(self.weights().map(f))
+    }
+
+    /// Number of weights.
+    pub fn num_params(&self) -> usize {
+        self.weights().iter().map(|w| w.numel()).sum()
+    }
+
+    /// The sum of every weight (non-finite when any weight is).
+    pub fn weight_sum(&self) -> Tensor {
+        self.weights()
+            .into_iter()
+            .map(|w| w.sum(Kind::Float))
+            .reduce(|a, b| a + b)
+            .expect("four layers")
     }
 
     /// `(sdf [n, 1], rgb [n, 3])` from grid features `[n, grid_dim]` and one-blob
     /// features `[n, blob_dim]`.
-    pub fn forward(&self, grid: Tensor<2>, blob: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        let h = relu(
-            self.sdf_hidden
-                .forward(Tensor::cat(vec![grid, blob.clone()], 1)),
-        );
-        let out = self.sdf_out.forward(h);
-        let [n, width] = out.dims();
-        let sdf = out.clone().narrow(1, 0, 1);
+    pub fn forward(&self, grid: &Tensor, blob: &Tensor) -> (Tensor, Tensor) {
+        let h = Tensor::cat(&[grid, blob], 1)
+            .matmul(&self.sdf_hidden)
+            .relu();
+        let out = h.matmul(&self.sdf_out);
+        let width = out.size()[1];
+        let sdf = out.narrow(1, 0, 1);
         let geo = out.narrow(1, 1, width - 1);
-        let c = relu(self.color_hidden.forward(Tensor::cat(vec![blob, geo], 1)));
-        let rgb = sigmoid(self.color_out.forward(c));
-        debug_assert_eq!(rgb.dims(), [n, 3]);
+        let c = Tensor::cat(&[blob, &geo], 1)
+            .matmul(&self.color_hidden)
+            .relu();
+        let rgb = c.matmul(&self.color_out).sigmoid();
         (sdf, rgb)
     }
 }
@@ -103,10 +129,10 @@ impl Decoders {
 /// [`crate::encoding::one_blob`]. Values and derivatives are computed on the host (each
 /// bin depends on one coordinate, through the quartic kernel); the graph only carries
 /// `value + d(value)/dx (x - stop_grad(x))`, so gradients reach the positions exactly.
-pub fn one_blob_tensor(x: Tensor<2>, bins: usize) -> Tensor<2> {
+pub fn one_blob_tensor(x: &Tensor, bins: usize) -> Tensor {
     let device = x.device();
-    let [n, dims] = x.dims();
-    let host: Vec<f32> = x.to_data().try_to_vec::<f32>().expect("float positions");
+    let (n, dims) = (x.size()[0] as usize, x.size()[1] as usize);
+    let host = to_host(x);
     let width = dims * bins;
     let mut value = vec![0f32; n * width];
     let mut slope = vec![0f32; n * width];
@@ -143,28 +169,29 @@ pub fn one_blob_tensor(x: Tensor<2>, bins: usize) -> Tensor<2> {
                 }
             }
         });
-    let value = Tensor::<2>::from_data(TensorData::new(value, [n, width]), &device);
-    if !x.is_tracked() {
+    let value = from_host(&value, &[n, width], device);
+    if !x.requires_grad() {
         return value;
     }
-    let slope = Tensor::<3>::from_data(TensorData::new(slope, [n, dims, bins]), &device);
-    let dx = (x.clone() - x.detach()).reshape([n, dims, 1]);
-    value + (slope * dx).reshape([n, width])
+    let slope = from_host(&slope, &[n, dims, bins], device);
+    let dx = delta(x).reshape([n as i64, dims as i64, 1]);
+    value + (slope * dx).reshape([n as i64, width as i64])
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tensor::{gradients, scalar};
 
     #[test]
     fn one_blob_tensor_matches_the_reference_and_differentiates() {
-        let device = Device::flex().autodiff();
+        let device = Device::Cpu;
         let pts = [[0.03f32, 0.5, 0.97], [0.31, 0.72, 0.0]];
         let flat: Vec<f32> = pts.iter().flatten().copied().collect();
-        let x = Tensor::<2>::from_data(TensorData::new(flat, [2, 3]), &device).require_grad();
-        let y = one_blob_tensor(x.clone(), 16);
-        assert_eq!(y.dims(), [2, 48]);
-        let v: Vec<f32> = y.to_data().try_to_vec().unwrap();
+        let x = from_host(&flat, &[2, 3], device).set_requires_grad(true);
+        let y = one_blob_tensor(&x, 16);
+        assert_eq!(y.size(), [2, 48]);
+        let v = to_host(&y);
         for (i, p) in pts.iter().enumerate() {
             for d in 0..3 {
                 let r = crate::encoding::one_blob(f64::from(p[d]), 16);
@@ -174,13 +201,8 @@ mod tests {
             }
         }
         // d(bin 3 of x_0)/dx_0 against central differences of the reference.
-        let bin = y.narrow(1, 3, 1).sum();
-        let g: Vec<f32> = x
-            .grad(&bin.backward())
-            .unwrap()
-            .to_data()
-            .try_to_vec()
-            .unwrap();
+        let bin = y.narrow(1, 3, 1).sum(Kind::Float);
+        let g = to_host(&gradients(&bin, &[&x]).remove(0).unwrap());
         let h = 1e-4;
         let f = |x: f64| crate::encoding::one_blob(x, 16)[3];
         let fd = (f(0.31 + h) - f(0.31 - h)) / (2.0 * h);
@@ -193,16 +215,23 @@ mod tests {
 
     #[test]
     fn decoders_have_the_co_slam_shapes_and_no_biases() {
-        let device = Device::flex();
-        let d = Decoders::new(32, 48, &DecoderConfig::default(), 7, &device);
-        assert!(d.sdf_hidden.bias.is_none() && d.color_out.bias.is_none());
+        let device = Device::Cpu;
+        let d = Decoders::new(32, 48, &DecoderConfig::default(), 7, device);
+        // Weights only: a bias would add 32 + 16 + 32 + 3 parameters.
         assert_eq!(d.num_params(), 80 * 32 + 32 * 16 + 63 * 32 + 32 * 3);
         let (sdf, rgb) = d.forward(
-            Tensor::zeros([5, 32], &device),
-            Tensor::ones([5, 48], &device),
+            &Tensor::zeros([5, 32], (Kind::Float, device)),
+            &Tensor::ones([5, 48], (Kind::Float, device)),
         );
-        assert_eq!((sdf.dims(), rgb.dims()), ([5, 1], [5, 3]));
-        let c: Vec<f32> = rgb.to_data().try_to_vec().unwrap();
+        assert_eq!((sdf.size(), rgb.size()), (vec![5, 1], vec![5, 3]));
+        let c = to_host(&rgb);
         assert!(c.iter().all(|v| (0.0..=1.0).contains(v)));
+        // No bias: zero input features give zero SDF and mid-grey colour.
+        let (sdf0, rgb0) = d.forward(
+            &Tensor::zeros([2, 32], (Kind::Float, device)),
+            &Tensor::zeros([2, 48], (Kind::Float, device)),
+        );
+        assert_eq!(scalar(&sdf0.abs().sum(Kind::Float)), 0.0);
+        assert!(to_host(&rgb0).iter().all(|v| *v == 0.5));
     }
 }

@@ -9,6 +9,9 @@
 use std::fmt;
 use std::str::FromStr;
 
+/// libtorch's device, which every tensor of the crate lives on.
+pub use tch::Device;
+
 /// The libtorch release this build links (from `LIBTORCH`'s `version.py` at build time,
 /// e.g. `2.13.0+cu130`).
 pub const LIBTORCH_VERSION: &str = env!("F2M_LIBTORCH_VERSION");
@@ -90,13 +93,13 @@ pub enum DeviceError {
 
 impl DeviceChoice {
     /// The libtorch device this choice names on this machine.
-    pub fn resolve(self) -> Result<tch::Device, DeviceError> {
+    pub fn resolve(self) -> Result<Device, DeviceError> {
         match self {
-            Self::Cpu => Ok(tch::Device::Cpu),
+            Self::Cpu => Ok(Device::Cpu),
             Self::Auto => Ok(if tch::Cuda::is_available() {
-                tch::Device::Cuda(0)
+                Device::Cuda(0)
             } else {
-                tch::Device::Cpu
+                Device::Cpu
             }),
             Self::Cuda(index) => {
                 if !tch::Cuda::is_available() {
@@ -113,7 +116,7 @@ impl DeviceChoice {
                 if index >= count {
                     return Err(DeviceError::NoSuchDevice { asked: self, count });
                 }
-                Ok(tch::Device::Cuda(index))
+                Ok(Device::Cuda(index))
             }
         }
     }
@@ -214,12 +217,12 @@ mod tests {
         let report = TorchReport::probe();
         assert!(report.version.starts_with("2.13.0"), "{report:?}");
         if report.cuda_available {
-            assert_eq!(DeviceChoice::Auto.resolve(), Ok(tch::Device::Cuda(0)));
+            assert_eq!(DeviceChoice::Auto.resolve(), Ok(Device::Cuda(0)));
             let past = DeviceChoice::Cuda(report.cuda_devices as usize);
             let err = past.resolve().unwrap_err();
             assert!(err.to_string().contains("device_count()"), "{err}");
         } else {
-            assert_eq!(DeviceChoice::Auto.resolve(), Ok(tch::Device::Cpu));
+            assert_eq!(DeviceChoice::Auto.resolve(), Ok(Device::Cpu));
             let err = DeviceChoice::Cuda(0).resolve().unwrap_err().to_string();
             assert!(
                 err.contains("torch::cuda::is_available() returned false"),

@@ -16,9 +16,10 @@
 //! [`HashGridSpec`] holds the layout and the direct (reference) computation; the
 //! differentiable tensor version is [`HashGrid`].
 
-use burn::module::{Module, Param};
-use burn::tensor::{Device, Int, Tensor, TensorData};
 use rayon::prelude::*;
+use tch::{Device, Tensor};
+
+use crate::tensor::{delta, from_host, indices, sum_dim, to_host};
 
 /// The spatial hash's primes (tiny-cuda-nn).
 const PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
@@ -189,31 +190,37 @@ pub fn one_blob(x: f64, bins: usize) -> Vec<f64> {
 }
 
 /// A hash grid as tensors: the table is a `[rows, features]` parameter, lookups are one
-/// `select` over all levels and the trilinear weights are computed in the graph from the
+/// `index_select` over all levels and the trilinear weights are computed from the
 /// positions, so gradients reach both the table and the positions (hence the poses).
 /// Vertex indices and cell origins are integer work on the host, outside the graph.
-#[derive(Module, Debug)]
+#[derive(Debug)]
 pub struct HashGrid {
     /// The layout.
-    #[module(skip)]
     pub spec: HashGridSpec,
-    /// `[rows, features]` table.
-    pub table: Param<Tensor<2>>,
+    /// `[rows, features]` table; trained when it requires a gradient.
+    pub table: Tensor,
 }
 
 impl HashGrid {
     /// A table initialised uniformly in [-1e-4, 1e-4] (tiny-cuda-nn's default) from `seed`.
-    pub fn new(spec: HashGridSpec, seed: u64, device: &Device) -> Self {
+    pub fn new(spec: HashGridSpec, seed: u64, device: Device) -> Self {
         use rand::{Rng, SeedableRng};
         let (_, rows) = spec.offsets();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let values: Vec<f32> = (0..rows * spec.features)
             .map(|_| rng.random_range(-1e-4f32..1e-4))
             .collect();
-        let table = Tensor::from_data(TensorData::new(values, [rows, spec.features]), device);
         HashGrid {
+            table: from_host(&values, &[rows, spec.features], device).set_requires_grad(true),
             spec,
-            table: Param::from_tensor(table),
+        }
+    }
+
+    /// The same grid sharing this one's table, with `table` in place of it.
+    pub fn with_table(&self, table: Tensor) -> Self {
+        HashGrid {
+            spec: self.spec.clone(),
+            table,
         }
     }
 
@@ -320,46 +327,34 @@ impl HashGrid {
     /// Encodes `x` (`[n, 3]`, normalised to [0, 1]) into `[n, levels * features]`.
     ///
     /// The graph holds only what gradients need: the table's gradient flows through one
-    /// `select` blended with constant weights (only when the table is trained), and the
-    /// positions' through the host-computed Jacobian as `J (x - stop_grad(x))` (only when
-    /// the positions are tracked). Values are exact either way; with neither, the result
-    /// is a constant.
-    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+    /// `index_select` blended with constant weights (only when the table is trained),
+    /// and the positions' through the host-computed Jacobian as `J (x - stop_grad(x))`
+    /// (only when the positions are tracked). Values are exact either way; with
+    /// neither, the result is a constant.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
         let device = x.device();
-        let n = x.dims()[0];
+        let n = x.size()[0] as usize;
         let levels = self.spec.levels;
         let f = self.spec.features;
         let width = levels * f;
-        let train_table = self.table.val().is_require_grad();
-        let track_x = x.is_tracked();
-        let host: Vec<f32> = x.to_data().try_to_vec::<f32>().expect("float positions");
+        let train_table = self.table.requires_grad();
+        let track_x = x.requires_grad();
+        let host = to_host(x);
         // A frozen table is read on the host (values and Jacobian at once); a trained one
         // through the graph's select, whose output gives the Jacobian without a second
         // pass of random reads.
-        let table_host: Option<Vec<f32>> = (!train_table).then(|| {
-            self.table
-                .val()
-                .to_data()
-                .try_to_vec::<f32>()
-                .expect("float table")
-        });
+        let table_host: Option<Vec<f32>> = (!train_table).then(|| to_host(&self.table));
         let lookup = self.host_lookup(&host, table_host.as_deref(), train_table && track_x);
         let mut jacobian = lookup.jacobian;
         let base = if train_table {
-            let idx = Tensor::<1, Int>::from_data(
-                TensorData::new(lookup.rows, [n * levels * 8]),
-                &device,
-            );
-            let w =
-                Tensor::<4>::from_data(TensorData::new(lookup.weights, [n, levels, 8, 1]), &device);
-            let feats = self.table.val().select(0, idx).reshape([n, levels, 8, f]);
+            let idx = indices(&lookup.rows, device);
+            let w = from_host(&lookup.weights, &[n, levels, 8, 1], device);
+            let feats =
+                self.table
+                    .index_select(0, &idx)
+                    .reshape([n as i64, levels as i64, 8, f as i64]);
             if track_x {
-                let values: Vec<f32> = feats
-                    .clone()
-                    .detach()
-                    .to_data()
-                    .try_to_vec::<f32>()
-                    .expect("float features");
+                let values = to_host(&feats);
                 jacobian = vec![0f32; n * width * 3];
                 let slopes = &lookup.slopes;
                 jacobian
@@ -379,16 +374,16 @@ impl HashGrid {
                         }
                     });
             }
-            (feats * w).sum_dim(2).reshape([n, width])
+            sum_dim(&(feats * w), 2).reshape([n as i64, width as i64])
         } else {
-            Tensor::<2>::from_data(TensorData::new(lookup.value, [n, width]), &device)
+            from_host(&lookup.value, &[n, width], device)
         };
         if !track_x {
             return base;
         }
-        let jacobian = Tensor::<3>::from_data(TensorData::new(jacobian, [n, width, 3]), &device);
-        let dx = (x.clone() - x.detach()).reshape([n, 1, 3]);
-        base + (jacobian * dx).sum_dim(2).reshape([n, width])
+        let jacobian = from_host(&jacobian, &[n, width, 3], device);
+        let dx = delta(x).reshape([n as i64, 1, 3]);
+        base + sum_dim(&(jacobian * dx), 2)
     }
 }
 

@@ -2,6 +2,7 @@
 //! closed form, and the tensor grid against the reference with its gradients.
 
 use super::*;
+use crate::tensor::{from_host, to_host};
 
 #[test]
 fn co_slam_layout_matches_the_published_example() {
@@ -91,7 +92,7 @@ fn one_blob_matches_its_closed_form() {
 
 #[test]
 fn tensor_grid_matches_the_reference_and_its_position_gradient_matches_finite_differences() {
-    let device = Device::flex().autodiff();
+    let device = Device::Cpu;
     let spec = HashGridSpec {
         levels: 3,
         features: 2,
@@ -99,21 +100,18 @@ fn tensor_grid_matches_the_reference_and_its_position_gradient_matches_finite_di
         per_level_scale: 1.5,
         log2_table: 10,
     };
-    let mut grid = HashGrid::new(spec.clone(), 1, &device);
+    let mut grid = HashGrid::new(spec.clone(), 1, device);
     // Replace the tiny init by values large enough to see.
     let (_, rows) = spec.offsets();
     let values: Vec<f32> = (0..rows * 2)
         .map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5)
         .collect();
-    grid.table = Param::from_tensor(Tensor::from_data(
-        TensorData::new(values.clone(), [rows, 2]),
-        &device,
-    ));
+    grid.table = from_host(&values, &[rows, 2], device).set_requires_grad(true);
     let pts = [[0.21f32, 0.47, 0.83], [0.66, 0.12, 0.35]];
     let flat: Vec<f32> = pts.iter().flatten().copied().collect();
-    let x = Tensor::<2>::from_data(TensorData::new(flat.clone(), [2, 3]), &device).require_grad();
-    let y = grid.forward(x.clone());
-    let out: Vec<f32> = y.to_data().try_to_vec::<f32>().unwrap();
+    let x = from_host(&flat, &[2, 3], device).set_requires_grad(true);
+    let y = grid.forward(&x);
+    let out = to_host(&y);
     for (i, p) in pts.iter().enumerate() {
         let r = spec.encode_reference(&values, p.map(f64::from));
         for (k, v) in r.iter().enumerate() {
@@ -124,16 +122,11 @@ fn tensor_grid_matches_the_reference_and_its_position_gradient_matches_finite_di
         }
     }
     // d(sum of features)/dx against central differences of the reference.
-    let grads = y.sum().backward();
-    let gx: Vec<f32> = x
-        .grad(&grads)
-        .unwrap()
-        .to_data()
-        .try_to_vec::<f32>()
-        .unwrap();
-    let gt = grid.table.val().grad(&grads).unwrap();
+    let grads = crate::tensor::gradients(&y.sum(tch::Kind::Float), &[&x, &grid.table]);
+    let gx = to_host(grads[0].as_ref().unwrap());
+    let gt = grads[1].as_ref().unwrap();
     assert!(
-        gt.abs().sum().into_scalar::<f32>() > 0.0,
+        crate::tensor::scalar(&gt.abs().sum(tch::Kind::Float)) > 0.0,
         "the table receives gradients"
     );
     let h = 1e-4;
@@ -157,29 +150,22 @@ fn tensor_grid_matches_the_reference_and_its_position_gradient_matches_finite_di
 
 #[test]
 fn a_frozen_table_gives_the_same_values_and_position_gradients() {
-    let device = Device::flex().autodiff();
+    let device = Device::Cpu;
     let spec = HashGridSpec::co_slam(4.0, 0.1, 12);
-    let mut grid = HashGrid::new(spec.clone(), 3, &device);
+    let mut grid = HashGrid::new(spec.clone(), 3, device);
     let (_, rows) = spec.offsets();
     let values: Vec<f32> = (0..rows * 2)
         .map(|i| ((i * 104_729) % 997) as f32 / 997.0 - 0.5)
         .collect();
-    grid.table = Param::from_tensor(Tensor::from_data(
-        TensorData::new(values, [rows, 2]),
-        &device,
-    ));
-    let frozen = grid.clone().no_grad();
+    grid.table = from_host(&values, &[rows, 2], device).set_requires_grad(true);
+    let frozen = grid.with_table(crate::tensor::frozen(&grid.table));
     let flat: Vec<f32> = (0..300).map(|i| ((i * 37) % 101) as f32 / 101.0).collect();
     let run = |g: &HashGrid| {
-        let x =
-            Tensor::<2>::from_data(TensorData::new(flat.clone(), [100, 3]), &device).require_grad();
-        let y = g.forward(x.clone());
-        let loss = (y.clone() * y.clone()).sum();
-        let gx = x.grad(&loss.backward()).unwrap();
-        (
-            y.to_data().try_to_vec::<f32>().unwrap(),
-            gx.to_data().try_to_vec::<f32>().unwrap(),
-        )
+        let x = from_host(&flat, &[100, 3], device).set_requires_grad(true);
+        let y = g.forward(&x);
+        let loss = (&y * &y).sum(tch::Kind::Float);
+        let gx = crate::tensor::gradients(&loss, &[&x]).remove(0).unwrap();
+        (to_host(&y), to_host(&gx))
     };
     let (ya, ga) = run(&grid);
     let (yb, gb) = run(&frozen);

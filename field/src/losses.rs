@@ -10,7 +10,9 @@
 //! samples, weighted by `sdf_w = 1 - N_sdf / N` and `fs_w = 1 - N_fs / N` with
 //! `N = N_sdf + N_fs`.
 
-use burn::tensor::{Device, Tensor, TensorData};
+use tch::{Device, Kind, Tensor};
+
+use crate::tensor::from_host;
 
 /// Loss weights and masks' settings.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -51,15 +53,15 @@ impl Default for LossConfig {
 /// The terms of one evaluation (unweighted, except `total`).
 pub struct LossTerms {
     /// Colour MSE.
-    pub rgb: Tensor<1>,
+    pub rgb: Tensor,
     /// Depth MSE.
-    pub depth: Tensor<1>,
+    pub depth: Tensor,
     /// Balanced SDF MSE (times `sdf_w`).
-    pub sdf: Tensor<1>,
+    pub sdf: Tensor,
     /// Balanced free-space MSE (times `fs_w`).
-    pub free_space: Tensor<1>,
+    pub free_space: Tensor,
     /// The weighted sum of the four.
-    pub total: Tensor<1>,
+    pub total: Tensor,
 }
 
 /// The ray and sample losses. Shapes: `rgb_pred`, `rgb_gt` `[rays, 3]`;
@@ -68,17 +70,17 @@ pub struct LossTerms {
 /// `[rays, samples]` row-major.
 #[allow(clippy::too_many_arguments)]
 pub fn ray_losses(
-    rgb_pred: Tensor<2>,
-    rgb_gt: Tensor<2>,
+    rgb_pred: &Tensor,
+    rgb_gt: &Tensor,
     color_weight: &[f32],
-    depth_pred: Tensor<2>,
+    depth_pred: &Tensor,
     depth_gt: &[f32],
-    sdf: Tensor<2>,
+    sdf: &Tensor,
     z: &[f32],
     config: &LossConfig,
-    device: &Device,
+    device: Device,
 ) -> LossTerms {
-    let [rays, samples] = sdf.dims();
+    let (rays, samples) = (sdf.size()[0] as usize, sdf.size()[1] as usize);
     let valid: Vec<bool> = depth_gt
         .iter()
         .map(|&d| d > 0.0 && f64::from(d) < config.depth_trunc_m)
@@ -88,15 +90,15 @@ pub fn ray_losses(
         .zip(color_weight)
         .map(|(&v, &w)| w * if v { 1.0 } else { config.rgb_missing as f32 })
         .collect();
-    let rgb_mask = Tensor::<2>::from_data(TensorData::new(rgb_mask, [rays, 1]), device);
+    let rgb_mask = from_host(&rgb_mask, &[rays, 1], device);
     let diff = (rgb_pred - rgb_gt) * rgb_mask;
-    let rgb = (diff.clone() * diff).mean();
+    let rgb = (&diff * &diff).mean(Kind::Float);
     let n_valid = valid.iter().filter(|v| **v).count().max(1);
     let depth_mask: Vec<f32> = valid.iter().map(|&v| if v { 1.0 } else { 0.0 }).collect();
-    let depth_mask = Tensor::<2>::from_data(TensorData::new(depth_mask, [rays, 1]), device);
-    let dgt = Tensor::<2>::from_data(TensorData::new(depth_gt.to_vec(), [rays, 1]), device);
+    let depth_mask = from_host(&depth_mask, &[rays, 1], device);
+    let dgt = from_host(depth_gt, &[rays, 1], device);
     let dd = (depth_pred - dgt) * depth_mask;
-    let depth = (dd.clone() * dd).sum().div_scalar(n_valid as f64);
+    let depth = (&dd * &dd).sum(Kind::Float) / n_valid as f64;
     // Sample masks.
     let tr = config.truncation_m as f32;
     let mut m_sdf = vec![0.0f32; rays * samples];
@@ -120,18 +122,18 @@ pub fn ray_losses(
     );
     let n = (n_sdf + n_fs).max(1.0);
     let (sdf_w, fs_w) = (1.0 - n_sdf / n, 1.0 - n_fs / n);
-    let t = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rays, samples]), device);
-    let (m_sdf, m_fs) = (t(m_sdf), t(m_fs));
-    let zt = t(z.to_vec());
-    let target = t(target);
-    let e = (zt + sdf.clone().mul_scalar(config.truncation_m) - target) * m_sdf;
-    let sdf_term = (e.clone() * e).mean().mul_scalar(sdf_w);
-    let f = (sdf.add_scalar(-1.0)) * m_fs;
-    let fs_term = (f.clone() * f).mean().mul_scalar(fs_w);
-    let total = rgb.clone().mul_scalar(config.rgb)
-        + depth.clone().mul_scalar(config.depth)
-        + sdf_term.clone().mul_scalar(config.sdf)
-        + fs_term.clone().mul_scalar(config.free_space);
+    let t = |v: &[f32]| from_host(v, &[rays, samples], device);
+    let (m_sdf, m_fs) = (t(&m_sdf), t(&m_fs));
+    let zt = t(z);
+    let target = t(&target);
+    let e = (zt + sdf * config.truncation_m - target) * m_sdf;
+    let sdf_term = (&e * &e).mean(Kind::Float) * sdf_w;
+    let f = (sdf - 1.0) * m_fs;
+    let fs_term = (&f * &f).mean(Kind::Float) * fs_w;
+    let total = &rgb * config.rgb
+        + &depth * config.depth
+        + &sdf_term * config.sdf
+        + &fs_term * config.free_space;
     LossTerms {
         rgb,
         depth,
@@ -144,21 +146,22 @@ pub fn ray_losses(
 /// Co-SLAM's smoothness term on a block of hash-grid features `[s, s, s, f]`: the sum
 /// over the three axes of squared forward differences, divided by `normaliser` (Co-SLAM
 /// divides by `smooth_pts^3` = 64^3 for a 63^3 block).
-pub fn smoothness(features: Tensor<4>, normaliser: f64) -> Tensor<1> {
-    let [a, b, c, _] = features.dims();
-    let dx = features.clone().narrow(0, 1, a - 1) - features.clone().narrow(0, 0, a - 1);
-    let dy = features.clone().narrow(1, 1, b - 1) - features.clone().narrow(1, 0, b - 1);
-    let dz = features.clone().narrow(2, 1, c - 1) - features.narrow(2, 0, c - 1);
-    ((dx.clone() * dx).sum() + (dy.clone() * dy).sum() + (dz.clone() * dz).sum())
-        .div_scalar(normaliser)
+pub fn smoothness(features: &Tensor, normaliser: f64) -> Tensor {
+    let size = features.size();
+    let diff = |dim: usize| {
+        let n = size[dim];
+        let d = features.narrow(dim as i64, 1, n - 1) - features.narrow(dim as i64, 0, n - 1);
+        (&d * &d).sum(Kind::Float)
+    };
+    (diff(0) + diff(1) + diff(2)) / normaliser
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn scalar(t: Tensor<1>) -> f64 {
-        f64::from(t.into_scalar::<f32>())
+    fn scalar(t: Tensor) -> f64 {
+        crate::tensor::scalar(&t)
     }
 
     /// Two rays, three samples each. Ray 0 has depth 2 m, ray 1 none.
@@ -173,34 +176,33 @@ mod tests {
     /// - free space: (0.5 - 1)^2 / 6 * 2/3.
     #[test]
     fn ray_losses_match_a_hand_computed_case() {
-        let device = Device::flex();
-        let t2 =
-            |v: Vec<f32>, s: [usize; 2]| Tensor::<2>::from_data(TensorData::new(v, s), &device);
+        let device = Device::Cpu;
+        let t2 = |v: Vec<f32>, s: [usize; 2]| from_host(&v, &s, device);
         let terms = ray_losses(
-            t2(vec![0.6, 0.7, 0.3, 0.5, 0.5, 0.5], [2, 3]),
-            t2(vec![0.5, 0.5, 0.5, 0.0, 0.0, 0.0], [2, 3]),
+            &t2(vec![0.6, 0.7, 0.3, 0.5, 0.5, 0.5], [2, 3]),
+            &t2(vec![0.5, 0.5, 0.5, 0.0, 0.0, 0.0], [2, 3]),
             &[1.0, 1.0],
-            t2(vec![1.9, 5.0], [2, 1]),
+            &t2(vec![1.9, 5.0], [2, 1]),
             &[2.0, 0.0],
-            t2(vec![0.5, 0.4, -1.0, 0.3, 0.3, 0.3], [2, 3]),
+            &t2(vec![0.5, 0.4, -1.0, 0.3, 0.3, 0.3], [2, 3]),
             &[1.5, 1.95, 2.05, 1.0, 2.0, 3.0],
             &LossConfig::default(),
-            &device,
+            device,
         );
         let close = |a: f64, b: f64| (a - b).abs() < 1e-6 * b.abs().max(1e-3);
         assert!(
-            close(scalar(terms.rgb.clone()), 0.015),
+            close(scalar(terms.rgb.shallow_clone()), 0.015),
             "{}",
-            scalar(terms.rgb.clone())
+            scalar(terms.rgb.shallow_clone())
         );
-        assert!(close(scalar(terms.depth.clone()), 0.01));
+        assert!(close(scalar(terms.depth.shallow_clone()), 0.01));
         assert!(
-            close(scalar(terms.sdf.clone()), 26e-4 / 18.0),
+            close(scalar(terms.sdf.shallow_clone()), 26e-4 / 18.0),
             "{}",
-            scalar(terms.sdf.clone())
+            scalar(terms.sdf.shallow_clone())
         );
         assert!(close(
-            scalar(terms.free_space.clone()),
+            scalar(terms.free_space.shallow_clone()),
             0.25 / 6.0 * 2.0 / 3.0
         ));
         let expected = 5.0 * 0.015 + 0.1 * 0.01 + 1000.0 * 26e-4 / 18.0 + 10.0 * 0.25 / 9.0;
@@ -210,20 +212,19 @@ mod tests {
     /// A colour weight of 0 removes a ray's colour error (the mean still counts it).
     #[test]
     fn colour_weights_mask_rays() {
-        let device = Device::flex();
-        let t2 =
-            |v: Vec<f32>, s: [usize; 2]| Tensor::<2>::from_data(TensorData::new(v, s), &device);
+        let device = Device::Cpu;
+        let t2 = |v: Vec<f32>, s: [usize; 2]| from_host(&v, &s, device);
         let rgb = |w: &[f32]| {
             let terms = ray_losses(
-                t2(vec![0.6, 0.7, 0.3, 0.9, 0.9, 0.9], [2, 3]),
-                t2(vec![0.5, 0.5, 0.5, 0.0, 0.0, 0.0], [2, 3]),
+                &t2(vec![0.6, 0.7, 0.3, 0.9, 0.9, 0.9], [2, 3]),
+                &t2(vec![0.5, 0.5, 0.5, 0.0, 0.0, 0.0], [2, 3]),
                 w,
-                t2(vec![2.0, 1.0], [2, 1]),
+                &t2(vec![2.0, 1.0], [2, 1]),
                 &[2.0, 1.0],
-                t2(vec![0.0; 6], [2, 3]),
+                &t2(vec![0.0; 6], [2, 3]),
                 &[1.5, 2.0, 2.5, 0.5, 1.0, 1.5],
                 &LossConfig::default(),
-                &device,
+                device,
             );
             scalar(terms.rgb)
         };
@@ -235,13 +236,13 @@ mod tests {
 
     #[test]
     fn smoothness_is_the_sum_of_squared_forward_differences() {
-        let device = Device::flex();
+        let device = Device::Cpu;
         // Features f(x, y, z) = x + 2 y + 3 z on a 3^3 block, one channel: differences
         // 1, 2, 3 along x, y, z, each over 2 x 3 x 3 = 18 pairs: 18 (1 + 4 + 9) = 252.
         let v: Vec<f32> = (0..27)
             .map(|i| ((i / 9) + 2 * ((i / 3) % 3) + 3 * (i % 3)) as f32)
             .collect();
-        let f = Tensor::<4>::from_data(TensorData::new(v, [3, 3, 3, 1]), &device);
-        assert!((scalar(smoothness(f, 2.0)) - 126.0).abs() < 1e-4);
+        let f = from_host(&v, &[3, 3, 3, 1], device);
+        assert!((scalar(smoothness(&f, 2.0)) - 126.0).abs() < 1e-4);
     }
 }

@@ -7,13 +7,13 @@
 //! clamped (Co-SLAM does not clamp; samples far outside the box would otherwise hash
 //! to arbitrary cells).
 
-use burn::module::Module;
-use burn::tensor::{Device, Tensor, TensorData};
 use rgbd::{Pose, RgbdFrame};
+use tch::{Device, Tensor};
 
 use crate::decoder::{DecoderConfig, Decoders, one_blob_tensor};
 use crate::encoding::{HashGrid, HashGridSpec};
 use crate::render::{composite, sdf_weights};
+use crate::tensor::from_host;
 
 /// An axis-aligned box in world coordinates, metres.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -68,12 +68,12 @@ impl Bounds {
     }
 
     /// Positions `[n, 3]` normalised to [0, 1] per axis and clamped.
-    pub fn normalise(&self, world: Tensor<2>) -> Tensor<2> {
+    pub fn normalise(&self, world: &Tensor) -> Tensor {
         let device = world.device();
         let min: Vec<f32> = self.min_m.iter().map(|v| *v as f32).collect();
         let inv: Vec<f32> = self.extent_m().iter().map(|e| (1.0 / e) as f32).collect();
-        let min = Tensor::<1>::from_floats(min.as_slice(), &device).reshape([1, 3]);
-        let inv = Tensor::<1>::from_floats(inv.as_slice(), &device).reshape([1, 3]);
+        let min = from_host(&min, &[1, 3], device);
+        let inv = from_host(&inv, &[1, 3], device);
         ((world - min) * inv).clamp(0.0, 1.0)
     }
 }
@@ -107,33 +107,31 @@ impl Default for FieldConfig {
 }
 
 /// The neural field: a hash grid and the two decoders over fixed bounds.
-#[derive(Module, Debug)]
+#[derive(Debug)]
 pub struct Field {
     /// The hash-grid encoding.
     pub grid: HashGrid,
     /// SDF and colour MLPs.
     pub decoders: Decoders,
     /// Scene box.
-    #[module(skip)]
     pub bounds: Bounds,
     /// One-blob bins.
-    #[module(skip)]
     pub one_blob_bins: usize,
 }
 
 /// What rendering a set of rays produces.
 pub struct Rendered {
     /// Colour `[rays, 3]`.
-    pub color: Tensor<2>,
+    pub color: Tensor,
     /// Depth `[rays, 1]`, metres.
-    pub depth: Tensor<2>,
+    pub depth: Tensor,
     /// Raw SDF `[rays, samples]` (truncation units).
-    pub sdf: Tensor<2>,
+    pub sdf: Tensor,
 }
 
 impl Field {
     /// A freshly initialised field over `bounds`, every weight drawn from `seed`.
-    pub fn new(bounds: Bounds, config: &FieldConfig, seed: u64, device: &Device) -> Self {
+    pub fn new(bounds: Bounds, config: &FieldConfig, seed: u64, device: Device) -> Self {
         let extent = bounds.extent_m().into_iter().fold(0.0, f64::max);
         let spec = HashGridSpec::co_slam(extent, config.voxel_m, config.log2_table);
         let grid_dim = spec.output_dim();
@@ -152,16 +150,16 @@ impl Field {
     }
 
     /// `(sdf [n, 1], rgb [n, 3])` at world positions `[n, 3]`.
-    pub fn query(&self, world: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    pub fn query(&self, world: &Tensor) -> (Tensor, Tensor) {
         let x = self.bounds.normalise(world);
-        let g = self.grid.forward(x.clone());
-        let b = one_blob_tensor(x, self.one_blob_bins);
-        self.decoders.forward(g, b)
+        let g = self.grid.forward(&x);
+        let b = one_blob_tensor(&x, self.one_blob_bins);
+        self.decoders.forward(&g, &b)
     }
 
     /// Hash-grid features at world positions `[n, 3]` (for the smoothness term).
-    pub fn grid_features(&self, world: Tensor<2>) -> Tensor<2> {
-        self.grid.forward(self.bounds.normalise(world))
+    pub fn grid_features(&self, world: &Tensor) -> Tensor {
+        self.grid.forward(&self.bounds.normalise(world))
     }
 
     /// Renders rays: per ray a world origin and direction (`[rays, 3]`, the direction with
@@ -169,22 +167,49 @@ impl Field {
     /// `[rays, samples]` row-major).
     pub fn render(
         &self,
-        origins: Tensor<2>,
-        directions: Tensor<2>,
+        origins: &Tensor,
+        directions: &Tensor,
         z: &[f32],
         truncation_m: f64,
     ) -> Rendered {
         let device = origins.device();
-        let rays = origins.dims()[0];
+        let rays = origins.size()[0] as usize;
         let samples = z.len() / rays.max(1);
-        let zt = Tensor::<3>::from_data(TensorData::new(z.to_vec(), [rays, samples, 1]), &device);
-        let points = origins.reshape([rays, 1, 3]) + directions.reshape([rays, 1, 3]) * zt;
-        let (sdf, rgb) = self.query(points.reshape([rays * samples, 3]));
-        let sdf = sdf.reshape([rays, samples]);
-        let rgb = rgb.reshape([rays, samples, 3]);
-        let weights = sdf_weights(sdf.clone(), z, truncation_m);
-        let (color, depth) = composite(weights, rgb, z, &device);
+        let zt = from_host(z, &[rays, samples, 1], device);
+        let (r, s) = (rays as i64, samples as i64);
+        let points = origins.reshape([r, 1, 3]) + directions.reshape([r, 1, 3]) * zt;
+        let (sdf, rgb) = self.query(&points.reshape([r * s, 3]));
+        let sdf = sdf.reshape([r, s]);
+        let rgb = rgb.reshape([r, s, 3]);
+        let weights = sdf_weights(&sdf, z, truncation_m);
+        let (color, depth) = composite(&weights, &rgb, z);
         Rendered { color, depth, sdf }
+    }
+
+    /// The same field without gradients (tracking's frozen field), sharing the tensors.
+    pub fn frozen(&self) -> Field {
+        self.with_tensors(crate::tensor::frozen)
+    }
+
+    /// The same field sharing the tensors (parameters stay parameters).
+    pub fn shallow_clone(&self) -> Field {
+        self.with_tensors(Tensor::shallow_clone)
+    }
+
+    /// The field with every tensor passed through `f`.
+    fn with_tensors(&self, f: impl Fn(&Tensor) -> Tensor) -> Field {
+        Field {
+            grid: self.grid.with_table(f(&self.grid.table)),
+            decoders: self.decoders.map(&f),
+            bounds: self.bounds,
+            one_blob_bins: self.one_blob_bins,
+        }
+    }
+
+    /// Every parameter: the table, then the decoders' weights (the optimisers' order).
+    pub fn parameters(&self) -> [&Tensor; 5] {
+        let [a, b, c, d] = self.decoders.weights();
+        [&self.grid.table, a, b, c, d]
     }
 }
 

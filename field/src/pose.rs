@@ -7,33 +7,54 @@
 //!
 //! Rotation and translation are two parameters so that each gets its own learning rate.
 
-use burn::module::{Module, Param, ParamId};
-use burn::tensor::{Device, Tensor, TensorData};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use rgbd::Pose;
+use tch::{Device, Kind, Tensor};
+
+use crate::tensor::{from_host, to_host};
 
 /// Pose corrections of `k` keyframes, identity at creation.
-#[derive(Module, Debug)]
+#[derive(Debug)]
 pub struct PoseDeltas {
     /// `[k, 4]` quaternions `(w, x, y, z)`.
-    pub rotation: Param<Tensor<2>>,
+    pub rotation: Tensor,
     /// `[k, 3]` translations, metres, camera axes.
-    pub translation: Param<Tensor<2>>,
+    pub translation: Tensor,
 }
 
 impl PoseDeltas {
-    /// `k` identity corrections.
-    pub fn identity(k: usize, device: &Device) -> Self {
+    /// `k` identity corrections, as parameters.
+    pub fn identity(k: usize, device: Device) -> Self {
         let q: Vec<f32> = (0..k).flat_map(|_| [1.0, 0.0, 0.0, 0.0]).collect();
         PoseDeltas {
-            rotation: Param::from_tensor(Tensor::from_data(TensorData::new(q, [k, 4]), device)),
-            translation: Param::from_tensor(Tensor::zeros([k, 3], device)),
+            rotation: from_host(&q, &[k, 4], device).set_requires_grad(true),
+            translation: Tensor::zeros([k as i64, 3], (Kind::Float, device))
+                .set_requires_grad(true),
+        }
+    }
+
+    /// Corrections with the given rows, as parameters.
+    pub fn from_rows(rotation: &[[f32; 4]], translation: &[[f32; 3]], device: Device) -> Self {
+        let k = rotation.len();
+        let q: Vec<f32> = rotation.iter().flatten().copied().collect();
+        let t: Vec<f32> = translation.iter().flatten().copied().collect();
+        PoseDeltas {
+            rotation: from_host(&q, &[k, 4], device).set_requires_grad(true),
+            translation: from_host(&t, &[k, 3], device).set_requires_grad(true),
+        }
+    }
+
+    /// The same corrections sharing the tensors.
+    pub fn shallow_clone(&self) -> Self {
+        PoseDeltas {
+            rotation: self.rotation.shallow_clone(),
+            translation: self.translation.shallow_clone(),
         }
     }
 
     /// Number of keyframes.
     pub fn len(&self) -> usize {
-        self.rotation.val().dims()[0]
+        self.rotation.size()[0] as usize
     }
 
     /// True when there are no keyframes.
@@ -41,39 +62,28 @@ impl PoseDeltas {
         self.len() == 0
     }
 
-    /// Parameter ids of (rotation, translation), to split gradients between optimisers.
-    pub fn ids(&self) -> (ParamId, ParamId) {
-        (self.rotation.id, self.translation.id)
-    }
-
     /// Rotation matrices `[k, 3, 3]` of the corrections, in the graph.
-    pub fn rotation_matrices(&self) -> Tensor<3> {
-        quaternion_to_matrix(self.rotation.val())
+    pub fn rotation_matrices(&self) -> Tensor {
+        quaternion_to_matrix(&self.rotation)
     }
 
     /// `(rotation [k, 3, 3], translation [k, 3])` of `world_from_camera = base * delta` for
     /// the given `bases`, in the graph.
-    pub fn compose(&self, bases: &[Pose]) -> (Tensor<3>, Tensor<2>) {
+    pub fn compose(&self, bases: &[Pose]) -> (Tensor, Tensor) {
         let k = self.len();
         assert_eq!(bases.len(), k, "one base pose per correction");
-        let device = self.rotation.val().device();
-        let (r0, t0) = pose_tensors(bases, &device);
+        let (r0, t0) = pose_tensors(bases, self.rotation.device());
         let rd = self.rotation_matrices();
-        let rotation = r0.clone().matmul(rd);
-        let td = self.translation.val().reshape([k, 3, 1]);
-        let translation = r0.matmul(td).reshape([k, 3]) + t0;
+        let rotation = r0.matmul(&rd);
+        let td = self.translation.reshape([k as i64, 3, 1]);
+        let translation = r0.matmul(&td).reshape([k as i64, 3]) + t0;
         (rotation, translation)
     }
 
     /// The corrected poses on the host: `base * delta` per keyframe.
     pub fn apply(&self, bases: &[Pose]) -> Vec<Pose> {
-        let q: Vec<f32> = self.rotation.val().to_data().try_to_vec().expect("float");
-        let t: Vec<f32> = self
-            .translation
-            .val()
-            .to_data()
-            .try_to_vec()
-            .expect("float");
+        let q = to_host(&self.rotation);
+        let t = to_host(&self.translation);
         bases
             .iter()
             .enumerate()
@@ -99,7 +109,7 @@ impl PoseDeltas {
 }
 
 /// Constant `(rotation [k, 3, 3], translation [k, 3])` tensors of host poses.
-pub fn pose_tensors(poses: &[Pose], device: &Device) -> (Tensor<3>, Tensor<2>) {
+pub fn pose_tensors(poses: &[Pose], device: Device) -> (Tensor, Tensor) {
     let k = poses.len();
     let mut r = Vec::with_capacity(9 * k);
     let mut t = Vec::with_capacity(3 * k);
@@ -113,31 +123,31 @@ pub fn pose_tensors(poses: &[Pose], device: &Device) -> (Tensor<3>, Tensor<2>) {
         t.extend(p.translation().iter().map(|v| *v as f32));
     }
     (
-        Tensor::from_data(TensorData::new(r, [k, 3, 3]), device),
-        Tensor::from_data(TensorData::new(t, [k, 3]), device),
+        from_host(&r, &[k, 3, 3], device),
+        from_host(&t, &[k, 3], device),
     )
 }
 
 /// pytorch3d's `quaternion_to_matrix` on `[k, 4]` `(w, x, y, z)` rows: `[k, 3, 3]`.
-pub fn quaternion_to_matrix(q: Tensor<2>) -> Tensor<3> {
-    let k = q.dims()[0];
-    let c = |i: usize| q.clone().narrow(1, i, 1);
+pub fn quaternion_to_matrix(q: &Tensor) -> Tensor {
+    let k = q.size()[0];
+    let c = |i: i64| q.narrow(1, i, 1);
     let (r, i, j, kk) = (c(0), c(1), c(2), c(3));
-    let norm2 = (q.clone() * q.clone()).sum_dim(1);
-    let s = norm2.recip().mul_scalar(2.0);
-    let one = |t: Tensor<2>| t.neg().add_scalar(1.0);
-    let entries = vec![
-        one(s.clone() * (j.clone() * j.clone() + kk.clone() * kk.clone())),
-        s.clone() * (i.clone() * j.clone() - kk.clone() * r.clone()),
-        s.clone() * (i.clone() * kk.clone() + j.clone() * r.clone()),
-        s.clone() * (i.clone() * j.clone() + kk.clone() * r.clone()),
-        one(s.clone() * (i.clone() * i.clone() + kk.clone() * kk.clone())),
-        s.clone() * (j.clone() * kk.clone() - i.clone() * r.clone()),
-        s.clone() * (i.clone() * kk.clone() - j.clone() * r.clone()),
-        s.clone() * (j.clone() * kk.clone() + i.clone() * r),
-        one(s * (i.clone() * i + j.clone() * j)),
+    let norm2 = (q * q).sum_dim_intlist(Some([1i64].as_slice()), true, Kind::Float);
+    let s = norm2.reciprocal() * 2.0;
+    let one = |t: Tensor| 1.0 - t;
+    let entries = [
+        one(&s * (&j * &j + &kk * &kk)),
+        &s * (&i * &j - &kk * &r),
+        &s * (&i * &kk + &j * &r),
+        &s * (&i * &j + &kk * &r),
+        one(&s * (&i * &i + &kk * &kk)),
+        &s * (&j * &kk - &i * &r),
+        &s * (&i * &kk - &j * &r),
+        &s * (&j * &kk + &i * &r),
+        one(&s * (&i * &i + &j * &j)),
     ];
-    Tensor::cat(entries, 1).reshape([k, 3, 3])
+    Tensor::cat(&entries, 1).reshape([k, 3, 3])
 }
 
 #[cfg(test)]
@@ -147,15 +157,15 @@ mod tests {
 
     #[test]
     fn quaternion_matrices_match_nalgebra_and_ignore_the_norm() {
-        let device = Device::flex();
+        let device = Device::Cpu;
         let quats = [
             [1.0f32, 0.0, 0.0, 0.0],
             [0.9, 0.1, -0.3, 0.2],
             [-2.0, 0.4, 1.0, 0.5],
         ];
         let flat: Vec<f32> = quats.iter().flatten().copied().collect();
-        let m = quaternion_to_matrix(Tensor::from_data(TensorData::new(flat, [3, 4]), &device));
-        let v: Vec<f32> = m.to_data().try_to_vec().unwrap();
+        let m = quaternion_to_matrix(&from_host(&flat, &[3, 4], device));
+        let v = to_host(&m);
         for (n, q) in quats.iter().enumerate() {
             let u = UnitQuaternion::from_quaternion(Quaternion::new(
                 f64::from(q[0]),
@@ -174,25 +184,17 @@ mod tests {
 
     #[test]
     fn composition_is_base_times_delta_on_the_host_and_in_the_graph() {
-        let device = Device::flex();
+        let device = Device::Cpu;
         let base = Pose::from_rotation_matrix(
             &rotation_about(Vector3::new(0.3, -1.0, 0.2), 0.7),
             Vector3::new(1.0, 2.0, -0.5),
         );
-        let deltas = PoseDeltas {
-            rotation: Param::from_tensor(Tensor::from_data(
-                TensorData::new(vec![0.98f32, 0.05, 0.1, -0.02], [1, 4]),
-                &device,
-            )),
-            translation: Param::from_tensor(Tensor::from_data(
-                TensorData::new(vec![0.1f32, -0.2, 0.05], [1, 3]),
-                &device,
-            )),
-        };
+        let deltas =
+            PoseDeltas::from_rows(&[[0.98, 0.05, 0.1, -0.02]], &[[0.1, -0.2, 0.05]], device);
         let host = deltas.apply(std::slice::from_ref(&base))[0];
         let (r, t) = deltas.compose(std::slice::from_ref(&base));
-        let r: Vec<f32> = r.to_data().try_to_vec().unwrap();
-        let t: Vec<f32> = t.to_data().try_to_vec().unwrap();
+        let r = to_host(&r);
+        let t = to_host(&t);
         let hr = host.rotation_matrix();
         for a in 0..3 {
             assert!((f64::from(t[a]) - host.translation()[a]).abs() < 1e-5);

@@ -9,8 +9,10 @@
 //! Sample depths are constants of the graph (they are chosen, not learned); gradients
 //! reach the field through the SDF values and the poses through the sample positions.
 
-use burn::tensor::{Device, Tensor, TensorData, activation::sigmoid};
 use rand::Rng;
+use tch::Tensor;
+
+use crate::tensor::{from_host, sum_dim, to_host};
 
 /// Ray-sampling settings.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -92,10 +94,10 @@ impl SamplingConfig {
 /// zero beyond the first sign change plus `truncation_m`, renormalised by `sum + 1e-8`.
 /// `tr` here is the truncation in SDF units, which for Co-SLAM's parametrisation (`s`
 /// already divided by the truncation) is `truncation_m` itself.
-pub fn sdf_weights(sdf: Tensor<2>, z: &[f32], truncation_m: f64) -> Tensor<2> {
-    let [rays, samples] = sdf.dims();
+pub fn sdf_weights(sdf: &Tensor, z: &[f32], truncation_m: f64) -> Tensor {
+    let (rays, samples) = (sdf.size()[0] as usize, sdf.size()[1] as usize);
     let device = sdf.device();
-    let host: Vec<f32> = sdf.to_data().try_to_vec::<f32>().expect("float sdf");
+    let host = to_host(sdf);
     let mut mask = vec![0.0f32; rays * samples];
     for r in 0..rays {
         let s = &host[r * samples..(r + 1) * samples];
@@ -114,27 +116,20 @@ pub fn sdf_weights(sdf: Tensor<2>, z: &[f32], truncation_m: f64) -> Tensor<2> {
             }
         }
     }
-    let mask = Tensor::<2>::from_data(TensorData::new(mask, [rays, samples]), &device);
-    let scaled = sdf.div_scalar(truncation_m);
-    let w = sigmoid(scaled.clone()) * sigmoid(scaled.neg()) * mask;
-    let total = w.clone().sum_dim(1).add_scalar(1e-8);
+    let mask = from_host(&mask, &[rays, samples], device);
+    let scaled = sdf / truncation_m;
+    let w = scaled.sigmoid() * (-&scaled).sigmoid() * mask;
+    let total = w.sum_dim_intlist(Some([1i64].as_slice()), true, tch::Kind::Float) + 1e-8;
     w / total
 }
 
 /// Rendered colour `[rays, 3]` and depth `[rays, 1]` from weights `[rays, samples]`,
 /// per-sample colours `[rays, samples, 3]` and the sample depths.
-pub fn composite(
-    weights: Tensor<2>,
-    rgb: Tensor<3>,
-    z: &[f32],
-    device: &Device,
-) -> (Tensor<2>, Tensor<2>) {
-    let [rays, samples] = weights.dims();
-    let zt = Tensor::<2>::from_data(TensorData::new(z.to_vec(), [rays, samples]), device);
-    let depth = (weights.clone() * zt).sum_dim(1);
-    let color = (rgb * weights.reshape([rays, samples, 1]))
-        .sum_dim(1)
-        .reshape([rays, 3]);
+pub fn composite(weights: &Tensor, rgb: &Tensor, z: &[f32]) -> (Tensor, Tensor) {
+    let (rays, samples) = (weights.size()[0], weights.size()[1]);
+    let zt = from_host(z, &[rays as usize, samples as usize], weights.device());
+    let depth = sum_dim(&(weights * zt), 1).reshape([rays, 1]);
+    let color = sum_dim(&(rgb * weights.reshape([rays, samples, 1])), 1);
     (color, depth)
 }
 
@@ -163,9 +158,16 @@ mod tests {
 
     /// A plane at depth D along every ray: the SDF in truncation units is (D - z) / tr
     /// (positive in front), so the rendered depth must be D.
+    fn ones(rays: usize, samples: usize) -> Tensor {
+        Tensor::ones(
+            [rays as i64, samples as i64, 3],
+            (tch::Kind::Float, tch::Device::Cpu),
+        )
+    }
+
     #[test]
     fn an_analytic_plane_and_sphere_render_at_the_right_depth() {
-        let device = Device::flex();
+        let device = tch::Device::Cpu;
         let cfg = SamplingConfig {
             jitter: false,
             ..SamplingConfig::default()
@@ -178,13 +180,12 @@ mod tests {
                 .iter()
                 .map(|zi| ((d - zi) / tr as f32).clamp(-1.0, 1.0))
                 .collect();
-            let s = Tensor::<2>::from_data(TensorData::new(sdf, [1, z.len()]), &device);
-            let w = sdf_weights(s, &z, tr);
-            let rgb = Tensor::<3>::ones([1, z.len(), 3], &device);
-            let (color, depth) = composite(w, rgb, &z, &device);
-            let depth: f32 = depth.into_scalar();
+            let s = from_host(&sdf, &[1, z.len()], device);
+            let w = sdf_weights(&s, &z, tr);
+            let (color, depth) = composite(&w, &ones(1, z.len()), &z);
+            let depth = crate::tensor::scalar(&depth) as f32;
             assert!((depth - d).abs() < 0.01, "plane at {d}: rendered {depth}");
-            let c: Vec<f32> = color.to_data().try_to_vec().unwrap();
+            let c = to_host(&color);
             assert!(
                 c.iter().all(|v| (v - 1.0).abs() < 1e-4),
                 "weights sum to one: {c:?}"
@@ -198,48 +199,32 @@ mod tests {
             .iter()
             .map(|zi| (((zi - 3.0).abs() - 1.0) / tr as f32).clamp(-1.0, 1.0))
             .collect();
-        let s = Tensor::<2>::from_data(TensorData::new(sdf, [1, z.len()]), &device);
-        let (_, depth) = composite(
-            sdf_weights(s, &z, tr),
-            Tensor::<3>::ones([1, z.len(), 3], &device),
-            &z,
-            &device,
-        );
-        let depth: f32 = depth.into_scalar();
+        let s = from_host(&sdf, &[1, z.len()], device);
+        let (_, depth) = composite(&sdf_weights(&s, &z, tr), &ones(1, z.len()), &z);
+        let depth = crate::tensor::scalar(&depth) as f32;
         assert!((depth - 2.0).abs() < 0.01, "sphere: rendered {depth}");
     }
 
     #[test]
     fn rendered_depth_gradient_matches_finite_differences() {
-        let device = Device::flex().autodiff();
+        let device = tch::Device::Cpu;
         let z: Vec<f32> = (0..8).map(|k| 1.8 + 0.05 * k as f32).collect();
         // No sample sits on the surface, so small perturbations keep the sign-change mask.
         let base: Vec<f32> = z.iter().map(|zi| (2.02 - zi) / 0.1 * 0.7).collect();
         let depth_of = |v: &[f32]| -> f32 {
-            let s = Tensor::<2>::from_data(TensorData::new(v.to_vec(), [1, 8]), &Device::flex());
-            let (_, d) = composite(
-                sdf_weights(s, &z, 0.1),
-                Tensor::<3>::ones([1, 8, 3], &Device::flex()),
-                &z,
-                &Device::flex(),
-            );
-            d.into_scalar()
+            let s = from_host(v, &[1, 8], device);
+            let (_, d) = composite(&sdf_weights(&s, &z, 0.1), &ones(1, 8), &z);
+            crate::tensor::scalar(&d) as f32
         };
-        let s =
-            Tensor::<2>::from_data(TensorData::new(base.clone(), [1, 8]), &device).require_grad();
-        let (_, d) = composite(
-            sdf_weights(s.clone(), &z, 0.1),
-            Tensor::<3>::ones([1, 8, 3], &device),
-            &z,
-            &device,
+        let s = from_host(&base, &[1, 8], device).set_requires_grad(true);
+        let (_, d) = composite(&sdf_weights(&s, &z, 0.1), &ones(1, 8), &z);
+        let g = to_host(
+            &crate::tensor::gradients(&d.sum(tch::Kind::Float), &[&s])
+                .remove(0)
+                .unwrap(),
         );
-        let g: Vec<f32> = s
-            .grad(&d.backward())
-            .unwrap()
-            .to_data()
-            .try_to_vec()
-            .unwrap();
         let h = 1e-3;
+        let mut largest = 0.0f32;
         for k in 0..8 {
             let mut a = base.clone();
             let mut b = base.clone();
@@ -251,6 +236,8 @@ mod tests {
                 "sample {k}: analytic {} vs numeric {fd}",
                 g[k]
             );
+            largest = largest.max(g[k].abs());
         }
+        assert!(largest > 1e-2, "the depth gradient is negligible: {g:?}");
     }
 }

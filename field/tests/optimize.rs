@@ -2,7 +2,7 @@
 //! (exact depth and a procedural texture): poses perturbed per keyframe must come back
 //! clearly closer to the truth, and the same seed must give the same poses.
 
-use burn::tensor::Device;
+use field::device::Device;
 
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -78,7 +78,7 @@ fn refinement_reduces_relative_pose_errors() {
     }
     let config = small_config();
     let mut reports = Vec::new();
-    let out = optimize_poses(&frames, &init, &config, &Device::flex(), |p| {
+    let out = optimize_poses(&frames, &init, &config, Device::Cpu, |p| {
         reports.push(format!("{p:?}"))
     })
     .expect("optimisation runs");
@@ -133,7 +133,7 @@ fn the_same_seed_gives_the_same_poses() {
             seed,
             ..config.clone()
         };
-        optimize_poses(frames, &init, &c, &Device::flex(), |_| {})
+        optimize_poses(frames, &init, &c, Device::Cpu, |_| {})
             .unwrap()
             .world_from_camera
     };
@@ -150,13 +150,13 @@ fn bad_input_is_an_error_not_a_panic() {
         .map(|f| f.world_from_camera.unwrap())
         .collect();
     let config = small_config();
-    let err = optimize_poses(&frames, &gt[..2], &config, &Device::flex(), |_| {}).unwrap_err();
+    let err = optimize_poses(&frames, &gt[..2], &config, Device::Cpu, |_| {}).unwrap_err();
     assert!(err.to_string().contains("4 frames but 2"), "{err}");
     let mut empty = frames.clone();
     for f in &mut empty {
         f.depth.data.iter_mut().for_each(|d| *d = 0.0);
     }
-    let err = optimize_poses(&empty, &gt, &config, &Device::flex(), |_| {}).unwrap_err();
+    let err = optimize_poses(&empty, &gt, &config, Device::Cpu, |_| {}).unwrap_err();
     assert!(
         err.to_string().contains("no keyframe has valid depth"),
         "{err}"
@@ -165,7 +165,7 @@ fn bad_input_is_an_error_not_a_panic() {
         batch_size: 1,
         ..config
     };
-    assert!(optimize_poses(&frames, &gt, &bad, &Device::flex(), |_| {}).is_err());
+    assert!(optimize_poses(&frames, &gt, &bad, Device::Cpu, |_| {}).is_err());
 }
 
 /// Tiny settings for the tests that check behaviour, not accuracy: a field this barely
@@ -201,7 +201,7 @@ fn keyframe_by_keyframe_batches_complete_and_the_one_shot_entry_agrees() {
     let config = quick_config();
     let bounds = field::Bounds::from_depth(&frames, &gt, 8, config.bounds_margin_m).unwrap();
     let mut session =
-        field::FrameToModel::new(&frames[0], gt[0], bounds, &config, &Device::flex()).unwrap();
+        field::FrameToModel::new(&frames[0], gt[0], bounds, &config, Device::Cpu).unwrap();
     let mut completed = Vec::new();
     for i in 1..frames.len() {
         let untracked = Pose(session.poses()[i - 1].0 * (gt[i - 1].inverse().0 * gt[i].0));
@@ -213,7 +213,7 @@ fn keyframe_by_keyframe_batches_complete_and_the_one_shot_entry_agrees() {
     }
     // Batches of 3: the anchor with keyframes 1 and 2, then 2 (the next anchor) with 3, 4.
     assert_eq!(completed, vec![vec![0, 1, 2], vec![2, 3, 4]]);
-    let one_shot = optimize_poses(&frames, &gt, &config, &Device::flex(), |_| {}).unwrap();
+    let one_shot = optimize_poses(&frames, &gt, &config, Device::Cpu, |_| {}).unwrap();
     assert_eq!(one_shot.world_from_camera, session.poses());
 }
 
@@ -225,7 +225,7 @@ fn a_keyframe_without_depth_is_skipped_with_its_reason() {
         .iter()
         .map(|f| f.world_from_camera.unwrap())
         .collect();
-    let out = optimize_poses(&frames, &gt, &quick_config(), &Device::flex(), |_| {}).unwrap();
+    let out = optimize_poses(&frames, &gt, &quick_config(), Device::Cpu, |_| {}).unwrap();
     let skipped = &out.keyframes[1];
     assert_eq!(skipped.index, 2);
     assert!(
@@ -256,7 +256,7 @@ fn a_diverging_pose_stops_its_round_and_keeps_the_last_good_state() {
             mapping_pose_every: pose_every,
             ..quick_config()
         };
-        let out = optimize_poses(frames, &gt, &config, &Device::flex(), |_| {}).unwrap();
+        let out = optimize_poses(frames, &gt, &config, Device::Cpu, |_| {}).unwrap();
         for d in &out.keyframes {
             assert!(
                 d.notes.iter().any(|n| n.contains("tracking stopped")),
@@ -294,7 +294,7 @@ fn a_keyframe_tracking_cannot_explain_keeps_its_untracked_pose() {
         tracking_iters: 20,
         ..small_config()
     };
-    let out = optimize_poses(&frames, &gt, &config, &Device::flex(), |_| {}).unwrap();
+    let out = optimize_poses(&frames, &gt, &config, Device::Cpu, |_| {}).unwrap();
     let gated = &out.keyframes[0];
     eprintln!(
         "depth agreement: {:?}",
@@ -348,7 +348,7 @@ fn a_keyframe_that_does_not_converge_is_recovered_from_a_second_start() {
         &frames,
         &init,
         &config,
-        &Device::flex(),
+        Device::Cpu,
         |i| {
             asked.push(i);
             Some((
@@ -376,7 +376,7 @@ fn a_keyframe_that_does_not_converge_is_recovered_from_a_second_start() {
         &frames,
         &init,
         &config,
-        &Device::flex(),
+        Device::Cpu,
         |i| {
             let given = Pose(init[i - 1].inverse().0 * init[i].0);
             Some(("a wrong recovery".into(), given))
@@ -411,7 +411,7 @@ fn a_darker_keyframe_learns_its_exposure() {
         exposure: true,
         ..small_config()
     };
-    let out = optimize_poses(&frames, &gt, &config, &Device::flex(), |_| {}).unwrap();
+    let out = optimize_poses(&frames, &gt, &config, Device::Cpu, |_| {}).unwrap();
     let gain = |k: usize| out.keyframes[k].exposure[0].exp();
     let bias = |k: usize| out.keyframes[k].exposure[1];
     eprintln!(

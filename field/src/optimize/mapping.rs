@@ -1,10 +1,9 @@
 //! Mapping: the field and the poses (and exposures) of the current batch's members
 //! optimised together, with pose gradients accumulated over several iterations.
 
-use burn::optim::GradientsParams;
-use burn::tensor::Tensor;
 use rand_chacha::ChaCha8Rng;
 use rgbd::Pose;
+use tch::{Kind, Tensor};
 
 use super::objective::{
     Accumulated, Batch, FieldOptimisers, Objective, adam, exposure_tensor, scalar,
@@ -14,30 +13,35 @@ use crate::exposure::{Affine, Exposure};
 use crate::model::Field;
 use crate::pose::{PoseDeltas, pose_tensors};
 use crate::rays::RaySet;
+use crate::tensor::gradients;
 
 impl FrameToModel {
     /// Mapping: the field and the poses (and exposures) of `batch[1..]` together.
     pub(super) fn map(&mut self, iters: usize, rng: &mut ChaCha8Rng) -> Mapped {
         let config = self.config.clone();
-        let device = self.device.clone();
+        let device = self.device;
         let objective = Objective {
             config: &config,
-            device: &device,
+            device,
         };
         let batch = self.batch.clone();
         let bases: Vec<Pose> = batch[1..].iter().map(|&i| self.poses[i]).collect();
-        let mut deltas = PoseDeltas::identity(bases.len(), &device);
+        let mut deltas = PoseDeltas::identity(bases.len(), device);
         let starts: Vec<Affine> = batch[1..].iter().map(|&i| self.exposures[i]).collect();
-        let mut exposure = Exposure::new(&starts, &device);
+        let mut exposure = Exposure::new(&starts, device);
         let (mut opt_r, mut opt_t, mut opt_e) = (adam(), adam(), adam());
         let mut pending = Accumulated::default();
         let mut out = Mapped {
             last: f64::NAN,
             note: None,
         };
-        let mut field = self.field.clone();
-        // The state whose loss was last finite, to return to if a step breaks it.
-        let mut good = (field.clone(), deltas.clone(), exposure.clone());
+        let mut field = self.field.shallow_clone();
+        // The state whose loss was last finite, to return to if a step breaks it (steps
+        // make new tensors, so keeping the old ones costs no copy).
+        let snapshot = |f: &Field, d: &PoseDeltas, e: &Exposure| {
+            (f.shallow_clone(), d.shallow_clone(), e.shallow_clone())
+        };
+        let mut good = snapshot(&field, &deltas, &exposure);
         for it in 0..iters {
             let loss = self.mapping_loss(&objective, &field, &deltas, &exposure, &bases, rng);
             let value = scalar(&loss);
@@ -45,42 +49,58 @@ impl FrameToModel {
                 out.note = Some(format!(
                     "mapping stopped at iteration {it} of {iters}: loss {value}; the field and poses of the last finite loss are kept"
                 ));
-                (field, deltas, exposure) = good.clone();
+                (field, deltas, exposure) = snapshot(&good.0, &good.1, &good.2);
                 // Adam's moments saw the broken step: start them afresh.
                 self.optimisers = FieldOptimisers::new();
                 break;
             }
-            good = (field.clone(), deltas.clone(), exposure.clone());
+            good = snapshot(&field, &deltas, &exposure);
             out.last = value;
-            let mut grads = loss.backward();
-            let g_grid = GradientsParams::from_module(&mut grads, &field.grid);
-            let g_dec = GradientsParams::from_module(&mut grads, &field.decoders);
+            let mut inputs: Vec<&Tensor> = field.parameters().to_vec();
             if !bases.is_empty() {
-                let (rid, tid) = deltas.ids();
-                let gr = GradientsParams::from_params(&mut grads, &deltas, &[rid]);
-                let gt = GradientsParams::from_params(&mut grads, &deltas, &[tid]);
-                pending.add(rid, &gr);
-                pending.add(tid, &gt);
+                inputs.extend([&deltas.rotation, &deltas.translation]);
                 if config.exposure {
-                    let ge = GradientsParams::from_module(&mut grads, &exposure);
-                    pending.add(exposure.values.id, &ge);
+                    inputs.push(&exposure.values);
                 }
             }
-            field.grid = self
-                .optimisers
-                .grid
-                .step(config.lr_field, field.grid, g_grid);
-            field.decoders = self
-                .optimisers
-                .decoders
-                .step(config.lr_field, field.decoders, g_dec);
-            if !bases.is_empty() && ((it + 1) % config.mapping_pose_every == 0 || it + 1 == iters) {
-                let (rid, tid) = deltas.ids();
-                let eid = exposure.values.id;
-                deltas = opt_r.step(config.lr_rotation, deltas, pending.take(rid));
-                deltas = opt_t.step(config.lr_translation, deltas, pending.take(tid));
+            let mut grads = gradients(&loss, &inputs);
+            let pose_grads = grads.split_off(5);
+            let mut pose_grads = pose_grads.into_iter();
+            if !bases.is_empty() {
+                pending.add("rotation", pose_grads.next().flatten());
+                pending.add("translation", pose_grads.next().flatten());
                 if config.exposure {
-                    exposure = opt_e.step(config.lr_exposure, exposure, pending.take(eid));
+                    pending.add("exposure", pose_grads.next().flatten());
+                }
+            }
+            field = self.optimisers.step(config.lr_field, &field, grads);
+            if !bases.is_empty() && ((it + 1) % config.mapping_pose_every == 0 || it + 1 == iters) {
+                deltas = PoseDeltas {
+                    rotation: opt_r
+                        .step(
+                            config.lr_rotation,
+                            &[&deltas.rotation],
+                            &[pending.take("rotation")],
+                        )
+                        .remove(0),
+                    translation: opt_t
+                        .step(
+                            config.lr_translation,
+                            &[&deltas.translation],
+                            &[pending.take("translation")],
+                        )
+                        .remove(0),
+                };
+                if config.exposure {
+                    exposure = Exposure {
+                        values: opt_e
+                            .step(
+                                config.lr_exposure,
+                                &[&exposure.values],
+                                &[pending.take("exposure")],
+                            )
+                            .remove(0),
+                    };
                 }
             }
         }
@@ -88,10 +108,11 @@ impl FrameToModel {
         // In the graph's own single precision: a quaternion can overflow there and still
         // normalise to a finite rotation in double precision on the host.
         let finite = |f: &Field, d: &PoseDeltas, e: &Exposure| {
-            let mut sum = f.grid.table.val().sum() + f.decoders.weight_sum();
+            let _no_graph = tch::no_grad_guard();
+            let mut sum = f.grid.table.sum(Kind::Float) + f.decoders.weight_sum();
             if !bases.is_empty() {
                 let (r, t) = d.compose(&bases);
-                sum = sum + r.sum() + t.sum() + e.values.val().sum();
+                sum = sum + r.sum(Kind::Float) + t.sum(Kind::Float) + e.values.sum(Kind::Float);
             }
             scalar(&sum).is_finite()
         };
@@ -117,7 +138,7 @@ impl FrameToModel {
         exposure: &Exposure,
         bases: &[Pose],
         rng: &mut ChaCha8Rng,
-    ) -> Tensor<1> {
+    ) -> Tensor {
         let config = objective.config;
         let device = objective.device;
         let batch = &self.batch;
@@ -139,17 +160,14 @@ impl FrameToModel {
         } else {
             let (rb, tb) = deltas.compose(bases);
             (
-                Tensor::cat(vec![ra, rb], 0),
-                Tensor::cat(vec![ta, tb], 0),
-                Tensor::cat(vec![anchor_exposure, exposure.values.val()], 0),
+                Tensor::cat(&[ra, rb], 0),
+                Tensor::cat(&[ta, tb], 0),
+                Tensor::cat(&[&anchor_exposure, &exposure.values], 0),
             )
         };
-        let mut loss = objective.ray_loss(field, &ray_batch, r, t, config.exposure.then_some(e));
+        let mut loss = objective.ray_loss(field, &ray_batch, &r, &t, config.exposure.then_some(&e));
         if config.losses.smoothness > 0.0 {
-            loss = loss
-                + objective
-                    .smoothness(field, rng)
-                    .mul_scalar(config.losses.smoothness);
+            loss += objective.smoothness(field, rng) * config.losses.smoothness;
         }
         loss
     }

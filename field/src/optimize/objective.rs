@@ -1,46 +1,65 @@
 //! The loss of a set of rays from several keyframes under their poses, the field's and
 //! the poses' optimisers, and the seeded random streams.
 
-use burn::module::ParamId;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, decay::WeightDecayConfig};
-use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rgbd::Pose;
+use tch::{Device, Tensor};
 
 use super::OptimizeConfig;
 use super::tracking::DEPTH_AGREEMENT_M;
 use crate::exposure::{self, Affine};
 use crate::losses::{ray_losses, smoothness};
 use crate::model::Field;
+use crate::optim::{Adam, AdamConfig};
 use crate::pose::pose_tensors;
 use crate::rays::RaySet;
 use crate::render::SamplingConfig;
+use crate::tensor::{from_host, to_host};
 /// The field's two optimisers.
 pub(super) struct FieldOptimisers {
-    pub(super) grid: ModuleOptimizer,
-    pub(super) decoders: ModuleOptimizer,
+    pub(super) grid: Adam,
+    pub(super) decoders: Adam,
 }
 
 impl FieldOptimisers {
     pub(super) fn new() -> Self {
         FieldOptimisers {
-            grid: AdamConfig::new()
-                .with_beta_2(0.99)
-                .with_epsilon(1e-15)
-                .init(),
-            decoders: AdamConfig::new()
-                .with_beta_2(0.99)
-                .with_epsilon(1e-8)
-                .with_weight_decay(Some(WeightDecayConfig::new(1e-6)))
-                .init(),
+            grid: Adam::new(AdamConfig {
+                beta_2: 0.99,
+                epsilon: 1e-15,
+                ..AdamConfig::default()
+            }),
+            decoders: Adam::new(AdamConfig {
+                beta_2: 0.99,
+                epsilon: 1e-8,
+                weight_decay: 1e-6,
+                ..AdamConfig::default()
+            }),
         }
+    }
+
+    /// One step of both at learning rate `lr`, from the gradients of
+    /// [`Field::parameters`] (in that order): the stepped field.
+    pub(super) fn step(&mut self, lr: f64, field: &Field, grads: Vec<Option<Tensor>>) -> Field {
+        let mut grads = grads.into_iter();
+        let table = grads.next().expect("the table's gradient");
+        let mut next = field.shallow_clone();
+        next.grid.table = self.grid.step(lr, &[&field.grid.table], &[table]).remove(0);
+        let decoders: Vec<Option<Tensor>> = grads.collect();
+        let weights: [Tensor; 4] = self
+            .decoders
+            .step(lr, &field.decoders.weights(), &decoders)
+            .try_into()
+            .expect("four weights");
+        next.decoders = crate::decoder::Decoders::from_weights(weights);
+        next
     }
 }
 
-/// A fresh Adam (default betas) for one pose or exposure parameter.
-pub(super) fn adam() -> ModuleOptimizer {
-    AdamConfig::new().with_epsilon(1e-8).init()
+/// A fresh Adam (default betas, epsilon 1e-8) for one pose or exposure parameter.
+pub(super) fn adam() -> Adam {
+    Adam::new(AdamConfig::default())
 }
 
 pub(super) fn rng_for(seed: u64, keyframe: usize, stage: u64) -> ChaCha8Rng {
@@ -68,7 +87,7 @@ impl Batch {
 /// One rendering of a set of rays from several keyframes: the loss terms' weighted sum.
 pub(super) struct Objective<'a> {
     pub(super) config: &'a OptimizeConfig,
-    pub(super) device: &'a Device,
+    pub(super) device: Device,
 }
 
 impl Objective<'_> {
@@ -78,10 +97,10 @@ impl Objective<'_> {
         &self,
         field: &Field,
         batch: &Batch,
-        rotation: Tensor<3>,
-        translation: Tensor<2>,
-        exposure: Option<Tensor<2>>,
-    ) -> Tensor<1> {
+        rotation: &Tensor,
+        translation: &Tensor,
+        exposure: Option<&Tensor>,
+    ) -> Tensor {
         let rays = &batch.rays;
         let mut color = Vec::new();
         let mut color_weight = Vec::new();
@@ -96,18 +115,18 @@ impl Objective<'_> {
         let predicted = match exposure {
             Some(values) => {
                 let counts: Vec<usize> = rays.iter().map(RaySet::len).collect();
-                exposure::apply(rendered.color, values, &counts)
+                exposure::apply(&rendered.color, values, &counts)
             }
             None => rendered.color,
         };
-        let gt = Tensor::<2>::from_data(TensorData::new(color, [n, 3]), self.device);
+        let gt = from_host(&color, &[n, 3], self.device);
         ray_losses(
-            predicted,
-            gt,
+            &predicted,
+            &gt,
             &color_weight,
-            rendered.depth,
+            &rendered.depth,
             &depth,
-            rendered.sdf,
+            &rendered.sdf,
             &batch.z,
             &self.config.losses,
             self.device,
@@ -121,23 +140,22 @@ impl Objective<'_> {
         &self,
         field: &Field,
         batch: &Batch,
-        rotation: Tensor<3>,
-        translation: Tensor<2>,
+        rotation: &Tensor,
+        translation: &Tensor,
     ) -> crate::model::Rendered {
         let mut origins = Vec::with_capacity(batch.rays.len());
         let mut directions = Vec::with_capacity(batch.rays.len());
         for (slot, set) in batch.rays.iter().enumerate() {
             let n = set.len();
-            let r = rotation.clone().narrow(0, slot, 1).reshape([3, 3]);
-            let t = translation.clone().narrow(0, slot, 1);
-            let dir =
-                Tensor::<2>::from_data(TensorData::new(set.direction.clone(), [n, 3]), self.device);
-            directions.push(dir.matmul(r.transpose()));
-            origins.push(t.expand([n, 3]));
+            let r = rotation.narrow(0, slot as i64, 1).reshape([3, 3]);
+            let t = translation.narrow(0, slot as i64, 1);
+            let dir = from_host(&set.direction, &[n, 3], self.device);
+            directions.push(dir.matmul(&r.tr()));
+            origins.push(t.expand([n as i64, 3], false));
         }
         field.render(
-            Tensor::cat(origins, 0),
-            Tensor::cat(directions, 0),
+            &Tensor::cat(&origins, 0),
+            &Tensor::cat(&directions, 0),
             &batch.z,
             self.config.field.truncation_m,
         )
@@ -147,8 +165,8 @@ impl Objective<'_> {
     /// rendered depth at `pose` lies within [`DEPTH_AGREEMENT_M`] of it.
     pub(super) fn depth_agreement(&self, field: &Field, batch: &Batch, pose: &Pose) -> f64 {
         let (r, t) = pose_tensors(std::slice::from_ref(pose), self.device);
-        let rendered = self.render(field, batch, r, t);
-        let predicted: Vec<f32> = rendered.depth.to_data().try_to_vec().expect("float");
+        let rendered = self.render(field, batch, &r, &t);
+        let predicted = to_host(&rendered.depth);
         let measured = &batch.rays[0].depth_m;
         let valid = measured.iter().filter(|d| **d > 0.0).count();
         let agree = measured
@@ -160,7 +178,7 @@ impl Objective<'_> {
     }
 
     /// Co-SLAM's smoothness term on a random axis-aligned block inside the bounds.
-    pub(super) fn smoothness(&self, field: &Field, rng: &mut impl Rng) -> Tensor<1> {
+    pub(super) fn smoothness(&self, field: &Field, rng: &mut impl Rng) -> Tensor {
         let s = self.config.smooth_points.max(2);
         let spacing = self.config.smooth_spacing_m;
         let b = &field.bounds;
@@ -179,49 +197,45 @@ impl Objective<'_> {
                 }
             }
         }
-        let pts = Tensor::<2>::from_data(TensorData::new(pts, [s * s * s, 3]), self.device);
-        let f = field.grid_features(pts);
-        let dim = f.dims()[1];
-        smoothness(f.reshape([s, s, s, dim]), (s * s * s) as f64)
+        let pts = from_host(&pts, &[s * s * s, 3], self.device);
+        let f = field.grid_features(&pts);
+        let (dim, s) = (f.size()[1], s as i64);
+        smoothness(&f.reshape([s, s, s, dim]), (s * s * s) as f64)
     }
 }
 
-pub(super) fn scalar(t: &Tensor<1>) -> f64 {
-    f64::from(t.clone().into_scalar::<f32>())
-}
+pub(super) use crate::tensor::scalar;
 
 /// A constant `[k, 2]` tensor of host exposures.
-pub(super) fn exposure_tensor(values: &[Affine], device: &Device) -> Tensor<2> {
+pub(super) fn exposure_tensor(values: &[Affine], device: Device) -> Tensor {
     let v: Vec<f32> = values
         .iter()
         .flat_map(|[a, b]| [*a as f32, *b as f32])
         .collect();
-    Tensor::from_data(TensorData::new(v, [values.len(), 2]), device)
+    from_host(&v, &[values.len(), 2], device)
 }
 
 /// Sums of gradients over several iterations, per parameter, until a step takes them.
 #[derive(Default)]
 pub(super) struct Accumulated {
-    pub(super) sums: Vec<(ParamId, Tensor<2>)>,
+    pub(super) sums: Vec<(&'static str, Tensor)>,
 }
 
 impl Accumulated {
-    pub(super) fn add(&mut self, id: ParamId, grads: &GradientsParams) {
-        let Some(g) = grads.get::<2>(id) else {
+    /// Adds `grad` (nothing when `None`) to the sum of `name`.
+    pub(super) fn add(&mut self, name: &'static str, grad: Option<Tensor>) {
+        let Some(g) = grad else {
             return;
         };
-        match self.sums.iter_mut().find(|(i, _)| *i == id) {
-            Some((_, sum)) => *sum = sum.clone() + g,
-            None => self.sums.push((id, g)),
+        match self.sums.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, sum)) => *sum = &*sum + g,
+            None => self.sums.push((name, g)),
         }
     }
 
-    pub(super) fn take(&mut self, id: ParamId) -> GradientsParams {
-        let mut out = GradientsParams::new();
-        if let Some(pos) = self.sums.iter().position(|(i, _)| *i == id) {
-            let (_, g) = self.sums.swap_remove(pos);
-            out.register(id, g);
-        }
-        out
+    /// The sum of `name`, emptied (`None` when nothing was added since).
+    pub(super) fn take(&mut self, name: &'static str) -> Option<Tensor> {
+        let pos = self.sums.iter().position(|(n, _)| *n == name)?;
+        Some(self.sums.swap_remove(pos).1)
     }
 }

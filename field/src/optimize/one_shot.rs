@@ -1,8 +1,8 @@
 //! The one-shot entry: every keyframe of a sequence refined in order, the initial poses'
 //! relative motion chained onto the mapped previous keyframe.
 
-use burn::tensor::Device;
 use rgbd::{Pose, RgbdFrame};
+use tch::Device;
 
 use super::{FrameToModel, OptimizeConfig, OptimizeError, PoseRefinement, Progress};
 use crate::model::Bounds;
@@ -14,7 +14,7 @@ pub fn optimize_poses(
     keyframes: &[RgbdFrame],
     initial_world_from_camera: &[Pose],
     config: &OptimizeConfig,
-    device: &Device,
+    device: Device,
     progress: impl FnMut(&Progress),
 ) -> Result<PoseRefinement, OptimizeError> {
     optimize_poses_with_recovery(
@@ -35,7 +35,7 @@ pub fn optimize_poses_with_recovery(
     keyframes: &[RgbdFrame],
     initial_world_from_camera: &[Pose],
     config: &OptimizeConfig,
-    device: &Device,
+    device: Device,
     mut recovery: impl FnMut(usize) -> Option<(String, Pose)>,
     mut progress: impl FnMut(&Progress),
 ) -> Result<PoseRefinement, OptimizeError> {

@@ -4,10 +4,9 @@
 
 use std::time::Instant;
 
-use burn::module::Module;
-use burn::tensor::Device;
 use rand_chacha::ChaCha8Rng;
 use rgbd::{Pose, RgbdFrame};
+use tch::Device;
 
 use super::objective::{Batch, FieldOptimisers, Objective, rng_for};
 use super::tracking::{Tracked, sampling_spread, track};
@@ -67,16 +66,15 @@ pub struct Added<'a> {
 
 impl FrameToModel {
     /// A fresh field over `bounds` with `anchor` (keyframe 0, at `anchor_pose`) mapped
-    /// alone. `device` is a plain device; autodiff is added here.
+    /// alone, on `device`.
     pub fn new(
         anchor: &RgbdFrame,
         anchor_pose: Pose,
         bounds: Bounds,
         config: &OptimizeConfig,
-        device: &Device,
+        device: Device,
     ) -> Result<Self, OptimizeError> {
         config.validate()?;
-        let device = device.clone().autodiff();
         let pixels = KeyframePixels::with_color_mask(anchor, config.edge_px, &config.color_mask);
         if pixels.candidate_count() == 0 {
             return Err(OptimizeError::TooSmall {
@@ -95,7 +93,7 @@ impl FrameToModel {
             });
         }
         let mut session = FrameToModel {
-            field: Field::new(bounds, &config.field, config.seed, &device),
+            field: Field::new(bounds, &config.field, config.seed, device),
             config: config.clone(),
             device,
             optimisers: FieldOptimisers::new(),
@@ -187,10 +185,10 @@ impl FrameToModel {
         };
         let objective = Objective {
             config: &config,
-            device: &self.device,
+            device: self.device,
         };
         let mut rng = rng_for(seed, self.poses.len(), 6);
-        let frozen = self.field.clone().no_grad();
+        let frozen = self.field.frozen();
         let batch = Batch::new(
             vec![pixels.sample(config.rays_per_keyframe, &mut rng)],
             &config.sampling,
@@ -288,7 +286,7 @@ impl FrameToModel {
         let start = Instant::now();
         let objective = Objective {
             config: &config,
-            device: &self.device,
+            device: self.device,
         };
         let mut rng = rng_for(config.seed, i, 2);
         let batch = Batch::new(
@@ -297,7 +295,7 @@ impl FrameToModel {
             &mut rng,
         );
         let round = TrackingRound {
-            frozen: self.field.clone().no_grad(),
+            frozen: self.field.frozen(),
             pixels: &pixels,
             batch,
             objective,

@@ -1,13 +1,11 @@
 //! Checks of pose refinement: configuration checks, gradients against finite
 //! differences, gradient accumulation.
 
-use burn::module::{Module, Param};
-use burn::optim::GradientsParams;
-use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rgbd::Pose;
 use rgbd::synthetic::room_frame;
+use tch::{Device, Kind};
 
 use super::objective::{Accumulated, Batch, Objective, scalar};
 use super::*;
@@ -16,6 +14,7 @@ use crate::exposure::Exposure;
 use crate::model::{Bounds, Field};
 use crate::pose::PoseDeltas;
 use crate::rays::KeyframePixels;
+use crate::tensor::{from_host, gradients, to_host};
 
 #[test]
 fn a_configuration_that_cannot_be_right_is_refused_naming_its_field() {
@@ -53,7 +52,7 @@ fn tiny_camera() -> rgbd::Intrinsics {
 
 /// A frozen field with a coarse two-level grid of fixed values (fine levels make
 /// finite differences cross cells) and decoders sized for it.
-fn coarse_field(bounds: Bounds, config: &OptimizeConfig, device: &Device) -> Field {
+fn coarse_field(bounds: Bounds, config: &OptimizeConfig, device: Device) -> Field {
     let mut field = Field::new(bounds, &config.field, 5, device);
     field.grid.spec = HashGridSpec {
         levels: 2,
@@ -66,13 +65,10 @@ fn coarse_field(bounds: Bounds, config: &OptimizeConfig, device: &Device) -> Fie
     let values: Vec<f32> = (0..rows * 2)
         .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
         .collect();
-    field.grid.table = Param::from_tensor(Tensor::from_data(
-        TensorData::new(values, [rows, 2]),
-        device,
-    ));
+    field.grid.table = from_host(&values, &[rows, 2], device);
     // The decoders expect 32 grid features: a 2-level grid gives 4, so rebuild them.
     field.decoders = crate::decoder::Decoders::new(4, 48, &config.field.decoder, 9, device);
-    field.no_grad()
+    field.frozen()
 }
 
 /// d(loss)/d(pose parameters) of a whole rendering against central differences of the
@@ -80,7 +76,7 @@ fn coarse_field(bounds: Bounds, config: &OptimizeConfig, device: &Device) -> Fie
 /// 10 % (f32 differences through trilinear cells and ReLU kinks).
 #[test]
 fn pose_gradients_match_finite_differences() {
-    let device = Device::flex().autodiff();
+    let device = Device::Cpu;
     let frame = room_frame(0, &tiny_camera(), 5.0);
     let pose = frame.world_from_camera.unwrap();
     let mut config = OptimizeConfig::default();
@@ -91,10 +87,10 @@ fn pose_gradients_match_finite_differences() {
         min_m: [-4.5, -3.5, -2.0],
         max_m: [4.5, 3.5, 2.0],
     };
-    let field = coarse_field(bounds, &config, &device);
+    let field = coarse_field(bounds, &config, device);
     let objective = Objective {
         config: &config,
-        device: &device,
+        device,
     };
     let pixels = KeyframePixels::new(&frame, config.edge_px);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -105,30 +101,14 @@ fn pose_gradients_match_finite_differences() {
     );
     let exposure = [0.1f32, -0.05];
     let loss_at = |q: [f32; 4], t: [f32; 3], e: [f32; 2]| -> (f64, Vec<f32>, Vec<f32>, Vec<f32>) {
-        let deltas = PoseDeltas {
-            rotation: Param::from_tensor(Tensor::from_data(
-                TensorData::new(q.to_vec(), [1, 4]),
-                &device,
-            )),
-            translation: Param::from_tensor(Tensor::from_data(
-                TensorData::new(t.to_vec(), [1, 3]),
-                &device,
-            )),
-        };
-        let ex = Exposure::new(&[[f64::from(e[0]), f64::from(e[1])]], &device);
+        let deltas = PoseDeltas::from_rows(&[q], &[t], device);
+        let ex = Exposure::new(&[[f64::from(e[0]), f64::from(e[1])]], device);
         let (r, tr) = deltas.compose(std::slice::from_ref(&pose));
-        let loss = objective.ray_loss(&field, &batch, r, tr, Some(ex.values.val()));
+        let loss = objective.ray_loss(&field, &batch, &r, &tr, Some(&ex.values));
         let value = scalar(&loss);
-        let grads = loss.backward();
-        let gq = deltas.rotation.val().grad(&grads).unwrap();
-        let gt = deltas.translation.val().grad(&grads).unwrap();
-        let ge = ex.values.val().grad(&grads).unwrap();
-        (
-            value,
-            gq.to_data().try_to_vec().unwrap(),
-            gt.to_data().try_to_vec().unwrap(),
-            ge.to_data().try_to_vec().unwrap(),
-        )
+        let g = gradients(&loss, &[&deltas.rotation, &deltas.translation, &ex.values]);
+        let host = |k: usize| to_host(g[k].as_ref().unwrap());
+        (value, host(0), host(1), host(2))
     };
     let q0 = [1.0f32, 0.01, -0.02, 0.015];
     let t0 = [0.03f32, -0.02, 0.01];
@@ -185,18 +165,16 @@ fn pose_gradients_match_finite_differences() {
 /// Gradients summed over iterations come back as one step's gradient, per parameter.
 #[test]
 fn accumulated_gradients_sum_per_parameter() {
-    let device = Device::flex().autodiff();
-    let deltas = PoseDeltas::identity(1, &device);
-    let (rid, tid) = deltas.ids();
+    let device = Device::Cpu;
+    let deltas = PoseDeltas::identity(1, device);
     let mut acc = Accumulated::default();
-    for scale in [1.0f32, 2.0] {
+    for scale in [1.0f64, 2.0] {
         let (_, t) = deltas.compose(&[Pose::identity()]);
-        let mut grads = t.sum().mul_scalar(scale).backward();
-        let g = GradientsParams::from_params(&mut grads, &deltas, &[tid]);
-        acc.add(tid, &g);
+        let loss = t.sum(Kind::Float) * scale;
+        let g = gradients(&loss, &[&deltas.translation]).remove(0);
+        acc.add("translation", g);
     }
-    let g = acc.take(tid);
-    let v: Vec<f32> = g.get::<2>(tid).unwrap().to_data().try_to_vec().unwrap();
-    assert_eq!(v, vec![3.0, 3.0, 3.0]);
-    assert!(acc.take(tid).is_empty() && acc.take(rid).is_empty());
+    let g = acc.take("translation").unwrap();
+    assert_eq!(to_host(&g), vec![3.0, 3.0, 3.0]);
+    assert!(acc.take("translation").is_none() && acc.take("rotation").is_none());
 }

@@ -1,7 +1,6 @@
 //! Tracking one keyframe against the frozen field: from one start, on fixed or fresh
 //! rays, and the spread of its loss over sample draws.
 
-use burn::optim::GradientsParams;
 use rand_chacha::ChaCha8Rng;
 use rgbd::Pose;
 
@@ -11,6 +10,7 @@ use crate::exposure::{Affine, Exposure};
 use crate::model::Field;
 use crate::pose::{PoseDeltas, pose_tensors};
 use crate::rays::KeyframePixels;
+use crate::tensor::gradients;
 /// Tracking's result.
 pub(super) struct Tracked {
     pub(super) pose: Pose,
@@ -40,7 +40,7 @@ pub(super) fn track(
     let bases = std::slice::from_ref(base);
     let mut deltas = PoseDeltas::identity(1, device);
     let mut exposure = Exposure::new(&[exposure_start], device);
-    let (mut opt_r, mut opt_t, mut opt_e) = (adam(), adam(), adam());
+    let mut steps = PoseSteps::new(config.exposure);
     let mut out = Tracked {
         pose: *base,
         exposure: exposure_start,
@@ -55,8 +55,8 @@ pub(super) fn track(
             batch.z = config.sampling.sample_depths(&batch.rays[0].depth_m, rng);
         }
         let (r, t) = deltas.compose(bases);
-        let e = config.exposure.then(|| exposure.values.val());
-        let loss = objective.ray_loss(frozen, &batch, r, t, e);
+        let e = config.exposure.then_some(&exposure.values);
+        let loss = objective.ray_loss(frozen, &batch, &r, &t, e);
         let value = scalar(&loss);
         if it == 0 {
             out.first = value;
@@ -78,18 +78,66 @@ pub(super) fn track(
             break;
         }
         let decay = tracking_decay(config, it, iters);
-        let mut grads = loss.backward();
-        let (rid, tid) = deltas.ids();
-        let gr = GradientsParams::from_params(&mut grads, &deltas, &[rid]);
-        let gt = GradientsParams::from_params(&mut grads, &deltas, &[tid]);
-        deltas = opt_r.step(config.lr_rotation * decay, deltas, gr);
-        deltas = opt_t.step(config.lr_translation * decay, deltas, gt);
-        if config.exposure {
-            let ge = GradientsParams::from_module(&mut grads, &exposure);
-            exposure = opt_e.step(config.lr_exposure * decay, exposure, ge);
-        }
+        (deltas, exposure) = steps.step(config, decay, &loss, &deltas, &exposure);
     }
     out
+}
+
+/// Tracking's three optimisers (rotation, translation, exposure), each its own Adam.
+struct PoseSteps {
+    rotation: crate::optim::Adam,
+    translation: crate::optim::Adam,
+    exposure: Option<crate::optim::Adam>,
+}
+
+impl PoseSteps {
+    fn new(with_exposure: bool) -> Self {
+        PoseSteps {
+            rotation: adam(),
+            translation: adam(),
+            exposure: with_exposure.then(adam),
+        }
+    }
+
+    /// One step of each from the gradients of `loss`, learning rates times `decay`.
+    fn step(
+        &mut self,
+        config: &OptimizeConfig,
+        decay: f64,
+        loss: &tch::Tensor,
+        deltas: &PoseDeltas,
+        exposure: &Exposure,
+    ) -> (PoseDeltas, Exposure) {
+        let mut inputs = vec![&deltas.rotation, &deltas.translation];
+        if self.exposure.is_some() {
+            inputs.push(&exposure.values);
+        }
+        let mut g = gradients(loss, &inputs).into_iter();
+        let (gr, gt) = (g.next().flatten(), g.next().flatten());
+        let next = PoseDeltas {
+            rotation: self
+                .rotation
+                .step(config.lr_rotation * decay, &[&deltas.rotation], &[gr])
+                .remove(0),
+            translation: self
+                .translation
+                .step(config.lr_translation * decay, &[&deltas.translation], &[gt])
+                .remove(0),
+        };
+        let exposure = match &mut self.exposure {
+            Some(opt) => Exposure {
+                values: opt
+                    .step(
+                        config.lr_exposure * decay,
+                        &[&exposure.values],
+                        &[g.next().flatten()],
+                    )
+                    .remove(0),
+            },
+            None => exposure.shallow_clone(),
+        };
+        (next, exposure)
+    }
 }
 
 /// The tracking learning-rate factor at iteration `it` of `iters`: exponential from the
@@ -122,13 +170,14 @@ fn track_resampled(
     let device = objective.device;
     let bases = std::slice::from_ref(base);
     let loss_on_eval = |deltas: &PoseDeltas, exposure: &Exposure| {
+        let _no_graph = tch::no_grad_guard();
         let (r, t) = deltas.compose(bases);
-        let e = config.exposure.then(|| exposure.values.val());
-        scalar(&objective.ray_loss(frozen, eval, r, t, e))
+        let e = config.exposure.then_some(&exposure.values);
+        scalar(&objective.ray_loss(frozen, eval, &r, &t, e))
     };
     let mut deltas = PoseDeltas::identity(1, device);
     let mut exposure = Exposure::new(&[exposure_start], device);
-    let (mut opt_r, mut opt_t, mut opt_e) = (adam(), adam(), adam());
+    let mut steps = PoseSteps::new(config.exposure);
     let first = loss_on_eval(&deltas, &exposure);
     let mut note = None;
     let iters = config.tracking_iters;
@@ -139,8 +188,8 @@ fn track_resampled(
             rng,
         );
         let (r, t) = deltas.compose(bases);
-        let e = config.exposure.then(|| exposure.values.val());
-        let loss = objective.ray_loss(frozen, &batch, r, t, e);
+        let e = config.exposure.then_some(&exposure.values);
+        let loss = objective.ray_loss(frozen, &batch, &r, &t, e);
         let value = scalar(&loss);
         if !value.is_finite() {
             note = Some(format!(
@@ -148,18 +197,9 @@ fn track_resampled(
             ));
             break;
         }
-        let good = (deltas.clone(), exposure.clone());
+        let good = (deltas.shallow_clone(), exposure.shallow_clone());
         let decay = tracking_decay(config, it, iters);
-        let mut grads = loss.backward();
-        let (rid, tid) = deltas.ids();
-        let gr = GradientsParams::from_params(&mut grads, &deltas, &[rid]);
-        let gt = GradientsParams::from_params(&mut grads, &deltas, &[tid]);
-        deltas = opt_r.step(config.lr_rotation * decay, deltas, gr);
-        deltas = opt_t.step(config.lr_translation * decay, deltas, gt);
-        if config.exposure {
-            let ge = GradientsParams::from_module(&mut grads, &exposure);
-            exposure = opt_e.step(config.lr_exposure * decay, exposure, ge);
-        }
+        (deltas, exposure) = steps.step(config, decay, &loss, &deltas, &exposure);
         // The last step has no loss of its own yet: measure it on the evaluation rays.
         if it + 1 == iters && !loss_on_eval(&deltas, &exposure).is_finite() {
             note = Some(format!(
@@ -205,13 +245,7 @@ pub(super) fn sampling_spread(
                 rays: batch.rays.clone(),
                 z: config.sampling.sample_depths(&batch.rays[0].depth_m, rng),
             };
-            scalar(&objective.ray_loss(
-                frozen,
-                &draw,
-                r.clone(),
-                t.clone(),
-                config.exposure.then(|| e.clone()),
-            ))
+            scalar(&objective.ray_loss(frozen, &draw, &r, &t, config.exposure.then_some(&e)))
         })
         .collect();
     let mean = losses.iter().sum::<f64>() / losses.len() as f64;

@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use burn::tensor::Device;
+use field::device::Device;
 use field::{OptimizeConfig, OptimizeError, Progress as FieldProgress};
 use rgbd::RegistrationMethod as _;
 use rgbd::progress::Progress;
@@ -251,10 +251,12 @@ fn initial_poses(
 
 /// Refines the keyframe poses `config` names against a field, and writes the refined
 /// trajectory to `out` (TUM format), the report to `out.md` and the record (with
-/// `config`, loadable back) to `out.json`. `command` is recorded as what ran.
+/// `config`, loadable back) to `out.json`. `command` is recorded as what ran. The field
+/// runs on `device`.
 pub fn run(
     registry: &Registry,
     config: &RefineConfig,
+    device: Device,
     out: &Path,
     command: &[String],
     progress: &dyn Progress,
@@ -269,7 +271,7 @@ pub fn run(
         );
     }
     let start = Instant::now();
-    let refined = refine(config, &k, &init, &init_label, progress)?;
+    let refined = refine(config, device, &k, &init, &init_label, progress)?;
     let frames = &k.frames;
     let wall_s = start.elapsed().as_secs_f64();
     let stamped: Vec<(f64, Pose)> = frames
@@ -336,6 +338,7 @@ pub fn run(
 /// The frame-to-model refinement of the keyframes from `init`, reported on `progress`.
 fn refine(
     config: &RefineConfig,
+    device: Device,
     k: &Keyframes,
     init: &[Pose],
     init_label: &str,
@@ -371,7 +374,7 @@ fn refine(
         }
     };
     let refined =
-        field::optimize_poses_with_recovery(frames, init, field, &Device::flex(), recovery, |p| {
+        field::optimize_poses_with_recovery(frames, init, field, device, recovery, |p| {
             progress.advance(1);
             match p {
                 FieldProgress::FirstMapping { loss } => {

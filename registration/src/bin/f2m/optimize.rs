@@ -23,6 +23,9 @@ pub(crate) struct OptimizeArgs {
         "recovery",
     ])]
     pub(crate) config: Option<PathBuf>,
+    /// Device of the field: auto (CUDA when present, else the CPU), cpu, cuda or cuda:N.
+    #[arg(long, default_value = "auto", value_name = "DEVICE")]
+    pub(crate) device: field::device::DeviceChoice,
     /// Registry dataset.
     #[arg(long, required_unless_present = "config")]
     pub(crate) dataset: Option<String>,
@@ -244,7 +247,8 @@ pub(crate) fn run_optimize(datasets: Option<&Path>, args: &OptimizeArgs) -> Resu
         "keyframes",
     );
     let command: Vec<String> = std::env::args().collect();
-    let refined = run(&registry, &config, &args.out, &command, &bar)?;
+    let device = args.device.resolve()?;
+    let refined = run(&registry, &config, device, &args.out, &command, &bar)?;
     bar.finish();
     if refined.has_ground_truth {
         print!("{}", refined.report);

@@ -50,6 +50,11 @@ pub(crate) struct TrainArgs {
     /// any dataset with sequences (f2m, f2f).
     #[arg(long)]
     pub(crate) dataset: String,
+    /// Device of the neural field (--stage f2m): auto (CUDA when present, else the CPU),
+    /// cpu, cuda or cuda:N. The registration model picks its own (burn's CPU backend, or
+    /// CUDA with the `cuda` feature).
+    #[arg(long, default_value = "auto", value_name = "DEVICE")]
+    pub(crate) device: field::device::DeviceChoice,
     /// Checkpoint directory (created; an existing one with the same settings resumes).
     #[arg(long, value_name = "CKPT_DIR")]
     pub(crate) out: PathBuf,
@@ -99,6 +104,14 @@ pub(crate) fn model_config(arg: ModelArg, seed: u64) -> registration::model::Mod
 
 pub(crate) fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
     use registration::train::{Event, TrainConfig, train};
+    if args.stage != StageArg::F2m && args.device != field::device::DeviceChoice::Auto {
+        bail!(
+            "--device {} sets the neural field's device, which only --stage f2m uses; the \
+             registration model picks its own (burn's CPU backend, or CUDA with the `cuda` \
+             feature)",
+            args.device
+        );
+    }
     if args.stage != StageArg::Warmup {
         return run_unsupervised(datasets, args);
     }

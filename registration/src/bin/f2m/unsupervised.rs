@@ -116,7 +116,7 @@ pub(crate) fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Res
         init,
         &args.out,
         &device,
-        &Device::flex(),
+        args.device.resolve()?,
         serde_json::from_str(&serde_json::to_string(&provenance)?)?,
         &mut |event| show_event(&bar, config.epochs, event),
         u.stop_after,

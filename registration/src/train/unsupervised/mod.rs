@@ -234,8 +234,7 @@ pub enum Progress<'a> {
 }
 
 /// Trains (or resumes) the unsupervised stage of `config` into `out`: sequences from
-/// `entry`, F on `device` (an autodiff device), the field on `field_device` (a plain
-/// device), starting from `init` (a model, e.g. a warm-up checkpoint's) or F's seeded
+/// `entry`, F on `device` (an autodiff device), the field on `field_device` (libtorch's), starting from `init` (a model, e.g. a warm-up checkpoint's) or F's seeded
 /// initialisation. With `stop_after`, the run stops after that many subsequences (the
 /// checkpoint is complete and a rerun continues), as a killed run would.
 #[allow(clippy::too_many_arguments)]
@@ -245,7 +244,7 @@ pub fn train_unsupervised(
     init: Option<RegistrationModel>,
     out: &Path,
     device: &Device,
-    field_device: &Device,
+    field_device: field::device::Device,
     provenance: serde_json::Value,
     progress: &mut dyn FnMut(Progress),
     stop_after: Option<usize>,

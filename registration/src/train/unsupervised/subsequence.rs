@@ -3,7 +3,6 @@
 
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::Device;
 use field::{Bounds, FrameToModel};
 use rgbd::RegistrationMethod as _;
 use rgbd::preprocess::preprocess_urr;
@@ -35,7 +34,7 @@ pub(super) fn run_subsequence(
     optimizer: &mut ModuleOptimizer,
     steps: &mut usize,
     record: &mut SubsequenceRecord,
-    field_device: &Device,
+    field_device: field::device::Device,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<()> {
     let frames = load_keyframes(sequence, sub)?;
@@ -286,7 +285,7 @@ fn start_poses(
     global: usize,
     frames: &[RgbdFrame],
     chain: &[Pose],
-    field_device: &Device,
+    field_device: field::device::Device,
 ) -> Result<Poses> {
     let mut field_config = settings.field.clone();
     field_config.seed = config.seed ^ ((global as u64) << 20);
