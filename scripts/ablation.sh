@@ -42,6 +42,8 @@ Options:
                        checkout's datasets.toml).
   --extra-bench NAME   Also bench every checkpoint on this registry dataset (repeatable),
                        e.g. iclnuim_livingroom1_clean_211.
+  --device DEVICE      Where f2m train and bench run the model and the field: auto
+                       (the default: CUDA when libtorch finds a GPU), cpu, cuda, cuda:N.
   --dry-run            Print the stages, their commands and the estimated time.
   -h, --help           This text.
 EOF
@@ -50,7 +52,7 @@ EOF
 argv=("$0" "$@")
 preset="" out="" bin="target/release" sequences="" train_split="train" val_split="val"
 registry="$(cd "$(dirname "$0")/.." && pwd)/datasets.toml" dry_run=0
-extra=()
+extra=() device=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --preset) preset="$2"; shift 2 ;;
@@ -61,6 +63,7 @@ while [[ $# -gt 0 ]]; do
     --val-split) val_split="$2"; shift 2 ;;
     --datasets) registry="$2"; shift 2 ;;
     --extra-bench) extra+=("$2"); shift 2 ;;
+    --device) device=(--device "$2"); shift 2 ;;
     --dry-run) dry_run=1; shift ;;
     -h|--help) usage; exit 0 ;;
     *) echo "error: unknown argument $1 (see --help)" >&2; exit 2 ;;
@@ -155,23 +158,25 @@ if [[ -z "$sequences" ]]; then
   stage simgen-sequences "$simgen" "${sim_seqs[@]}" --out "$out/simseq" --register --datasets "$reg" --name simseq
 fi
 stage warmup "$f2m" --datasets "$reg" train --stage warmup --dataset simtrain --model "$model" \
-  "${warmup[@]}" --out "$ckpt/warmup-only"
+  "${warmup[@]}" ${device[@]+"${device[@]}"} --out "$ckpt/warmup-only"
 for run in "${runs[@]}"; do
   case "$run" in frame-to-frame*) s=f2f ;; *) s=f2m ;; esac
   init=(--init-checkpoint "$ckpt/warmup-only")
   [[ "$run" == *no-warmup ]] && init=(--model "$model")
   stage "$run" "$f2m" --datasets "$seq_reg" train --stage "$s" --dataset "$seq_name" \
-    --split "$train_split" "${init[@]}" ${unsup[@]+"${unsup[@]}"} --out "$ckpt/$run"
+    --split "$train_split" "${init[@]}" ${unsup[@]+"${unsup[@]}"} ${device[@]+"${device[@]}"} \
+    --out "$ckpt/$run"
 done
 methods="icp,fpfh,f2m:$ckpt/warmup-only"
 for run in "${runs[@]}"; do methods+=",f2m:$ckpt/$run"; done
 for s in "${spacings[@]}"; do
   stage "bench-$seq_name-$s" "$bench" --datasets "$seq_reg" --dataset "$seq_name" \
     --dataset-split "$val_split" --setting "$s" ${bench_pairs[@]+"${bench_pairs[@]}"} \
-    --methods "$methods" --out "$out/bench/$seq_name-$s"
+    --methods "$methods" ${device[@]+"${device[@]}"} --out "$out/bench/$seq_name-$s"
   for e in ${extra[@]+"${extra[@]}"}; do
     stage "bench-$e-$s" "$bench" --datasets "$registry" --dataset "$e" --setting "$s" \
-      ${bench_pairs[@]+"${bench_pairs[@]}"} --methods "$methods" --out "$out/bench/$e-$s"
+      ${bench_pairs[@]+"${bench_pairs[@]}"} --methods "$methods" ${device[@]+"${device[@]}"} \
+      --out "$out/bench/$e-$s"
   done
 done
 

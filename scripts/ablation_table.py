@@ -107,7 +107,7 @@ def main():
 
     for name in ["warmup-only", "frame-to-frame", "frame-to-model", "frame-to-frame-no-warmup",
                  "frame-to-model-no-warmup"]:
-        weights = os.path.join(a.out, "checkpoints", name, "last", "model.bpk")
+        weights = os.path.join(a.out, "checkpoints", name, "last", "model.safetensors")
         if not os.path.isfile(weights):
             fail(f"{weights} missing: the {name} checkpoint has no weights")
 

@@ -1,6 +1,7 @@
 //! The dependency direction of ARCHITECTURE.md, read from `cargo metadata`: each crate
-//! reaches only the siblings it may, and libtorch (tch, torch-sys) and burn stay out of
-//! `rgbd`, `render` and `simgen`, so the main README command never needs them.
+//! reaches only the siblings it may, libtorch (tch, torch-sys) stays out of `rgbd`,
+//! `render` and `simgen`, so the main README command never needs it, and burn, the
+//! framework the learning crates left for libtorch, is reached by no crate.
 
 use std::collections::{BTreeSet, HashMap};
 use std::process::Command;
@@ -84,5 +85,9 @@ fn crates_depend_one_way_and_libtorch_stays_in_the_learning_crates() {
     // And the other side of the check: the learning crates do reach libtorch.
     for krate in ["field", "registration", "bench"] {
         assert!(closures[krate].contains("torch-sys"), "{krate}");
+    }
+    for (krate, reached) in &closures {
+        let burn: Vec<&String> = reached.iter().filter(|p| p.starts_with("burn")).collect();
+        assert!(burn.is_empty(), "{krate} reaches {burn:?}");
     }
 }

@@ -78,6 +78,9 @@ pub struct JobConfig {
     pub psnr_convention: PsnrConvention,
     /// Only the first N pairs of each setting.
     pub limit: Option<usize>,
+    /// Device of the checkpoints (`f2m:CKPT`): `auto` when absent, `cpu`, `cuda[:N]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<String>,
 }
 
 /// Why a job stopped.
@@ -113,11 +116,17 @@ impl JobConfig {
             .chain(workers)
             .map(|(e, invocation)| MethodSpec::external(e, invocation, self.timeout_s))
             .collect::<Result<Vec<_>, _>>()?;
+        let device: registration::methods::DeviceChoice = match &self.device {
+            Some(d) => d
+                .parse()
+                .map_err(|e| JobError::Config(format!("device {d:?}: {e}")))?,
+            None => registration::methods::DeviceChoice::Auto,
+        };
         let mut specs = self
             .methods
             .iter()
             .filter(|m| !m.is_empty())
-            .map(|m| MethodSpec::parse(m, &externals))
+            .map(|m| MethodSpec::parse(m, &externals, device))
             .collect::<Result<Vec<_>, _>>()?;
         specs.extend(externals);
         let mut seen = std::collections::BTreeSet::new();

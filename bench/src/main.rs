@@ -102,7 +102,7 @@ struct JobArgs {
     /// by hand); only --out and --shard may be given beside it.
     #[arg(long, value_name = "FILE", conflicts_with_all = [
         "dataset", "dataset_split", "setting", "protocol", "every", "split", "methods",
-        "external", "external_worker", "timeout_s", "psnr_convention", "limit",
+        "external", "external_worker", "timeout_s", "psnr_convention", "limit", "device",
     ])]
     config: Option<PathBuf>,
     /// Dataset name, as in the registry.
@@ -151,6 +151,10 @@ struct JobArgs {
     /// Only the first N pairs of each setting (smoke runs).
     #[arg(long, value_parser = at_least::<1>)]
     limit: Option<usize>,
+    /// Device of the checkpoints (f2m:CKPT_DIR): auto (CUDA when present, else the CPU),
+    /// cpu, cuda or cuda:N.
+    #[arg(long, value_name = "DEVICE")]
+    device: Option<registration::methods::DeviceChoice>,
     /// `bench run` only: the pairs of shard I of N (pair k is shard k mod N + 1) into
     /// the shard's own files under runs/; `bench eval` merges the shards. `auto` reads
     /// the shard from a Slurm array task (--array=0-(N-1)), `auto/N` also from a
@@ -275,6 +279,7 @@ fn job_config(job: &JobArgs) -> Result<JobConfig> {
         timeout_s: job.timeout_s,
         psnr_convention: job.psnr_convention,
         limit: job.limit,
+        device: job.device.map(|d| d.to_string()),
     })
 }
 

@@ -5,7 +5,7 @@
 //! `fpfh`'s ICP ([`registration::classic::refine`]).
 
 use registration::classic::refine::IcpRefined;
-use registration::methods::{CLASSIC_NAMES, Method, classic_settings};
+use registration::methods::{CLASSIC_NAMES, DeviceChoice, Method, classic_settings};
 use rgbd::{Estimate, FramePair, MethodError, Pose, RegistrationMethod};
 
 use crate::external::{ExternalMethod, Invocation};
@@ -76,15 +76,20 @@ pub enum MethodParseError {
 impl MethodSpec {
     /// Parses a `--methods` entry: a built-in name, `f2m:CKPT_DIR`, or either of them,
     /// or the name of one of `externals`, followed by `+icp`.
-    pub fn parse(name: &str, externals: &[MethodSpec]) -> Result<MethodSpec, MethodParseError> {
+    /// Checkpoints run on `device`.
+    pub fn parse(
+        name: &str,
+        externals: &[MethodSpec],
+        device: DeviceChoice,
+    ) -> Result<MethodSpec, MethodParseError> {
         if let Some(base) = name.strip_suffix("+icp") {
             let inner = match externals.iter().find(|e| e.name() == base) {
                 Some(e) => e.clone(),
-                None => MethodSpec::builtin(base)?,
+                None => MethodSpec::builtin(base, device)?,
             };
             return Ok(MethodSpec::refined(inner));
         }
-        MethodSpec::builtin(name)
+        MethodSpec::builtin(name, device)
     }
 
     /// `inner` followed by ICP.
@@ -95,10 +100,10 @@ impl MethodSpec {
         }
     }
 
-    /// Parses a built-in method name.
-    pub fn builtin(name: &str) -> Result<MethodSpec, MethodParseError> {
+    /// Parses a built-in method name (checkpoints run on `device`).
+    pub fn builtin(name: &str, device: DeviceChoice) -> Result<MethodSpec, MethodParseError> {
         if let Some(dir) = name.strip_prefix("f2m:") {
-            return MethodSpec::learned(std::path::Path::new(dir));
+            return MethodSpec::learned(std::path::Path::new(dir), device);
         }
         match name {
             "identity" => Ok(MethodSpec::Identity),
@@ -110,10 +115,13 @@ impl MethodSpec {
         }
     }
 
-    /// A checkpoint, checked now (its configuration and weights load) so a bad path fails
-    /// before any pair runs.
-    pub fn learned(dir: &std::path::Path) -> Result<MethodSpec, MethodParseError> {
-        Method::learned(dir, crate::external::sanitize)
+    /// A checkpoint on `device`, checked now (the device resolves, its configuration and
+    /// weights load) so a bad path fails before any pair runs.
+    pub fn learned(
+        dir: &std::path::Path,
+        device: DeviceChoice,
+    ) -> Result<MethodSpec, MethodParseError> {
+        Method::learned(dir, crate::external::sanitize, device)
             .map(MethodSpec::Registration)
             .map_err(|error| MethodParseError::Checkpoint {
                 dir: dir.to_path_buf(),
@@ -257,13 +265,13 @@ mod tests {
     fn refinement_parses_for_builtins_and_externals_and_names_its_inner_method() {
         let ext = MethodSpec::external("mine=python3 x.py", Invocation::PerPair, 30.0).unwrap();
         let externals = [ext.clone()];
-        let r = MethodSpec::parse("sift+icp", &externals).unwrap();
+        let r = MethodSpec::parse("sift+icp", &externals, DeviceChoice::Auto).unwrap();
         assert_eq!(r.name(), "sift+icp");
         assert_eq!(
             r,
             MethodSpec::refined(MethodSpec::Registration(Method::Sift))
         );
-        let r = MethodSpec::parse("mine+icp", &externals).unwrap();
+        let r = MethodSpec::parse("mine+icp", &externals, DeviceChoice::Auto).unwrap();
         assert_eq!(r.name(), "mine+icp");
         assert_eq!(r, MethodSpec::refined(ext));
         // The refined external keeps its own timeout and grace under the watchdog.
@@ -275,7 +283,7 @@ mod tests {
             MethodSpec::Registration(Method::Icp).watchdog_timeout(Duration::from_secs(5)),
             Duration::from_secs(5)
         );
-        let err = MethodSpec::parse("nope+icp", &externals).unwrap_err();
+        let err = MethodSpec::parse("nope+icp", &externals, DeviceChoice::Auto).unwrap_err();
         assert!(
             matches!(&err, MethodParseError::Unknown(n) if n == "nope"),
             "{err}"
@@ -286,7 +294,7 @@ mod tests {
             "{err}"
         );
         // The removed ORB/BRIEF method says what replaced it.
-        let err = MethodSpec::parse("keypoints", &externals).unwrap_err();
+        let err = MethodSpec::parse("keypoints", &externals, DeviceChoice::Auto).unwrap_err();
         assert!(err.to_string().contains("replaced by \"sift\""), "{err}");
         // The fingerprint names the inner method, so a resumed run notices a change.
         assert_ne!(

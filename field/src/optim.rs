@@ -65,6 +65,12 @@ impl Adam {
         }
     }
 
+    /// An optimiser that resumes from saved moments (slot `i` for the `i`-th
+    /// parameter).
+    pub fn with_moments(config: AdamConfig, state: Vec<Option<Moments>>) -> Self {
+        Adam { config, state }
+    }
+
     /// Its constants.
     pub fn config(&self) -> AdamConfig {
         self.config

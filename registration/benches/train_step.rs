@@ -7,19 +7,29 @@
 //! `cargo bench -p registration --bench train_step -- unet [ITERS]` times LEARNING.md's
 //! U-Net step (b) built from the model's own visual blocks, the like-for-like partner of
 //! `registration/reference/unet_step.py` (PyTorch).
+//!
+//! `cargo bench -p registration --bench train_step -- network [paper|compact] [ITERS]
+//! [BATCH] [INPUT.safetensors]` times the network's own step on one fixed batch (forward,
+//! a fixed linear loss of the descriptors, backward, Adam: no geometry, no host-side
+//! losses) and writes the batch's input to INPUT, so that
+//! `registration/reference/model_step.py` times the same step in PyTorch on it.
+//!
+//! `F2M_BENCH_DEVICE=cuda` (or `cuda:N`, `auto`) runs on a GPU; the CPU by default.
 
 use std::time::Instant;
 
-use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::Device;
+use field::optim::{Adam, AdamConfig};
+use field::tensor::gradients;
 use registration::learned::features_and_pose;
 use registration::model::input::ModelInput;
+use registration::model::params::{Conv2d, GroupNorm, Params};
 use registration::model::{ModelConfig, RegistrationModel};
 use registration::train::objective::{ObjectiveConfig, PairTargets, objective};
 use rgbd::preprocess::preprocess_urr;
 use rgbd::{FramePair, Intrinsics};
+use tch::{Device, Kind, Tensor};
 
+/// The allocator of `f2m`, so the step is timed as the trainer runs it.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -29,64 +39,81 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 /// LEARNING.md's U-Net (b) from the visual branch's blocks.
-#[derive(burn::module::Module, Debug)]
 struct UNet {
-    stem: burn::nn::conv::Conv2d,
-    stem_norm: burn::nn::GroupNorm,
+    stem: Conv2d,
+    stem_norm: GroupNorm,
     blocks: Vec<registration::model::visual::BasicBlock>,
     up: Vec<registration::model::visual::ConvNormRelu>,
-    head: burn::nn::conv::Conv2d,
+    head: registration::model::params::Linear,
 }
 
-fn unet_step(iters: usize) {
-    use burn::tensor::activation::relu;
-    use burn::tensor::{Distribution, Tensor};
+fn unet_step(iters: usize, device: Device) {
     use registration::model::init::Init;
-    use registration::model::visual::{BasicBlock, ConvNormRelu};
-    let device = Device::flex().autodiff();
-    let mut init = Init::new(0, &device);
-    let mut model = UNet {
-        stem: init.conv2d(3, 64, 7, 2, false),
-        stem_norm: init.group_norm(32, 64),
-        blocks: vec![
-            BasicBlock::new(&mut init, 64, 64, 1, 32),
-            BasicBlock::new(&mut init, 64, 64, 1, 32),
-            BasicBlock::new(&mut init, 64, 128, 2, 32),
-            BasicBlock::new(&mut init, 128, 128, 1, 32),
-            BasicBlock::new(&mut init, 128, 256, 2, 32),
-            BasicBlock::new(&mut init, 256, 256, 1, 32),
-        ],
+    use registration::model::visual::{BasicBlock, ConvNormRelu, upsample2};
+    let mut init = Init::new(0, device);
+    let model = UNet {
+        stem: init.conv2d("stem", 3, 64, 7, 2),
+        stem_norm: init.group_norm("stem_norm", 32, 64),
+        blocks: [
+            (64, 64, 1),
+            (64, 64, 1),
+            (64, 128, 2),
+            (128, 128, 1),
+            (128, 256, 2),
+            (256, 256, 1),
+        ]
+        .iter()
+        .enumerate()
+        .map(|(i, &(a, b, s))| BasicBlock::new(&mut init, &format!("blocks.{i}"), (a, b), s, 32))
+        .collect(),
         up: vec![
-            ConvNormRelu::new(&mut init, 384, 128, 3, 32),
-            ConvNormRelu::new(&mut init, 192, 64, 3, 32),
+            ConvNormRelu::new(&mut init, "up.0", 384, 128, 3, 32),
+            ConvNormRelu::new(&mut init, "up.1", 192, 64, 3, 32),
         ],
-        head: init.conv2d(64, 32, 1, 1, true),
+        // The 1x1 head convolution with its bias, as a linear layer over pixel rows.
+        head: init.linear("head", 64, 32, true),
     };
-    let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
-    let x = Tensor::<4>::random([4, 3, 128, 128], Distribution::Normal(0.0, 1.0), &device);
-    let t = Tensor::<4>::random([4, 32, 64, 64], Distribution::Normal(0.0, 1.0), &device);
-    let up = |x: Tensor<4>| registration::model::visual::upsample2(x, &device);
+    let mut params: Params = init.finish();
+    let mut optimizer = Adam::new(AdamConfig::default());
+    let x = Tensor::randn([4, 3, 128, 128], (Kind::Float, device));
+    let t = Tensor::randn([4, 32, 64, 64], (Kind::Float, device));
     let mut times = Vec::new();
     for _ in 0..iters.max(2) {
         let t0 = Instant::now();
-        let a = relu(model.stem_norm.forward(model.stem.forward(x.clone())));
-        let a = model.blocks[1].forward(model.blocks[0].forward(a));
-        let b = model.blocks[3].forward(model.blocks[2].forward(a.clone()));
-        let c = model.blocks[5].forward(model.blocks[4].forward(b.clone()));
-        let y = model.up[0].forward(Tensor::cat(vec![up(c), b], 1));
-        let y = model.up[1].forward(Tensor::cat(vec![up(y), a], 1));
-        let f = model.head.forward(y);
-        let f = f.clone() / f.powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-12);
-        let loss = (f * t.clone()).sum_dim(1).mean().neg();
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optimizer.step(1e-4, model, grads);
+        let p = &params;
+        let a = model
+            .stem_norm
+            .forward(p, &model.stem.forward(p, &x))
+            .relu();
+        let a = model.blocks[1].forward(p, &model.blocks[0].forward(p, &a));
+        let b = model.blocks[3].forward(p, &model.blocks[2].forward(p, &a));
+        let c = model.blocks[5].forward(p, &model.blocks[4].forward(p, &b));
+        let y = model.up[0].forward(p, &Tensor::cat(&[&upsample2(&c), &b], 1));
+        let y = model.up[1].forward(p, &Tensor::cat(&[&upsample2(&y), &a], 1));
+        let f = model
+            .head
+            .forward(p, &y.permute([0, 2, 3, 1]))
+            .permute([0, 3, 1, 2]);
+        let norm = f
+            .square()
+            .sum_dim_intlist(Some([1i64].as_slice()), true, Kind::Float)
+            .sqrt()
+            .clamp_min(1e-12);
+        let f = f / norm;
+        let loss = -(f * &t)
+            .sum_dim_intlist(Some([1i64].as_slice()), false, Kind::Float)
+            .mean(Kind::Float);
+        let trainable = params.trainable();
+        let grads = gradients(&loss, &trainable);
+        let next = optimizer.step(1e-4, &trainable, &grads);
+        params.set_trainable(next);
         times.push(t0.elapsed().as_secs_f64());
     }
     let first = times[0];
-    use burn::module::Module;
     println!(
-        "U-Net step (LEARNING.md b, {:.2} M parameters): median {:.3} s (first {first:.3} s)",
-        model.num_params() as f64 / 1e6,
+        "U-Net step (LEARNING.md b, {:.2} M parameters, {device:?}, {} threads): median {:.3} s (first {first:.3} s)",
+        params.num_trainable() as f64 / 1e6,
+        tch::get_num_threads(),
         median(&mut times[1..])
     );
 }
@@ -97,10 +124,23 @@ fn main() {
         .skip(1)
         .filter(|a| a != "--bench")
         .collect();
+    let device = match std::env::var("F2M_BENCH_DEVICE") {
+        Ok(d) => d
+            .parse::<field::device::DeviceChoice>()
+            .expect("F2M_BENCH_DEVICE"),
+        Err(_) => field::device::DeviceChoice::Cpu,
+    }
+    .resolve()
+    .expect("device");
     if args.first().map(String::as_str) == Some("unet") {
-        unet_step(args.get(1).and_then(|a| a.parse().ok()).unwrap_or(6));
+        unet_step(
+            args.get(1).and_then(|a| a.parse().ok()).unwrap_or(6),
+            device,
+        );
         return;
     }
+    let network_only = args.first().map(String::as_str) == Some("network");
+    let args = if network_only { &args[1..] } else { &args[..] };
     let model_config = match args.first().map(String::as_str) {
         Some("compact") => ModelConfig::compact(),
         _ => ModelConfig::paper(),
@@ -119,18 +159,21 @@ fn main() {
         .iter()
         .flat_map(|p| [&p.src_frame, &p.ref_frame])
         .collect();
-    let device = Device::flex().autodiff();
-    let mut model = RegistrationModel::new(&model_config, &device);
+    let mut model = RegistrationModel::new(&model_config, device);
+    if network_only {
+        network_step(&mut model, &model_config, &frames, iters, args.get(3));
+        return;
+    }
     let objective_config = ObjectiveConfig::default();
-    let mut optimizer: ModuleOptimizer = AdamConfig::new()
-        .with_weight_decay(Some(WeightDecayConfig::new(1e-6)))
-        .init();
-    use burn::module::Module;
+    let mut optimizer = registration::train::optimizer::Optimizer::new(
+        &registration::train::TrainConfig::warmup("bench"),
+    );
     println!(
-        "model: {} parameters ({} image / {} point channels), batch {batch} pairs of 128x128",
-        model.num_params(),
+        "model: {} parameters ({} image / {} point channels), batch {batch} pairs of 128x128, {device:?}, {} threads",
+        model.params().num_trainable(),
         model_config.image_channels,
-        model_config.point_channels
+        model_config.point_channels,
+        tch::get_num_threads()
     );
     let (mut geo, mut fwd, mut bwd, mut total) = (vec![], vec![], vec![], vec![]);
     for it in 0..iters + 1 {
@@ -154,8 +197,7 @@ fn main() {
         let features = model.forward(&input);
         let (surrogate, loss) = objective(&features, input.side, &targets, &objective_config);
         let t2 = Instant::now();
-        let grads = GradientsParams::from_grads(surrogate.backward(), &model);
-        model = optimizer.step(1e-4, model, grads);
+        optimizer.step(1e-4, &mut model, &surrogate);
         let t3 = Instant::now();
         let s = |a: Instant, b: Instant| (b - a).as_secs_f64();
         println!(
@@ -188,6 +230,51 @@ fn main() {
     inference(&model, &model_config, &pairs, iters);
 }
 
+/// The network's step on one batch: forward, `sum(d * w)` for a fixed `w`, backward,
+/// Adam; the median over `iters` after one untimed step.
+fn network_step(
+    model: &mut RegistrationModel,
+    model_config: &ModelConfig,
+    frames: &[&rgbd::RgbdFrame],
+    iters: usize,
+    dump: Option<&String>,
+) {
+    let input = ModelInput::new(frames, model_config).expect("input");
+    if let Some(path) = dump {
+        let tensors = registration::model::export::named_tensors(&input, None);
+        Tensor::write_safetensors(&tensors, path).expect("writing the input");
+        println!("wrote the batch's input to {path}");
+    }
+    let rows = (input.views * input.side * input.side) as i64;
+    let w = Tensor::randn(
+        [rows, model.feature_dim() as i64],
+        (Kind::Float, model.device()),
+    );
+    let mut optimizer = registration::train::optimizer::Optimizer::new(
+        &registration::train::TrainConfig::warmup("bench"),
+    );
+    let mut times = Vec::new();
+    for _ in 0..iters + 1 {
+        let t0 = Instant::now();
+        let d = model.forward(&input);
+        let loss = (d * &w).sum(Kind::Float);
+        optimizer.step(1e-4, model, &loss);
+        let _ = field::tensor::scalar(&loss);
+        times.push(t0.elapsed().as_secs_f64());
+    }
+    println!(
+        "network step ({} views of {}x{}, {} points at layer 0, {device:?}, {} threads): median {:.3} s (first {:.3} s)",
+        input.views,
+        input.side,
+        input.side,
+        input.layers[0].points.len(),
+        tch::get_num_threads(),
+        median(&mut times[1..]),
+        times[0],
+        device = model.device(),
+    );
+}
+
 /// Inference per pair (geometry, network, matching), the median over `iters` pairs.
 fn inference(
     model: &RegistrationModel,
@@ -195,8 +282,6 @@ fn inference(
     pairs: &[FramePair],
     iters: usize,
 ) {
-    use burn::module::Module;
-    let plain = model.valid();
     let mut test = *model_config;
     test.k_v2g = 32;
     let (mut g, mut f, mut m) = (vec![], vec![], vec![]);
@@ -204,8 +289,8 @@ fn inference(
         let t0 = Instant::now();
         let input = ModelInput::new(&[&p.src_frame, &p.ref_frame], &test).expect("input");
         let t1 = Instant::now();
-        let features = plain.forward(&input);
-        let _ = features.to_data();
+        let features = model.describe(&input);
+        let _ = field::tensor::to_host(&features);
         let t2 = Instant::now();
         let _ = features_and_pose(
             &input,

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use burn::tensor::{Device, Tensor};
+use tch::{Device, Tensor};
 
 use crate::classic::ClassicConfig;
 use crate::matching::{Match, MatchConfig, PoseResult, register};
@@ -19,7 +19,7 @@ use crate::train::error::Result;
 /// (`[2 * side², dim]`), with the matches it came from; `None` when too few matches.
 pub fn features_and_pose(
     input: &ModelInput,
-    features: &Tensor<2>,
+    features: &Tensor,
     config: &MatchConfig,
 ) -> Option<(PoseResult, Vec<Match>)> {
     let views = model_views(input, features);
@@ -35,11 +35,11 @@ pub fn features_and_pose(
     )
 }
 
-/// The checkpoint in `dir`, loaded on `device` (plain, not autodiff), as a pipeline named
+/// The checkpoint in `dir`, loaded on `device`, as a pipeline named
 /// `name` in tables: the model's descriptors of 128x128 frames, the checkpoint's test-time
 /// K_v2g and matching (mutual top-k, randomised weighted SVD with RANSAC, its seed the
 /// same for every pair), no refinement.
-pub fn load(name: &str, dir: &Path, device: &Device) -> Result<Pipeline> {
+pub fn load(name: &str, dir: &Path, device: Device) -> Result<Pipeline> {
     let (model, config) = checkpoint::load_model(dir, device)?;
     let mut model_config = config.model;
     model_config.k_v2g = config.test_k_v2g;

@@ -10,6 +10,10 @@
 use std::path::{Path, PathBuf};
 
 use rgbd::{Estimate, FramePair, MethodError, RegistrationMethod};
+use tch::Device;
+
+/// The device a checkpoint runs on, as `--device` gives it (`auto`, `cpu`, `cuda[:N]`).
+pub use field::device::DeviceChoice;
 
 use crate::classic::{self, ClassicConfig};
 use crate::train::TrainError;
@@ -35,6 +39,8 @@ pub enum Method {
         name: String,
         /// The checkpoint folder.
         checkpoint: PathBuf,
+        /// The libtorch device it runs on.
+        device: Device,
     },
 }
 
@@ -50,11 +56,19 @@ impl Method {
         })
     }
 
-    /// The checkpoint in `dir`, checked now (its configuration and weights load, on the
-    /// CPU) so that a bad path fails before any pair runs. `table_name` turns the
-    /// folder's name into the name used in tables (`f2m-` is put before it).
-    pub fn learned(dir: &Path, table_name: impl Fn(&str) -> String) -> Result<Method, TrainError> {
-        load_model(dir, &burn::tensor::Device::flex())?;
+    /// The checkpoint in `dir`, run on `device`, checked now (the device resolves, the
+    /// configuration and weights load on the CPU) so that a bad path or an unavailable
+    /// GPU fails before any pair runs. `table_name` turns the folder's name into the
+    /// name used in tables (`f2m-` is put before it).
+    pub fn learned(
+        dir: &Path,
+        table_name: impl Fn(&str) -> String,
+        device: DeviceChoice,
+    ) -> Result<Method, TrainError> {
+        let device = device
+            .resolve()
+            .map_err(|e| TrainError::invalid(format!("--device {device}: {e}")))?;
+        load_model(dir, Device::Cpu)?;
         let base = dir
             .file_name()
             .map(|n| table_name(&n.to_string_lossy()))
@@ -62,6 +76,7 @@ impl Method {
         Ok(Method::Learned {
             name: format!("f2m-{base}"),
             checkpoint: dir.to_path_buf(),
+            device,
         })
     }
 
@@ -108,15 +123,17 @@ impl Method {
                 ))
             }
             Method::Sift => Box::new(classic::sift(&ClassicConfig::default())),
-            Method::Learned { name, checkpoint } => {
-                match crate::learned::load(name, checkpoint, &crate::process::compute_device()) {
-                    Ok(m) => Box::new(m),
-                    Err(e) => Box::new(Unavailable {
-                        name: name.clone(),
-                        why: format!("{e:#}"),
-                    }),
-                }
-            }
+            Method::Learned {
+                name,
+                checkpoint,
+                device,
+            } => match crate::learned::load(name, checkpoint, *device) {
+                Ok(m) => Box::new(m),
+                Err(e) => Box::new(Unavailable {
+                    name: name.clone(),
+                    why: format!("{e:#}"),
+                }),
+            },
         }
     }
 }
@@ -157,7 +174,7 @@ mod tests {
         assert_eq!(Method::classic("identity"), None);
         let dir = tempfile::tempdir().unwrap();
         let missing = dir.path().join("no-such-checkpoint");
-        let e = Method::learned(&missing, str::to_string).unwrap_err();
+        let e = Method::learned(&missing, str::to_string, DeviceChoice::Cpu).unwrap_err();
         assert!(e.to_string().contains("no-such-checkpoint"), "{e}");
         // The unavailable stand-in fails every pair with its reason.
         let mut u = Unavailable {

@@ -168,8 +168,8 @@ fn frame_to_model_never_reads_ground_truth_and_resumes_to_the_same_weights() {
         "config.json",
         "provenance.json",
         "steps.csv",
-        "last/model.bpk",
-        "last/optimizer.bpk",
+        "last/model.safetensors",
+        "last/optimizer.safetensors",
         "last/state.json",
         "subsequences/0000.json",
         "subsequences/0001.json",
@@ -203,7 +203,7 @@ fn frame_to_model_never_reads_ground_truth_and_resumes_to_the_same_weights() {
     let (scrambled_reg, scrambled) = setup("scrambled", Poses::Scrambled);
     let o = train(&scrambled_reg, "f2m", &scrambled, &[]);
     assert!(o.status.success(), "{}", text(&o));
-    for f in ["last/model.bpk", "steps.csv"] {
+    for f in ["last/model.safetensors", "steps.csv"] {
         assert!(
             bytes(out.join(f)) == bytes(scrambled.join(f)),
             "{f} differs"

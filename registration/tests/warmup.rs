@@ -4,14 +4,13 @@
 
 use std::path::Path;
 
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::Device;
 use registration::model::input::ModelInput;
 use registration::model::{ModelConfig, RegistrationModel};
 use registration::train::objective::{ObjectiveConfig, PairTargets, objective};
 use rgbd::image::{write_color, write_depth_png};
 use rgbd::synthetic::room_frame;
 use rgbd::{FramePair, Intrinsics};
+use tch::Device;
 
 mod common;
 use common::{f2m, text};
@@ -36,7 +35,7 @@ fn tiny_model() -> ModelConfig {
 }
 
 fn features(model: &RegistrationModel, input: &ModelInput) -> Vec<f32> {
-    model.forward(input).to_data().try_to_vec().unwrap()
+    field::tensor::to_host(&model.describe(input))
 }
 
 #[test]
@@ -45,8 +44,8 @@ fn the_model_gives_unit_descriptors_determined_by_its_seed() {
     let (a, b) = (room_frame(0, &k, 4.0), room_frame(1, &k, 4.0));
     let config = tiny_model();
     let input = ModelInput::new(&[&a, &b], &config).unwrap();
-    let device = Device::flex();
-    let f = features(&RegistrationModel::new(&config, &device), &input);
+    let device = Device::Cpu;
+    let f = features(&RegistrationModel::new(&config, device), &input);
     assert_eq!(f.len(), 2 * 32 * 32 * 32);
     for row in f.chunks(32) {
         let n: f32 = row.iter().map(|x| x * x).sum::<f32>().sqrt();
@@ -54,13 +53,10 @@ fn the_model_gives_unit_descriptors_determined_by_its_seed() {
     }
     assert_eq!(
         f,
-        features(&RegistrationModel::new(&config, &device), &input)
+        features(&RegistrationModel::new(&config, device), &input)
     );
     let other = ModelConfig { seed: 1, ..config };
-    assert_ne!(
-        f,
-        features(&RegistrationModel::new(&other, &device), &input)
-    );
+    assert_ne!(f, features(&RegistrationModel::new(&other, device), &input));
     // A frame of another size is an error naming the view, not a panic.
     let big = room_frame(0, &Intrinsics::PRIMESENSE_640X480.resized(64, 48), 4.0);
     let err = ModelInput::new(&[&a, &big], &config)
@@ -117,16 +113,18 @@ fn warmup_overfits_two_pairs() {
         .min()
         .unwrap();
     assert!(m >= 32, "{m} correspondences");
-    let device = Device::flex().autodiff();
-    let mut model = RegistrationModel::new(&config, &device);
-    let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
+    let mut model = RegistrationModel::new(&config, Device::Cpu);
+    let mut optimizer =
+        registration::train::optimizer::Optimizer::new(&registration::train::TrainConfig {
+            weight_decay: 0.0,
+            ..registration::train::TrainConfig::warmup("two-pairs")
+        });
     let mut history = Vec::new();
     for _ in 0..60 {
         let f = model.forward(&input);
         let (surrogate, loss) = objective(&f, 32, &targets, &objective_config);
         history.push(loss);
-        let grads = GradientsParams::from_grads(surrogate.backward(), &model);
-        model = optimizer.step(3e-3, model, grads);
+        optimizer.step(3e-3, &mut model, &surrogate);
     }
     let (first, last) = (history[0], history[history.len() - 1]);
     let best_corr = history.iter().map(|l| l.corr).fold(f64::INFINITY, f64::min);
@@ -209,8 +207,8 @@ fn f2m_train_resumes_and_its_checkpoint_registers() {
         "provenance.json",
         "steps.csv",
         "epochs.csv",
-        "last/model.bpk",
-        "last/optimizer.bpk",
+        "last/model.safetensors",
+        "last/optimizer.safetensors",
         "last/state.json",
     ] {
         assert!(ckpt.join(f).is_file(), "{f} missing");
@@ -304,12 +302,11 @@ fn serves_with(ckpt: &Path, dir: &Path) {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(answers.len(), 3, "{}", text(&o));
-    let in_process =
-        registration::learned::load("f2m", ckpt, &registration::process::compute_device())
-            .unwrap()
-            .run(&good.load().unwrap())
-            .unwrap()
-            .est_ref_from_src;
+    let in_process = registration::learned::load("f2m", ckpt, Device::Cpu)
+        .unwrap()
+        .run(&good.load().unwrap())
+        .unwrap()
+        .est_ref_from_src;
     // The same pose, up to the 1 ULP that serde_json's number parser may lose.
     for (answer, id) in [(&answers[0], "t:0:1"), (&answers[2], "t:0:1-again")] {
         assert_eq!(answer.pair_id, id);
@@ -342,6 +339,8 @@ fn registers_with(registry: &Path, ckpt: &Path, ply: &Path) {
         "000001",
         "--ply",
         ply.to_str().unwrap(),
+        "--tensors",
+        ply.join("pair.safetensors").to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let out = String::from_utf8_lossy(&o.stdout);
@@ -353,6 +352,7 @@ fn registers_with(registry: &Path, ckpt: &Path, ply: &Path) {
     assert_eq!(rows.len(), 4, "{out}");
     assert_eq!(rows[3], [0.0, 0.0, 0.0, 1.0]);
     assert!(ply.join("ref.ply").is_file() && ply.join("src_in_ref.ply").is_file());
+    loads_in_pytorch(ckpt, &ply.join("pair.safetensors"));
     // A missing checkpoint is named.
     let o = f2m(&[
         "--datasets",
@@ -371,6 +371,45 @@ fn registers_with(registry: &Path, ckpt: &Path, ply: &Path) {
         !o.status.success() && text(&o).contains("/nonexistent/ckpt"),
         "{}",
         text(&o)
+    );
+}
+
+/// `registration/reference/load_checkpoint.py` loads the checkpoint's safetensors into a
+/// plain PyTorch module (by name, strictly) and gets the toolkit's descriptors of the
+/// pair `f2m register --tensors` wrote, within 1e-4; a checkpoint of the burn era is
+/// refused with a message that says what to do.
+fn loads_in_pytorch(ckpt: &Path, pair: &Path) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let venv = std::env::var_os("F2M_TORCH_VENV")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| root.join("target/torch-venv"));
+    let python = venv.join("bin/python");
+    assert!(
+        python.is_file(),
+        "{} is missing: run scripts/setup-torch (the PyTorch venv with safetensors)",
+        python.display()
+    );
+    let o = std::process::Command::new(&python)
+        .arg(root.join("registration/reference/load_checkpoint.py"))
+        .arg(ckpt)
+        .arg(pair)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("largest difference"), "{}", text(&o));
+    eprintln!("{}", text(&o).trim());
+    // The same folder with burn-era weights instead.
+    let old = ckpt.with_file_name("burn-era");
+    std::fs::create_dir_all(old.join("last")).unwrap();
+    std::fs::copy(ckpt.join("config.json"), old.join("config.json")).unwrap();
+    std::fs::copy(ckpt.join("last/state.json"), old.join("last/state.json")).unwrap();
+    std::fs::write(old.join("last/model.bpk"), b"burnpack").unwrap();
+    let err = registration::train::checkpoint::load_model(&old, Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("burn era") && err.contains("retrain it with `f2m train`"),
+        "{err}"
     );
 }
 

@@ -7,30 +7,28 @@
 //! to the features they came to. The gathers use fixed indices (no gradient to the
 //! geometry), so gradients reach both branches' features.
 
-use burn::module::Module;
-use burn::nn::GroupNorm;
-use burn::nn::conv::Conv2d;
-use burn::tensor::Tensor;
-use burn::tensor::activation::relu;
+use tch::Tensor;
 
 use super::init::Init;
 use super::input::Neighbours;
-use super::layers::{Unary, gather_rows};
+use super::layers::{Unary, max_rows};
+use super::params::{Conv2d, GroupNorm, Params};
 
 /// Image features `[v, c, h, w]` as pixel rows `[v h w, c]`.
-pub fn pixel_rows(x: Tensor<4>) -> Tensor<2> {
-    let [v, c, h, w] = x.dims();
+pub fn pixel_rows(x: &Tensor) -> Tensor {
+    let (v, c, h, w) = x.size4().expect("an image batch");
     x.permute([0, 2, 3, 1]).reshape([v * h * w, c])
 }
 
 /// Pixel rows `[v h w, c]` back to `[v, c, h, w]`.
-pub fn rows_to_image(x: Tensor<2>, v: usize, h: usize, w: usize) -> Tensor<4> {
-    let [_, c] = x.dims();
+pub fn rows_to_image(x: &Tensor, v: i64, h: i64, w: i64) -> Tensor {
+    let (_, c) = x.size2().expect("a matrix");
     x.reshape([v, h, w, c]).permute([0, 3, 1, 2])
 }
 
-/// One fusion scale between `image` channels and `point` channels.
-#[derive(Module, Debug)]
+/// One fusion scale between `image` channels and `point` channels (names
+/// `p2i_project`, `p2i_conv`, `p2i_norm`, `i2p_project`, `i2p_merge` under its own).
+#[derive(Clone, Copy, Debug)]
 pub struct Fusion {
     p2i_project: Unary,
     p2i_conv: Conv2d,
@@ -40,14 +38,14 @@ pub struct Fusion {
 }
 
 impl Fusion {
-    /// A fusion of `image` and `point` channels.
-    pub fn new(init: &mut Init, image: usize, point: usize, groups: usize) -> Self {
+    /// A fusion of `image` and `point` channels named `name`.
+    pub fn new(init: &mut Init, name: &str, image: usize, point: usize, groups: usize) -> Self {
         Fusion {
-            p2i_project: Unary::new(init, point, image, true),
-            p2i_conv: init.conv2d(2 * image, image, 1, 1, false),
-            p2i_norm: init.group_norm(groups, image),
-            i2p_project: Unary::new(init, image, point, true),
-            i2p_merge: Unary::new(init, 2 * point, point, true),
+            p2i_project: Unary::new(init, &format!("{name}.p2i_project"), point, image, true),
+            p2i_conv: init.conv2d(&format!("{name}.p2i_conv"), 2 * image, image, 1, 1),
+            p2i_norm: init.group_norm(&format!("{name}.p2i_norm"), groups, image),
+            i2p_project: Unary::new(init, &format!("{name}.i2p_project"), image, point, true),
+            i2p_merge: Unary::new(init, &format!("{name}.i2p_merge"), 2 * point, point, true),
         }
     }
 
@@ -55,25 +53,25 @@ impl Fusion {
     /// point index and each point's i2p pixel neighbours.
     pub fn forward(
         &self,
-        image: Tensor<4>,
-        points: Tensor<2>,
+        p: &Params,
+        image: &Tensor,
+        points: &Tensor,
         p2i: &[i64],
         i2p: &Neighbours,
-    ) -> (Tensor<4>, Tensor<2>) {
-        let [v, c, h, w] = image.dims();
-        let [n, cp] = points.dims();
-        let gathered = self.p2i_project.forward(gather_rows(points.clone(), p2i));
-        let cat = Tensor::cat(vec![image.clone(), rows_to_image(gathered, v, h, w)], 1);
-        let to_image = relu(self.p2i_norm.forward(self.p2i_conv.forward(cat)));
-        let pooled = gather_rows(pixel_rows(image.clone()), &i2p.index)
-            .reshape([n, i2p.k, c])
-            .max_dim(1)
-            .reshape([n, c]);
-        let projected = self.i2p_project.forward(pooled);
+    ) -> (Tensor, Tensor) {
+        let (v, _, h, w) = image.size4().expect("an image batch");
+        let gathered = self.p2i_project.forward_gathered(p, points, p2i);
+        let cat = Tensor::cat(&[image, &rows_to_image(&gathered, v, h, w)], 1);
+        let to_image = self
+            .p2i_norm
+            .forward(p, &self.p2i_conv.forward(p, &cat))
+            .relu();
+        let pooled = max_rows(&pixel_rows(image), &i2p.index, i2p.k);
+        let projected = self.i2p_project.forward(p, &pooled);
         let to_points = self
             .i2p_merge
-            .forward(Tensor::cat(vec![points.clone(), projected], 1));
-        debug_assert_eq!(to_points.dims(), [n, cp]);
+            .forward(p, &Tensor::cat(&[points, &projected], 1));
+        debug_assert_eq!(to_points.size(), points.size());
         (image + to_image, points + to_points)
     }
 }
@@ -81,17 +79,18 @@ impl Fusion {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::{Device, TensorData};
+    use field::tensor::{from_host, gradients, scalar, to_host};
+    use tch::Device;
 
     /// Both directions of one fusion (gathers, max-pool, unary blocks, 1x1 conv, group
     /// norm) against central differences of a nonlinear loss of both outputs, with
     /// respect to image and point features (f32; tolerances for its rounding).
     #[test]
     fn fusion_gradients_match_finite_differences() {
-        let device = Device::flex().autodiff();
-        let mut init = Init::new(11, &device);
-        let fusion = Fusion::new(&mut init, 4, 6, 2);
-        // One view of 2x2 pixels, 3 points. p2i: pixel -> point (4 = none);
+        let mut init = Init::new(11, Device::Cpu);
+        let fusion = Fusion::new(&mut init, "fusion", 4, 6, 2);
+        let params = init.finish();
+        // One view of 2x2 pixels, 3 points. p2i: pixel -> point (3 = none);
         // i2p: 2 pixels per point (4 = none).
         let p2i = vec![0i64, 2, 3, 1];
         let i2p = Neighbours {
@@ -110,21 +109,21 @@ mod tests {
         let r1: Vec<f32> = (0..16).map(|i| ((i * 13 % 7) as f32 - 3.0) / 3.0).collect();
         let r2: Vec<f32> = (0..18).map(|i| ((i * 11 % 5) as f32 - 2.0) / 2.0).collect();
         let run = |img: &[f32], pts: &[f32]| {
-            let x = Tensor::<4>::from_data(TensorData::new(img.to_vec(), [1, 4, 2, 2]), &device)
-                .require_grad();
-            let p = Tensor::<2>::from_data(TensorData::new(pts.to_vec(), [3, 6]), &device)
-                .require_grad();
-            let (a, b) = fusion.forward(x.clone(), p.clone(), &p2i, &i2p);
-            let t1 = Tensor::<4>::from_data(TensorData::new(r1.clone(), [1, 4, 2, 2]), &device);
-            let t2 = Tensor::<2>::from_data(TensorData::new(r2.clone(), [3, 6]), &device);
-            let loss = (a * t1).tanh().sum() + (b * t2).tanh().sum();
-            (loss, x, p)
+            let x = from_host(img, &[1, 4, 2, 2], Device::Cpu).set_requires_grad(true);
+            let q = from_host(pts, &[3, 6], Device::Cpu).set_requires_grad(true);
+            let (a, b) = fusion.forward(&params, &x, &q, &p2i, &i2p);
+            let t1 = from_host(&r1, &[1, 4, 2, 2], Device::Cpu);
+            let t2 = from_host(&r2, &[3, 6], Device::Cpu);
+            let loss =
+                (a * t1).tanh().sum(tch::Kind::Float) + (b * t2).tanh().sum(tch::Kind::Float);
+            (loss, x, q)
         };
-        let (loss, x, p) = run(&img0, &pts0);
-        let grads = loss.backward();
-        let gx: Vec<f32> = x.grad(&grads).unwrap().to_data().try_to_vec().unwrap();
-        let gp: Vec<f32> = p.grad(&grads).unwrap().to_data().try_to_vec().unwrap();
-        let value = |img: &[f32], pts: &[f32]| f64::from(run(img, pts).0.into_scalar::<f32>());
+        let (loss, x, q) = run(&img0, &pts0);
+        let grads = gradients(&loss, &[&x, &q]);
+        let gx = to_host(grads[0].as_ref().unwrap());
+        let gp = to_host(grads[1].as_ref().unwrap());
+        assert!(gx.iter().chain(&gp).map(|g| g.abs()).sum::<f32>() > 0.1);
+        let value = |img: &[f32], pts: &[f32]| scalar(&run(img, pts).0);
         let h = 2e-3f32;
         let check = |fd: f64, g: f32, what: &str| {
             assert!(

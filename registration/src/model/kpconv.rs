@@ -6,15 +6,17 @@
 //! they are computed on the host and enter the graph as constants; gradients flow to the
 //! features and the weights.
 
-use burn::module::{Module, Param};
-use burn::tensor::{Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
+use field::tensor::{from_host, to_host};
+use tch::Tensor;
+
 use super::init::Init;
 use super::input::Neighbourhood;
 use super::layers::gather_rows;
+use super::params::{Params, Slot};
 
 /// Kernel points per convolution.
 pub const KERNEL_POINTS: usize = 15;
@@ -80,12 +82,12 @@ pub fn influences(hood: &Neighbourhood, kernel: &[[f32; 3]], extent: f32) -> Vec
     out
 }
 
-/// One KPConv layer.
-#[derive(Module, Debug)]
+/// One KPConv layer: `name.weights` `[K, in, out]` (trained) and `name.kernel_points`
+/// `[K, 3]` (a buffer, metres), as KPConv's module names them.
+#[derive(Clone, Debug)]
 pub struct KpConv {
-    /// `[KERNEL_POINTS * in, out]`.
-    weight: Param<Tensor<2>>,
-    kernel: Vec<[f32; 3]>,
+    weights: Slot,
+    kernel_points: Slot,
     extent: f32,
     channels: [usize; 2],
 }
@@ -94,33 +96,45 @@ impl KpConv {
     /// `i -> o` channels with kernel points at `radius` and influence `extent`; the
     /// weights as KPConv draws them (`kaiming_uniform(a = sqrt 5)` on `[K, i, o]`,
     /// whose fan-in PyTorch computes as `i * o`).
-    pub fn new(init: &mut Init, i: usize, o: usize, radius: f32, extent: f32, seed: u64) -> Self {
+    pub fn new(
+        init: &mut Init,
+        name: &str,
+        (i, o): (usize, usize),
+        (radius, extent): (f32, f32),
+        seed: u64,
+    ) -> Self {
         let bound = 1.0 / ((i * o) as f32).sqrt();
+        let k = KERNEL_POINTS as i64;
+        let weights = init.uniform(&format!("{name}.weights"), &[k, i as i64, o as i64], bound);
+        let kernel: Vec<f32> = kernel_points(radius, seed).into_iter().flatten().collect();
+        let kernel_points = init.buffer(&format!("{name}.kernel_points"), &kernel, &[k, 3]);
         KpConv {
-            weight: init.uniform([KERNEL_POINTS * i, o], bound),
-            kernel: kernel_points(radius, seed),
+            weights,
+            kernel_points,
             extent,
             channels: [i, o],
         }
     }
 
     /// Features `[supports, in]` over `hood` to `[queries, out]`.
-    pub fn forward(&self, features: Tensor<2>, hood: &Neighbourhood) -> Tensor<2> {
+    pub fn forward(&self, p: &Params, features: &Tensor, hood: &Neighbourhood) -> Tensor {
         let device = features.device();
         let [ci, co] = self.channels;
         let n = &hood.neighbours;
         let (q, k, m) = (n.queries, n.k, KERNEL_POINTS);
-        let gathered = gather_rows(features, &n.index).reshape([q, k, ci]);
-        let influence = Tensor::<3>::from_data(
-            TensorData::new(influences(hood, &self.kernel, self.extent), [q, m, k]),
-            &device,
-        );
-        let weighted = influence.matmul(gathered).reshape([q, m * ci]);
-        let out = weighted.matmul(self.weight.val());
+        let gathered = gather_rows(features, &n.index).reshape([q as i64, k as i64, ci as i64]);
+        let kernel: Vec<[f32; 3]> = to_host(p.get(self.kernel_points))
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect();
+        let influence = from_host(&influences(hood, &kernel, self.extent), &[q, m, k], device);
+        let weighted = influence
+            .matmul(&gathered)
+            .reshape([q as i64, (m * ci) as i64]);
+        let out = weighted.matmul(&p.get(self.weights).reshape([(m * ci) as i64, co as i64]));
         let count: Vec<f32> = n.count.iter().map(|&c| 1.0 / c.max(1) as f32).collect();
-        let scale = Tensor::<2>::from_data(TensorData::new(count, [q, 1]), &device);
-        debug_assert_eq!(out.dims(), [q, co]);
-        out * scale
+        debug_assert_eq!(out.size(), [q as i64, co as i64]);
+        out * from_host(&count, &[q, 1], device)
     }
 }
 
@@ -128,16 +142,17 @@ impl KpConv {
 mod tests {
     use super::*;
     use crate::model::input::Neighbours;
-    use burn::tensor::Device;
+    use field::tensor::{gradients, scalar};
+    use tch::{Device, Kind};
 
     /// 3 queries over 4 supports (one padded slot), 2 -> 3 channels; the loss
     /// `sum(out^2)` is quadratic in the features and the weights, so central differences
     /// are exact up to rounding.
     #[test]
     fn kpconv_gradients_match_finite_differences() {
-        let device = Device::flex().autodiff();
-        let mut init = Init::new(5, &device);
-        let conv = KpConv::new(&mut init, 2, 3, 0.1, 0.08, 9);
+        let mut init = Init::new(5, Device::Cpu);
+        let conv = KpConv::new(&mut init, "conv", (2, 3), (0.1, 0.08), 9);
+        let mut params = init.finish();
         let hood = Neighbourhood {
             neighbours: Neighbours {
                 queries: 3,
@@ -153,49 +168,43 @@ mod tests {
             ],
         };
         let f0: Vec<f32> = vec![0.3, -0.7, 1.1, 0.4, -0.2, 0.9, 0.5, -1.3];
-        let loss_of = |conv: &KpConv, f: &[f32]| -> (Tensor<1>, Tensor<2>) {
-            let x =
-                Tensor::<2>::from_data(TensorData::new(f.to_vec(), [4, 2]), &device).require_grad();
-            let y = conv.forward(x.clone(), &hood);
-            (y.powi_scalar(2).sum(), x)
+        let loss_of = |params: &Params, f: &[f32]| -> (Tensor, Tensor) {
+            let x = from_host(f, &[4, 2], Device::Cpu).set_requires_grad(true);
+            let y = conv.forward(params, &x, &hood);
+            (y.square().sum(Kind::Float), x)
         };
-        let (loss, x) = loss_of(&conv, &f0);
-        let grads = loss.backward();
-        let g_x: Vec<f32> = x.grad(&grads).unwrap().to_data().try_to_vec().unwrap();
-        let g_w: Vec<f32> = conv
-            .weight
-            .val()
-            .grad(&grads)
-            .unwrap()
-            .to_data()
-            .try_to_vec()
-            .unwrap();
-        let value = |conv: &KpConv, f: &[f32]| -> f64 {
-            f64::from(loss_of(conv, f).0.into_scalar::<f32>())
-        };
+        let (loss, x) = loss_of(&params, &f0);
+        let grads = gradients(&loss, &[&x, params.get(conv.weights)]);
+        let g_x = to_host(grads[0].as_ref().unwrap());
+        let g_w = to_host(grads[1].as_ref().unwrap());
+        assert!(g_x.iter().map(|g| g.abs()).sum::<f32>() > 0.1);
+        assert!(g_w.iter().map(|g| g.abs()).sum::<f32>() > 0.1);
         let h = 1e-2f32;
         for i in 0..f0.len() {
             let (mut a, mut b) = (f0.clone(), f0.clone());
             a[i] += h;
             b[i] -= h;
-            let fd = (value(&conv, &a) - value(&conv, &b)) / (2.0 * f64::from(h));
+            let fd = (scalar(&loss_of(&params, &a).0) - scalar(&loss_of(&params, &b).0))
+                / (2.0 * f64::from(h));
             assert!(
                 (fd - f64::from(g_x[i])).abs() < 1e-3 * fd.abs().max(1.0),
                 "feature {i}: {fd} vs {}",
                 g_x[i]
             );
         }
-        let w0: Vec<f32> = conv.weight.val().to_data().try_to_vec().unwrap();
+        let w0 = to_host(params.get(conv.weights));
+        let names: Vec<String> = params.named().map(|(n, _)| n.to_string()).collect();
+        let kernel = params.get(conv.kernel_points).copy();
         for i in (0..w0.len()).step_by(7) {
-            let with = |delta: f32| {
+            let mut with = |delta: f32| {
                 let mut w = w0.clone();
                 w[i] += delta;
-                let mut c = conv.clone();
-                c.weight = Param::from_tensor(Tensor::from_data(
-                    TensorData::new(w, [KERNEL_POINTS * 2, 3]),
-                    &device,
-                ));
-                value(&c, &f0)
+                let tensors = vec![
+                    (names[0].clone(), from_host(&w, &[15, 2, 3], Device::Cpu)),
+                    (names[1].clone(), kernel.copy()),
+                ];
+                params.load(tensors).unwrap();
+                scalar(&loss_of(&params, &f0).0)
             };
             let fd = (with(h) - with(-h)) / (2.0 * f64::from(h));
             assert!(

@@ -7,27 +7,30 @@
 //! Conventions: the input is a batch of views (UR&R's 128x128 frames, see [`input`]);
 //! the output is one descriptor per pixel, `[views * 128², feature_dim]`, row-major per
 //! view; pixels without depth get descriptors too and are masked when matching. The
-//! model is generic over the device (`Device::flex()` by default, `.autodiff()` to
-//! train). All weights come from [`ModelConfig::seed`].
+//! model runs on any libtorch device; [`RegistrationModel::describe`] runs it without a
+//! graph, [`RegistrationModel::forward`] inside one (training). All weights come from
+//! [`ModelConfig::seed`]; their names and layouts are PyTorch's ([`params`]), so a
+//! checkpoint loads into a plain PyTorch module (`registration/reference/`).
 
+pub mod export;
 pub mod fusion;
 pub mod geometric;
 pub mod init;
 pub mod input;
 pub mod kpconv;
 pub mod layers;
+pub mod params;
 pub mod visual;
 
-use burn::module::Module;
-use burn::nn::conv::Conv2d;
-use burn::nn::{GroupNorm, Linear};
-use burn::tensor::{Device, Tensor, TensorData};
+use field::tensor::{from_host, sum_dim};
+use tch::{Device, Kind, Tensor};
 
 use fusion::{Fusion, pixel_rows};
 use geometric::{ResnetBlock, SimpleBlock};
 use init::Init;
 use input::{LEVELS, ModelInput, conv_radius_m};
 use layers::gather_rows;
+use params::{Conv2d, GroupNorm, Linear, Params};
 use visual::{BasicBlock, ConvNormRelu, upsample2};
 
 /// The model's architecture and its geometry settings.
@@ -122,43 +125,44 @@ pub enum ModelConfigError {
     PointBranch,
 }
 
-/// The model.
-#[derive(Module, Debug)]
+/// The model: its layers and the named tensors they read ([`params`]). A clone shares
+/// the tensors (see [`Params`]'s `Clone`).
+#[derive(Clone, Debug)]
 pub struct RegistrationModel {
+    params: Params,
     stem: ConvNormRelu,
-    image_stages: Vec<Vec<BasicBlock>>,
-    up: Vec<ConvNormRelu>,
+    image_stages: Vec<[BasicBlock; 2]>,
+    up: [ConvNormRelu; 2],
     out_conv: Conv2d,
     out_norm: GroupNorm,
     point_simple: SimpleBlock,
     point_stages: Vec<Vec<ResnetBlock>>,
-    point_up: Unary2,
+    point_up: layers::Unary,
     point_last: Linear,
     fusions: Vec<Fusion>,
     decoder_fusion: Fusion,
     head: Linear,
     feature_dim: usize,
+    device: Device,
 }
 
-/// The point decoder's unary block after the first upsampling.
-type Unary2 = layers::Unary;
-
 impl RegistrationModel {
-    /// A freshly initialised model (weights from `config.seed`).
-    pub fn new(config: &ModelConfig, device: &Device) -> Self {
+    /// A freshly initialised model (weights from `config.seed`) on `device`.
+    pub fn new(config: &ModelConfig, device: Device) -> Self {
         config.validate().expect("valid model config");
-        let mut init = Init::new(config.seed, device);
+        let mut seeded = Init::new(config.seed, device);
+        let init = &mut seeded;
         let g = config.norm_groups;
         let (c0, p0, f) = (
             config.image_channels,
             config.point_channels,
             config.feature_dim,
         );
-        let radius = |l: usize| conv_radius_m(config, l);
         // KPConv extent = 0.8 x radius (KP_extent 2.0 x cell, radius 2.5 x cell).
-        let extent = |l: usize| 0.8 * radius(l);
+        let geometry = |l: usize| (conv_radius_m(config, l), 0.8 * conv_radius_m(config, l));
         let kseed = |l: usize, b: u64| config.seed ^ (0x6b70_0000 + 16 * l as u64 + b);
-        let stem = ConvNormRelu::new(&mut init, 3, c0, 3, g);
+        // Construction order is the order of the seeded draws: it must not change.
+        let stem = ConvNormRelu::new(init, "stem", 3, c0, 3, g);
         let image_stages = (0..LEVELS)
             .map(|l| {
                 let (i, o) = if l == 0 {
@@ -166,23 +170,24 @@ impl RegistrationModel {
                 } else {
                     (c0 << (l - 1), c0 << l)
                 };
-                vec![
-                    BasicBlock::new(&mut init, i, o, if l == 0 { 1 } else { 2 }, g),
-                    BasicBlock::new(&mut init, o, o, 1, g),
+                let name = |b: usize| format!("image_stages.{l}.{b}");
+                [
+                    BasicBlock::new(init, &name(0), (i, o), if l == 0 { 1 } else { 2 }, g),
+                    BasicBlock::new(init, &name(1), (o, o), 1, g),
                 ]
             })
             .collect();
         let point_simple =
-            SimpleBlock::new(&mut init, 1, p0 / 2, radius(0), extent(0), kseed(0, 0));
+            SimpleBlock::new(init, "point_simple", (1, p0 / 2), geometry(0), kseed(0, 0));
         let point_stages = (0..LEVELS)
             .map(|l| {
+                let name = |b: usize| format!("point_stages.{l}.{b}");
                 if l == 0 {
                     vec![ResnetBlock::new(
-                        &mut init,
-                        p0 / 2,
-                        p0,
-                        radius(0),
-                        extent(0),
+                        init,
+                        &name(0),
+                        (p0 / 2, p0),
+                        geometry(0),
                         false,
                         kseed(0, 1),
                     )]
@@ -190,34 +195,35 @@ impl RegistrationModel {
                     let (i, o) = (p0 << (l - 1), p0 << l);
                     vec![
                         ResnetBlock::new(
-                            &mut init,
-                            i,
-                            i,
-                            radius(l - 1),
-                            extent(l - 1),
+                            init,
+                            &name(0),
+                            (i, i),
+                            geometry(l - 1),
                             true,
                             kseed(l, 0),
                         ),
-                        ResnetBlock::new(&mut init, i, o, radius(l), extent(l), false, kseed(l, 1)),
-                        ResnetBlock::new(&mut init, o, o, radius(l), extent(l), false, kseed(l, 2)),
+                        ResnetBlock::new(init, &name(1), (i, o), geometry(l), false, kseed(l, 1)),
+                        ResnetBlock::new(init, &name(2), (o, o), geometry(l), false, kseed(l, 2)),
                     ]
                 }
             })
             .collect();
         let fusions = (0..LEVELS)
-            .map(|l| Fusion::new(&mut init, c0 << l, p0 << l, g))
+            .map(|l| Fusion::new(init, &format!("fusions.{l}"), c0 << l, p0 << l, g))
             .collect();
-        let up = vec![
-            ConvNormRelu::new(&mut init, 4 * c0 + 2 * c0, 2 * c0, 3, g),
-            ConvNormRelu::new(&mut init, 2 * c0 + c0, c0, 3, g),
+        let up = [
+            ConvNormRelu::new(init, "up.0", 4 * c0 + 2 * c0, 2 * c0, 3, g),
+            ConvNormRelu::new(init, "up.1", 2 * c0 + c0, c0, 3, g),
         ];
-        let out_conv = init.conv2d(c0, f, 1, 1, false);
-        let out_norm = init.group_norm(g, f);
-        let point_up = layers::Unary::new(&mut init, 4 * p0 + 2 * p0, 2 * p0, true);
-        let point_last = init.linear(2 * p0 + p0, f, false);
-        let decoder_fusion = Fusion::new(&mut init, 2 * c0, 2 * p0, g);
-        let head = init.linear(2 * f, f, true);
+        let out_conv = init.conv2d("out_conv", c0, f, 1, 1);
+        let out_norm = init.group_norm("out_norm", g, f);
+        let point_up = layers::Unary::new(init, "point_up", 4 * p0 + 2 * p0, 2 * p0, true);
+        let point_last = init.linear("point_last", 2 * p0 + p0, f, false);
+        let decoder_fusion = Fusion::new(init, "decoder_fusion", 2 * c0, 2 * p0, g);
+        let head = init.linear("head", 2 * f, f, true);
+        let params = seeded.finish();
         RegistrationModel {
+            params,
             stem,
             image_stages,
             up,
@@ -231,6 +237,7 @@ impl RegistrationModel {
             decoder_fusion,
             head,
             feature_dim: f,
+            device,
         }
     }
 
@@ -239,22 +246,43 @@ impl RegistrationModel {
         self.feature_dim
     }
 
-    /// Unit descriptors `[views * side², feature_dim]` for `input`.
-    pub fn forward(&self, input: &ModelInput) -> Tensor<2> {
-        let device = &self.head.weight.val().device();
+    /// The device the weights are on.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// The named tensors (read them, save them, step them).
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// The named tensors, to replace them (an optimiser step, a checkpoint).
+    pub fn params_mut(&mut self) -> &mut Params {
+        &mut self.params
+    }
+
+    /// Unit descriptors `[views * side², feature_dim]` for `input`, without building a
+    /// graph (inference).
+    pub fn describe(&self, input: &ModelInput) -> Tensor {
+        tch::no_grad(|| self.forward(input))
+    }
+
+    /// Unit descriptors `[views * side², feature_dim]` for `input`, in the autodiff
+    /// graph of the trainable tensors.
+    pub fn forward(&self, input: &ModelInput) -> Tensor {
+        let p = &self.params;
         let (v, s) = (input.views, input.side);
-        let image =
-            Tensor::<4>::from_data(TensorData::new(input.image.clone(), [v, 3, s, s]), device);
-        let n0 = input.layers[0].points.len();
-        let ones = Tensor::<2>::ones([n0, 1], device);
+        let image = from_host(&input.image, &[v, 3, s, s], self.device);
+        let n0 = input.layers[0].points.len() as i64;
+        let ones = Tensor::ones([n0, 1], (Kind::Float, self.device));
         // Encoder.
-        let mut x = self.stem.forward(image);
-        let mut p = self.point_simple.forward(ones, &input.conv[0]);
+        let mut x = self.stem.forward(p, &image);
+        let mut q = self.point_simple.forward(p, &ones, &input.conv[0]);
         let mut image_skips = Vec::with_capacity(LEVELS);
         let mut point_skips = Vec::with_capacity(LEVELS);
         for l in 0..LEVELS {
             for block in &self.image_stages[l] {
-                x = block.forward(x);
+                x = block.forward(p, &x);
             }
             for (b, block) in self.point_stages[l].iter().enumerate() {
                 let hood = if l > 0 && b == 0 {
@@ -262,37 +290,37 @@ impl RegistrationModel {
                 } else {
                     &input.conv[l]
                 };
-                p = block.forward(p, hood);
+                q = block.forward(p, &q, hood);
             }
-            let (fx, fp) = self.fusions[l].forward(x, p, &input.p2i[l], &input.i2p[l]);
-            image_skips.push(fx.clone());
-            point_skips.push(fp.clone());
+            let (fx, fq) = self.fusions[l].forward(p, &x, &q, &input.p2i[l], &input.i2p[l]);
+            image_skips.push(fx.shallow_clone());
+            point_skips.push(fq.shallow_clone());
             x = fx;
-            p = fp;
+            q = fq;
         }
         // Decoder, level 1.
-        let y = upsample2(x, device);
-        let y = self.up[0].forward(Tensor::cat(vec![y, image_skips[1].clone()], 1));
-        let q = gather_rows(p, &input.upsample[1]);
-        let q = self
+        let y = upsample2(&x);
+        let y = self.up[0].forward(p, &Tensor::cat(&[&y, &image_skips[1]], 1));
+        let r = gather_rows(&q, &input.upsample[1]);
+        let r = self
             .point_up
-            .forward(Tensor::cat(vec![q, point_skips[1].clone()], 1));
-        let (y, q) = self
+            .forward(p, &Tensor::cat(&[&r, &point_skips[1]], 1));
+        let (y, r) = self
             .decoder_fusion
-            .forward(y, q, &input.p2i[1], &input.i2p[1]);
+            .forward(p, &y, &r, &input.p2i[1], &input.i2p[1]);
         // Level 0.
-        let y = upsample2(y, device);
-        let y = self.up[1].forward(Tensor::cat(vec![y, image_skips[0].clone()], 1));
-        let y = self.out_norm.forward(self.out_conv.forward(y));
-        let q = gather_rows(q, &input.upsample[0]);
-        let q = self
+        let y = upsample2(&y);
+        let y = self.up[1].forward(p, &Tensor::cat(&[&y, &image_skips[0]], 1));
+        let y = self.out_norm.forward(p, &self.out_conv.forward(p, &y));
+        let r = gather_rows(&r, &input.upsample[0]);
+        let r = self
             .point_last
-            .forward(Tensor::cat(vec![q, point_skips[0].clone()], 1));
+            .forward(p, &Tensor::cat(&[&r, &point_skips[0]], 1));
         // Head: [image feature | nearest point's feature] -> descriptor.
-        let pix = pixel_rows(y);
-        let pts = gather_rows(q, &input.p2i[0]);
-        let d = self.head.forward(Tensor::cat(vec![pix, pts], 1));
-        let norm = d.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-12);
+        let pix = pixel_rows(&y);
+        let pts = gather_rows(&r, &input.p2i[0]);
+        let d = self.head.forward(p, &Tensor::cat(&[&pix, &pts], 1));
+        let norm = sum_dim(&d.square(), 1).sqrt().clamp_min(1e-12).unsqueeze(1);
         d / norm
     }
 }

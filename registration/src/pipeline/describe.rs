@@ -1,9 +1,9 @@
 //! The describe stage: descriptors for the points of both views.
 
-use burn::tensor::Tensor;
 use nalgebra::Point3;
 use rgbd::image::is_valid_depth;
 use rgbd::{FramePair, MethodError, RgbdFrame};
+use tch::Tensor;
 
 use super::Prepared;
 use crate::classic::fpfh::{FPFH_DIM, compute_fpfh};
@@ -122,7 +122,7 @@ impl Describer {
                     .model_input
                     .as_ref()
                     .ok_or_else(|| MethodError::Other("the model's input was not built".into()))?;
-                let features = network.model.forward(input);
+                let features = network.model.describe(input);
                 model_views(input, &features)
             }
         }))
@@ -164,9 +164,10 @@ pub fn sift_view(frame: &RgbdFrame, config: &SiftConfig) -> View {
 
 /// The model's descriptors (`[2 * side², dim]`, view 0 the source) as two views of the
 /// finest pixel level: every pixel, masked where it has no depth.
-pub fn model_views(input: &ModelInput, features: &Tensor<2>) -> Described {
-    let [_, dim] = features.dims();
-    let host: Vec<f32> = features.to_data().try_to_vec().expect("float features");
+pub fn model_views(input: &ModelInput, features: &Tensor) -> Described {
+    let (_, dim) = features.size2().expect("descriptor rows");
+    let dim = dim as usize;
+    let host = field::tensor::to_host(features);
     let level = &input.pixels[0];
     let n = level.side * level.side;
     let view = |v: usize| View {

@@ -3,24 +3,27 @@
 //! - `config.json`: the resolved training configuration (model included);
 //! - `provenance.json`: dataset, registry, git revision, toolkit version, start time;
 //! - `steps.csv`, `epochs.csv`: the training log (one row per step / epoch);
-//! - `last/`: `model.bpk` (burnpack weights), `optimizer.bpk` (Adam state) and
-//!   `state.json` (epochs and steps completed, finished or not).
+//! - `last/`: `model.safetensors` (the weights under their PyTorch names, see
+//!   [`crate::model::params`]), `optimizer.safetensors` (Adam's moments by parameter
+//!   name) and `state.json` (epochs and steps completed, finished or not).
 //!
 //! `last/` is replaced atomically: a new one is written as `last.tmp/`, the old one is
 //! moved to `last.old/`, the new one renamed into place, the old one removed. A reader
 //! that finds no `last/` but a `last.old/` (a crash between the two renames) uses that.
 //! The logs are cut back to the saved state on resume, so a resumed run writes the same
 //! rows an uninterrupted one would.
+//!
+//! Checkpoints of the toolkit's burn era (`model.bpk`) are refused with a message: their
+//! weights are burn's own format, which nothing here reads any more.
 
 use std::path::{Path, PathBuf};
 
-use burn::module::Module;
-use burn::optim::ModuleOptimizer;
-use burn::tensor::Device;
+use tch::{Device, Tensor};
 
 use crate::model::RegistrationModel;
 
 use super::TrainConfig;
+use super::optimizer::Optimizer;
 use crate::train::error::{Result, TrainError, bail};
 
 /// What `state.json` records.
@@ -142,8 +145,13 @@ pub fn read_state(dir: &Path) -> Result<Option<TrainState>> {
     ))
 }
 
+/// The weights file of a saved state.
+pub const MODEL_FILE: &str = "model.safetensors";
+/// The optimiser file of a saved state.
+pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
+
 /// Loads a checkpoint's model on `device`.
-pub fn load_model(dir: &Path, device: &Device) -> Result<(RegistrationModel, TrainConfig)> {
+pub fn load_model(dir: &Path, device: Device) -> Result<(RegistrationModel, TrainConfig)> {
     let config = read_config(dir)?;
     let last = last_dir(dir).ok_or_else(|| {
         TrainError::invalid(format!(
@@ -151,46 +159,50 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(RegistrationModel, Tra
             dir.display()
         ))
     })?;
-    let path = last.join("model.bpk");
-    let model = RegistrationModel::new(&config.model, device)
-        .try_load_file(&path)
-        .map_err(|e| TrainError::file("loading", &path, format!("{e:?}")))?;
+    let path = last.join(MODEL_FILE);
+    if !path.exists() && last.join("model.bpk").exists() {
+        bail!(
+            "{}: a checkpoint of the toolkit's burn era (last/model.bpk, burn's own format), which \
+             this version does not read; retrain it with `f2m train` and the settings in its \
+             config.json (weights are now last/model.safetensors, loadable by PyTorch)",
+            dir.display()
+        );
+    }
+    let tensors =
+        Tensor::read_safetensors(&path).map_err(|e| TrainError::file("reading", &path, e))?;
+    let mut model = RegistrationModel::new(&config.model, device);
+    model
+        .params_mut()
+        .load(tensors)
+        .map_err(|e| TrainError::file("loading", &path, e))?;
     Ok((model, config))
 }
 
 /// Loads the optimiser state saved with the model.
-pub fn load_optimizer(dir: &Path, optimizer: ModuleOptimizer) -> Result<ModuleOptimizer> {
+pub fn load_optimizer(
+    dir: &Path,
+    config: &TrainConfig,
+    model: &RegistrationModel,
+) -> Result<Optimizer> {
     let last = last_dir(dir).ok_or_else(|| TrainError::invalid("no saved state"))?;
-    let path = last.join("optimizer.bpk");
-    optimizer
-        .load(&path)
-        .map_err(|e| TrainError::file("loading", &path, format!("{e:?}")))
+    Optimizer::load(config, model, &last.join(OPTIMIZER_FILE))
 }
 
-/// A burnpack with its tensors in name order. burn 0.22.1 writes the optimiser's
-/// tensors in the order of a `HashMap`, which differs from process to process: the same
-/// training gave different `optimizer.bpk` bytes, so a resumed run could not be told
-/// from an uninterrupted one by its files.
-fn in_name_order(bytes: burn_pack::Bytes) -> Result<Vec<u8>, burn_pack::Error> {
-    let reader = burn_pack::Reader::from_bytes(bytes)?;
-    let (scalars, metadata) = (reader.scalars().clone(), reader.metadata().clone());
-    let mut tensors = reader.into_tensors()?;
-    tensors.sort_by(|a, b| a.name.cmp(&b.name));
-    let mut writer = burn_pack::Writer::new(tensors);
-    for (k, v) in &scalars {
-        writer = writer.with_scalar(k, *v);
-    }
-    for (k, v) in &metadata {
-        writer = writer.with_metadata(k, v);
-    }
-    Ok(writer.into_bytes()?.to_vec())
+/// Writes `model`'s tensors to `path` (safetensors, on the CPU, PyTorch names).
+pub fn write_weights(model: &RegistrationModel, path: &Path) -> Result<()> {
+    let tensors: Vec<(String, Tensor)> = model
+        .params()
+        .named()
+        .map(|(n, t)| (n.to_string(), t.detach().to_device(Device::Cpu)))
+        .collect();
+    Tensor::write_safetensors(&tensors, path).map_err(|e| TrainError::file("writing", path, e))
 }
 
 /// Saves model, optimiser and state as the new `last/`.
 pub fn save(
     dir: &Path,
     model: &RegistrationModel,
-    optimizer: &ModuleOptimizer,
+    optimizer: &Optimizer,
     state: &TrainState,
 ) -> Result<()> {
     let tmp = dir.join("last.tmp");
@@ -198,17 +210,8 @@ pub fn save(
         std::fs::remove_dir_all(&tmp).map_err(|e| TrainError::io("removing", &tmp, e))?;
     }
     std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io("creating", &tmp, e))?;
-    model
-        .clone()
-        .save_file(tmp.join("model.bpk"))
-        .map_err(|e| TrainError::file("writing", &tmp.join("model.bpk"), format!("{e:?}")))?;
-    let optimizer_path = tmp.join("optimizer.bpk");
-    let bytes = optimizer
-        .into_bytes()
-        .map_err(|e| TrainError::file("writing", &optimizer_path, format!("{e:?}")))?;
-    let bytes = in_name_order(bytes)
-        .map_err(|e| TrainError::file("writing", &optimizer_path, format!("{e:?}")))?;
-    rgbd::io::atomic_write_bytes(&optimizer_path, &bytes)?;
+    write_weights(model, &tmp.join(MODEL_FILE))?;
+    optimizer.save(model, &tmp.join(OPTIMIZER_FILE))?;
     let json = serde_json::to_string_pretty(state).expect("serialisable");
     rgbd::io::atomic_write_bytes(&tmp.join("state.json"), json.as_bytes())?;
     let (last, old) = (dir.join("last"), dir.join("last.old"));

@@ -15,6 +15,7 @@ pub mod checkpoint;
 pub mod data;
 pub mod error;
 pub mod objective;
+pub mod optimizer;
 pub mod pose_quality;
 pub mod unsupervised;
 
@@ -24,14 +25,12 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::Device;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use rgbd::DatasetEntry;
 use rgbd::geometry::pose_error::rotation_error_deg;
+use tch::Device;
 
 use crate::learned::features_and_pose;
 use crate::matching::MatchConfig;
@@ -41,6 +40,7 @@ use crate::train::error::{Result, ensure};
 use checkpoint::TrainState;
 use data::TrainPair;
 use objective::{LossValues, ObjectiveConfig, PairTargets, objective};
+use optimizer::Optimizer;
 
 /// Which stage of training.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -146,14 +146,6 @@ impl TrainConfig {
     }
 }
 
-/// Adam with the configuration's epsilon and weight decay (a fresh state).
-fn adam(config: &TrainConfig) -> ModuleOptimizer {
-    AdamConfig::new()
-        .with_epsilon(config.adam_epsilon)
-        .with_weight_decay(Some(WeightDecayConfig::new(config.weight_decay as f32)))
-        .init()
-}
-
 fn test_matching() -> MatchConfig {
     MatchConfig {
         ransac_inlier_m: Some(0.0375),
@@ -211,13 +203,13 @@ pub struct EpochRecord {
     pub seconds: f64,
 }
 
-/// Trains (or resumes) into `out`: pairs from `entry`, model on `device` (an autodiff
-/// device), `progress` told of every step and epoch.
+/// Trains (or resumes) into `out`: pairs from `entry`, model on `device`, `progress`
+/// told of every step and epoch.
 pub fn train(
     entry: &DatasetEntry,
     config: &TrainConfig,
     out: &Path,
-    device: &Device,
+    device: Device,
     provenance: serde_json::Value,
     progress: &dyn Fn(&Event),
 ) -> Result<Vec<EpochRecord>> {
@@ -248,12 +240,15 @@ pub fn train(
         steps_per_epoch,
         resumed_epochs: done,
     });
-    let mut optimizer = adam(config);
-    let mut model = if state.is_some() {
-        optimizer = checkpoint::load_optimizer(out, optimizer)?;
-        checkpoint::load_model(out, device)?.0
+    let (mut model, mut optimizer) = if state.is_some() {
+        let model = checkpoint::load_model(out, device)?.0;
+        let optimizer = checkpoint::load_optimizer(out, config, &model)?;
+        (model, optimizer)
     } else {
-        RegistrationModel::new(&config.model, device)
+        (
+            RegistrationModel::new(&config.model, device),
+            Optimizer::new(config),
+        )
     };
     let mut records = Vec::new();
     for epoch in done..config.epochs {
@@ -270,8 +265,7 @@ pub fn train(
             let (input, targets) = batch_targets(&batch, config, (steps as u64) << 8)?;
             let features = model.forward(&input);
             let (surrogate, loss) = objective(&features, input.side, &targets, &config.objective);
-            let grads = GradientsParams::from_grads(surrogate.backward(), &model);
-            model = optimizer.step(lr, model, grads);
+            optimizer.step(lr, &mut model, &surrogate);
             steps += 1;
             loss_sum += loss.total;
             let seconds = t0.elapsed().as_secs_f64();
@@ -381,8 +375,6 @@ pub fn validate(
     pairs: &[TrainPair],
     config: &TrainConfig,
 ) -> Result<(f64, f64, usize)> {
-    use burn::module::Module;
-    let model = model.valid();
     let mut test_model = config.model;
     test_model.k_v2g = config.test_k_v2g;
     let test_config = TrainConfig {
@@ -392,7 +384,7 @@ pub fn validate(
     let (mut loss, mut hits, mut failures) = (0.0, 0usize, 0usize);
     for (i, p) in pairs.iter().enumerate() {
         let (input, targets) = batch_targets(&[p], &test_config, 0xfa11 ^ i as u64)?;
-        let features = model.forward(&input);
+        let features = model.describe(&input);
         loss += objective(&features, input.side, &targets, &config.objective)
             .1
             .total;

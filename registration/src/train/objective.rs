@@ -17,13 +17,14 @@
 //! `match_points` valid pixels per view (mutual top-k, k = 256 per side, distance
 //! weights) and weighs their ground-truth residuals.
 
-use burn::tensor::{Int, Tensor, TensorData};
+use field::tensor::{from_host, indices, sum_dim, to_host};
 use nalgebra::Point3;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rgbd::Pose;
 use rgbd::geometry::knn::NearestNeighbors;
+use tch::{Kind, Tensor};
 
 use crate::losses::{CircleConfig, Matrix, circle_loss, correspondence_loss};
 use crate::matching::{Descriptors, MatchConfig, Weighting, mutual_top_k};
@@ -166,30 +167,24 @@ pub struct LossValues {
     pub corr: f64,
 }
 
-fn rows(features: &Tensor<2>, index: Vec<i64>) -> Tensor<2> {
-    let n = index.len();
-    let idx = Tensor::<1, Int>::from_data(TensorData::new(index, [n]), &features.device());
-    features.clone().select(0, idx)
+fn rows(features: &Tensor, index: Vec<i64>) -> Tensor {
+    features.index_select(0, &indices(&index, features.device()))
 }
 
 /// The objective over `targets` for descriptors `[views * side², dim]`: the surrogate
 /// whose gradient is the gradient of the weighted total, and the loss values.
 pub fn objective(
-    features: &Tensor<2>,
+    features: &Tensor,
     side: usize,
     targets: &[PairTargets],
     config: &ObjectiveConfig,
-) -> (Tensor<1>, LossValues) {
+) -> (Tensor, LossValues) {
     let device = features.device();
-    let [_, dim] = features.dims();
+    let (_, dim) = features.size2().expect("descriptor rows");
+    let dim = dim as usize;
     let n = side * side;
-    let host: Vec<f32> = features
-        .clone()
-        .detach()
-        .to_data()
-        .try_to_vec()
-        .expect("float features");
-    let mut surrogate = Tensor::<1>::zeros([1], &device);
+    let host = to_host(features);
+    let mut terms: Vec<Tensor> = Vec::new();
     let (mut circle_sum, mut circle_n, mut corr_sum, mut corr_n) = (0.0, 0usize, 0.0, 0usize);
     let pairs = targets.len().max(1) as f64;
     for t in targets {
@@ -197,14 +192,19 @@ pub fn objective(
         if let Some((loss, term)) = circle_term(features, t, (so, ro), config, pairs) {
             circle_sum += loss;
             circle_n += 1;
-            surrogate = surrogate + term;
+            terms.push(term);
         }
         if let Some((loss, term)) = corr_term(features, (&host, dim), t, (so, ro), config, pairs) {
             corr_sum += loss;
             corr_n += 1;
-            surrogate = surrogate + term;
+            terms.push(term);
         }
     }
+    let surrogate = if terms.is_empty() {
+        Tensor::zeros([], (Kind::Float, device))
+    } else {
+        Tensor::stack(&terms, 0).sum(Kind::Float)
+    };
     let circle = if circle_n > 0 {
         circle_sum / circle_n as f64
     } else {
@@ -226,12 +226,12 @@ pub fn objective(
 /// The circle loss of pair `t` (views at rows `so`, `ro` of `features`) and its
 /// surrogate term, whose gradient is the loss's, weighted for the mean over `pairs`.
 fn circle_term(
-    features: &Tensor<2>,
+    features: &Tensor,
     t: &PairTargets,
     (so, ro): (usize, usize),
     config: &ObjectiveConfig,
     pairs: f64,
-) -> Option<(f64, Tensor<1>)> {
+) -> Option<(f64, Tensor)> {
     let device = features.device();
     let m = t.circle_src.len();
     if m == 0 || config.circle_weight == 0.0 {
@@ -245,8 +245,8 @@ fn circle_term(
         features,
         t.circle_ref.iter().map(|&i| (ro + i) as i64).collect(),
     );
-    let d = feature_distance(fs.matmul(fr.transpose()));
-    let d_host: Vec<f32> = d.clone().detach().to_data().try_to_vec().expect("floats");
+    let d = feature_distance(&fs.matmul(&fr.tr()));
+    let d_host = to_host(&d);
     let d_feat = Matrix {
         rows: m,
         cols: m,
@@ -258,21 +258,21 @@ fn circle_term(
         .iter()
         .map(|&v| (v * config.circle_weight / pairs) as f32)
         .collect();
-    let g = Tensor::<2>::from_data(TensorData::new(g, [m, m]), &device);
-    Some((loss, (d * g).sum()))
+    let g = from_host(&g, &[m, m], device);
+    Some((loss, (d * g).sum(Kind::Float)))
 }
 
 /// The correspondence loss of the model's matches of pair `t` under its ground truth
 /// (matched on the host copy `host` of the `dim`-wide features) and its surrogate
 /// term, weighted for the mean over `pairs`.
 fn corr_term(
-    features: &Tensor<2>,
+    features: &Tensor,
     (host, dim): (&[f32], usize),
     t: &PairTargets,
     (so, ro): (usize, usize),
     config: &ObjectiveConfig,
     pairs: f64,
-) -> Option<(f64, Tensor<1>)> {
+) -> Option<(f64, Tensor)> {
     let device = features.device();
     if config.corr_weight == 0.0 || t.match_src.is_empty() || t.match_ref.is_empty() {
         return None;
@@ -327,19 +327,20 @@ fn corr_term(
     let k = matches.len();
     // w = 1 - ||f - g|| / 2 (clamped at 0 on the host as in matching; the
     // clamp never binds for unit vectors, whose distance is at most 2).
-    let cos = (fs * fr).sum_dim(1).reshape([k]);
-    let w = feature_distance(cos).mul_scalar(-0.5).add_scalar(1.0);
+    let cos = sum_dim(&(fs * fr), 1);
+    let w: Tensor = 1.0 - feature_distance(&cos) * 0.5;
     let g: Vec<f32> = grad
         .iter()
         .map(|&v| (v * config.corr_weight / pairs) as f32)
         .collect();
-    let g = Tensor::<1>::from_data(TensorData::new(g, [k]), &device);
-    Some((loss, (w * g).sum()))
+    let g = from_host(&g, &[k], device);
+    Some((loss, (w * g).sum(Kind::Float)))
 }
 
 /// `sqrt(2 - 2 cos)` of unit descriptors, kept away from the square root's kink.
-fn feature_distance<const D: usize>(cos: Tensor<D>) -> Tensor<D> {
-    cos.mul_scalar(-2.0).add_scalar(2.0).clamp_min(1e-8).sqrt()
+fn feature_distance(cos: &Tensor) -> Tensor {
+    let d2: Tensor = 2.0 - cos * 2.0;
+    d2.clamp_min(1e-8).sqrt()
 }
 
 fn to_array(p: &Point3<f32>) -> [f64; 3] {
@@ -350,8 +351,9 @@ fn to_array(p: &Point3<f32>) -> [f64; 3] {
 mod tests {
     use super::*;
     use crate::model::ModelConfig;
-    use burn::tensor::Device;
+    use field::tensor::gradients;
     use rgbd::Intrinsics;
+    use tch::Device;
 
     pub(crate) fn tiny_input() -> (ModelInput, Pose, ModelConfig) {
         let intr = Intrinsics {
@@ -414,16 +416,9 @@ mod tests {
         assert!(m >= 16, "only {m} ground-truth correspondences");
         let (n, dim) = (32 * 32, 8);
         let f0 = unit_features(2 * n, dim, 1);
-        let device = Device::flex().autodiff();
-        let x = Tensor::<2>::from_data(TensorData::new(f0.clone(), [2 * n, dim]), &device)
-            .require_grad();
+        let x = from_host(&f0, &[2 * n, dim], Device::Cpu).set_requires_grad(true);
         let (surrogate, values) = objective(&x, 32, std::slice::from_ref(&t), &config);
-        let grad: Vec<f32> = x
-            .grad(&surrogate.backward())
-            .unwrap()
-            .to_data()
-            .try_to_vec()
-            .unwrap();
+        let grad = to_host(gradients(&surrogate, &[&x])[0].as_ref().unwrap());
         let d = |f: &[f32]| {
             Matrix::from_fn(m, m, |a, b| {
                 host_distance(f, dim, t.circle_src[a], n + t.circle_ref[b])
@@ -483,20 +478,12 @@ mod tests {
         let t = PairTargets::new(&input, 0, 1, &gt, &config, 4);
         let (n, dim) = (32 * 32, 8);
         let f0 = unit_features(2 * n, dim, 2);
-        let device = Device::flex().autodiff();
-        let x = Tensor::<2>::from_data(TensorData::new(f0.clone(), [2 * n, dim]), &device)
-            .require_grad();
+        let x = from_host(&f0, &[2 * n, dim], Device::Cpu).set_requires_grad(true);
         let (surrogate, values) = objective(&x, 32, std::slice::from_ref(&t), &config);
         assert!(values.corr > 0.0);
-        let grad: Vec<f32> = x
-            .grad(&surrogate.backward())
-            .unwrap()
-            .to_data()
-            .try_to_vec()
-            .unwrap();
-        let plain = Device::flex();
+        let grad = to_host(gradients(&surrogate, &[&x])[0].as_ref().unwrap());
         let value = |f: &[f32]| {
-            let x = Tensor::<2>::from_data(TensorData::new(f.to_vec(), [2 * n, dim]), &plain);
+            let x = from_host(f, &[2 * n, dim], Device::Cpu);
             objective(&x, 32, std::slice::from_ref(&t), &config).1.corr
         };
         // The rows with the largest gradients: those of matched points.

@@ -28,6 +28,14 @@ pub(crate) struct RegisterArgs {
     /// Write `ref.ply` and `src_in_ref.ply` (the source moved by the estimate) here.
     #[arg(long, value_name = "DIR")]
     pub(crate) ply: Option<PathBuf>,
+    /// Write the model's input and descriptors of the pair (view 0 the source, view 1
+    /// the reference) to FILE as safetensors, for PyTorch code
+    /// (`registration/reference/load_checkpoint.py` checks a checkpoint with it).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) tensors: Option<PathBuf>,
+    /// Device of the model: auto (CUDA when present, else the CPU), cpu, cuda or cuda:N.
+    #[arg(long, default_value = "auto", value_name = "DEVICE")]
+    pub(crate) device: field::device::DeviceChoice,
 }
 
 pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Result<()> {
@@ -39,11 +47,11 @@ pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Resu
         Ok(rgbd::preprocess::preprocess_urr(&sequence.load(i)?))
     };
     let pair = rgbd::FramePair::new(load(&args.reference)?, load(&args.src)?);
-    let method = registration::learned::load(
-        "f2m",
-        &args.checkpoint,
-        &registration::process::compute_device(),
-    )?;
+    let device = args.device.resolve()?;
+    let method = registration::learned::load("f2m", &args.checkpoint, device)?;
+    if let Some(path) = &args.tensors {
+        write_tensors(&args.checkpoint, &pair, device, path)?;
+    }
     let estimate = method
         .run(&pair)
         .map_err(|e| anyhow::anyhow!("registration failed: {e}"))?;
@@ -99,5 +107,36 @@ pub(crate) fn run_register(datasets: Option<&Path>, args: &RegisterArgs) -> Resu
         src.write_ply(&dir.join("src_in_ref.ply"))?;
         log::info!("wrote {}/ref.ply and src_in_ref.ply", dir.display());
     }
+    Ok(())
+}
+
+/// The model input of `pair` at the checkpoint's test settings, and its descriptors, to
+/// `path` (written beside it, then renamed).
+fn write_tensors(
+    checkpoint: &Path,
+    pair: &rgbd::FramePair,
+    device: tch::Device,
+    path: &Path,
+) -> Result<()> {
+    use registration::model::input::ModelInput;
+    let (model, config) = registration::train::checkpoint::load_model(checkpoint, device)?;
+    let mut model_config = config.model;
+    model_config.k_v2g = config.test_k_v2g;
+    let input = ModelInput::new(&[&pair.src_frame, &pair.ref_frame], &model_config)?;
+    let descriptors = model.describe(&input);
+    let tensors = registration::model::export::named_tensors(&input, Some(&descriptors));
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    let tmp = path.with_extension("safetensors.tmp");
+    tch::Tensor::write_safetensors(&tensors, &tmp)
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("moving {} into place", tmp.display()))?;
+    log::info!(
+        "wrote the model input and descriptors to {} ({} tensors)",
+        path.display(),
+        tensors.len()
+    );
     Ok(())
 }

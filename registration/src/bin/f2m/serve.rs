@@ -17,14 +17,13 @@ pub(crate) struct ServeArgs {
     /// Checkpoint directory written by `f2m train`.
     #[arg(long, value_name = "CKPT_DIR")]
     pub(crate) checkpoint: PathBuf,
+    /// Device of the model: auto (CUDA when present, else the CPU), cpu, cuda or cuda:N.
+    #[arg(long, default_value = "auto", value_name = "DEVICE")]
+    pub(crate) device: field::device::DeviceChoice,
 }
 
 pub(crate) fn run_serve(args: &ServeArgs) -> Result<()> {
-    let method = registration::learned::load(
-        "f2m",
-        &args.checkpoint,
-        &registration::process::compute_device(),
-    )?;
+    let method = registration::learned::load("f2m", &args.checkpoint, args.device.resolve()?)?;
     log::info!(
         "f2m serve: {} ready; one pair line per line on stdin",
         args.checkpoint.display()

@@ -50,9 +50,8 @@ pub(crate) struct TrainArgs {
     /// any dataset with sequences (f2m, f2f).
     #[arg(long)]
     pub(crate) dataset: String,
-    /// Device of the neural field (--stage f2m): auto (CUDA when present, else the CPU),
-    /// cpu, cuda or cuda:N. The registration model picks its own (burn's CPU backend, or
-    /// CUDA with the `cuda` feature).
+    /// Device of the registration model and (--stage f2m) the neural field: auto (CUDA
+    /// when present, else the CPU), cpu, cuda or cuda:N.
     #[arg(long, default_value = "auto", value_name = "DEVICE")]
     pub(crate) device: field::device::DeviceChoice,
     /// Checkpoint directory (created; an existing one with the same settings resumes).
@@ -104,14 +103,6 @@ pub(crate) fn model_config(arg: ModelArg, seed: u64) -> registration::model::Mod
 
 pub(crate) fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()> {
     use registration::train::{Event, TrainConfig, train};
-    if args.stage != StageArg::F2m && args.device != field::device::DeviceChoice::Auto {
-        bail!(
-            "--device {} sets the neural field's device, which only --stage f2m uses; the \
-             registration model picks its own (burn's CPU backend, or CUDA with the `cuda` \
-             feature)",
-            args.device
-        );
-    }
     if args.stage != StageArg::Warmup {
         return run_unsupervised(datasets, args);
     }
@@ -141,20 +132,12 @@ pub(crate) fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()>
         "toolkit": env!("CARGO_PKG_VERSION"),
         "command": std::env::args().collect::<Vec<_>>(),
     });
-    log::info!(
-        "compute device: {}",
-        registration::process::device_description()
-    );
+    let device = args.device.resolve()?;
+    log::info!("device: {device:?}");
     let bar = ProgressBar::hidden();
     let started = Instant::now();
-    let records = train(
-        entry,
-        &config,
-        &args.out,
-        &registration::process::compute_device().autodiff(),
-        provenance,
-        &|event| {
-            match event {
+    let records = train(entry, &config, &args.out, device, provenance, &|event| {
+        match event {
             Event::Loaded {
                 train,
                 val,
@@ -201,8 +184,7 @@ pub(crate) fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()>
                 )
             }),
         }
-        },
-    )?;
+    })?;
     bar.finish_and_clear();
     log::info!(
         "{} epochs in {:.0} s; checkpoint {} (epochs.csv, steps.csv, last/)",

@@ -6,12 +6,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use burn::tensor::Device;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use rgbd::Registry;
 use rgbd::cli::at_least;
 use sha2::Digest as _;
+use tch::Device;
 
 use registration::model::RegistrationModel;
 use registration::train::unsupervised::{
@@ -91,12 +91,11 @@ pub(crate) fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Res
         StageArg::F2m => Stage::F2m,
         _ => Stage::F2f,
     };
-    let device = registration::process::compute_device().autodiff();
-    let (config, init) = unsupervised_config(args, entry, stage, &device)?;
+    let device = args.device.resolve()?;
+    let (config, init) = unsupervised_config(args, entry, stage, device)?;
     let provenance = unsupervised_provenance(args, &registry, entry, stage, &config)?;
     log::info!(
-        "compute device: {}; {} from {}",
-        registration::process::device_description(),
+        "device: {device:?}; {} from {}",
         if stage == Stage::F2m {
             "frame-to-model"
         } else {
@@ -115,8 +114,8 @@ pub(crate) fn run_unsupervised(datasets: Option<&Path>, args: &TrainArgs) -> Res
         &config,
         init,
         &args.out,
-        &device,
-        args.device.resolve()?,
+        device,
+        device,
         serde_json::from_str(&serde_json::to_string(&provenance)?)?,
         &mut |event| show_event(&bar, config.epochs, event),
         u.stop_after,
@@ -138,7 +137,7 @@ fn unsupervised_config(
     args: &TrainArgs,
     entry: &rgbd::registry::DatasetEntry,
     stage: Stage,
-    device: &Device,
+    device: Device,
 ) -> Result<(TrainConfig, Option<RegistrationModel>)> {
     let u = &args.unsupervised;
     let mut config = TrainConfig::unsupervised(stage, &args.dataset);

@@ -43,13 +43,13 @@
 use std::path::Path;
 use std::time::Instant;
 
-use burn::optim::ModuleOptimizer;
-use burn::tensor::Device;
 use field::OptimizeConfig;
 use rgbd::{DatasetEntry, Sequence};
+use tch::Device;
 
 use super::checkpoint::{self, TrainState};
-use super::{Stage, TrainConfig, adam, append_csv};
+use super::optimizer::Optimizer;
+use super::{Stage, TrainConfig, append_csv};
 use crate::model::RegistrationModel;
 
 mod poses;
@@ -234,7 +234,7 @@ pub enum Progress<'a> {
 }
 
 /// Trains (or resumes) the unsupervised stage of `config` into `out`: sequences from
-/// `entry`, F on `device` (an autodiff device), the field on `field_device` (libtorch's), starting from `init` (a model, e.g. a warm-up checkpoint's) or F's seeded
+/// `entry`, F on `device`, the field on `field_device`, starting from `init` (a model, e.g. a warm-up checkpoint's) or F's seeded
 /// initialisation. With `stop_after`, the run stops after that many subsequences (the
 /// checkpoint is complete and a rerun continues), as a killed run would.
 #[allow(clippy::too_many_arguments)]
@@ -243,8 +243,8 @@ pub fn train_unsupervised(
     config: &TrainConfig,
     init: Option<RegistrationModel>,
     out: &Path,
-    device: &Device,
-    field_device: field::device::Device,
+    device: Device,
+    field_device: Device,
     provenance: serde_json::Value,
     progress: &mut dyn FnMut(Progress),
     stop_after: Option<usize>,
@@ -271,17 +271,18 @@ pub fn train_unsupervised(
         done,
         keyframes: subsequences.iter().map(|s| s.keyframes.len()).sum(),
     });
-    let fresh = |device: &Device| -> (RegistrationModel, ModuleOptimizer) {
+    let fresh = |device: Device| -> (RegistrationModel, Optimizer) {
         let model = init
             .clone()
             .unwrap_or_else(|| RegistrationModel::new(&config.model, device));
-        (model, adam(config))
+        (model, Optimizer::new(config))
     };
     // The state after the last completed subsequence (the saved one, or the start).
-    let restore = |device: &Device| -> Result<(RegistrationModel, ModuleOptimizer)> {
+    let restore = |device: Device| -> Result<(RegistrationModel, Optimizer)> {
         if checkpoint::last_dir(out).is_some() {
-            let optimizer = checkpoint::load_optimizer(out, adam(config))?;
-            Ok((checkpoint::load_model(out, device)?.0, optimizer))
+            let model = checkpoint::load_model(out, device)?.0;
+            let optimizer = checkpoint::load_optimizer(out, config, &model)?;
+            Ok((model, optimizer))
         } else {
             Ok(fresh(device))
         }

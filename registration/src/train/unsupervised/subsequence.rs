@@ -1,8 +1,6 @@
 //! One subsequence of the unsupervised loop: its keyframes registered by F, their
 //! poses from the field or F's chain, and F's Adam steps on each completed batch.
 
-use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
 use field::{Bounds, FrameToModel};
 use rgbd::RegistrationMethod as _;
 use rgbd::preprocess::preprocess_urr;
@@ -15,6 +13,7 @@ use crate::model::input::ModelInput;
 use crate::model::{ModelConfig, RegistrationModel};
 use crate::train::data::TrainPair;
 use crate::train::objective::{LossValues, objective};
+use crate::train::optimizer::Optimizer;
 use crate::train::{Stage, TrainConfig, batch_targets};
 
 use super::poses::Poses;
@@ -31,7 +30,7 @@ pub(super) fn run_subsequence(
     global: usize,
     epoch: usize,
     model: &mut RegistrationModel,
-    optimizer: &mut ModuleOptimizer,
+    optimizer: &mut Optimizer,
     steps: &mut usize,
     record: &mut SubsequenceRecord,
     field_device: field::device::Device,
@@ -131,7 +130,7 @@ fn train_on_batch(
     settings: &UnsupervisedConfig,
     epoch: usize,
     model: &mut RegistrationModel,
-    optimizer: &mut ModuleOptimizer,
+    optimizer: &mut Optimizer,
     steps: &mut usize,
     record: &mut SubsequenceRecord,
     progress: &mut dyn FnMut(Progress),
@@ -170,8 +169,7 @@ fn train_on_batch(
             "F's loss on keyframes {batch:?} is {}; the step is not taken",
             loss.total
         );
-        let grads = GradientsParams::from_grads(surrogate.backward(), &*model);
-        *model = optimizer.step(config.lr_at(epoch), model.clone(), grads);
+        optimizer.step(config.lr_at(epoch), model, &surrogate);
         *steps += 1;
         record.steps.push(BatchStep {
             step: *steps,
@@ -240,11 +238,10 @@ impl<'a> Registrar<'a> {
         model_steps: usize,
     ) -> KeyframeRegistration {
         let small = self.small;
-        let valid = model.valid();
         let input = ModelInput::new(&[&small[i], &small[i - 1]], &self.inference_config);
         let result = match input {
             Ok(input) => {
-                let features = valid.forward(&input);
+                let features = model.describe(&input);
                 features_and_pose(&input, &features, self.matching)
                     .map(|(p, _)| p.ref_from_src)
                     .ok_or_else(|| "fewer than 3 matches".to_string())
