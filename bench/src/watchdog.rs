@@ -195,12 +195,14 @@ mod tests {
             counter.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
             Box::new(Moody)
         });
-        let mut m = Watched::new("moody", factory, Duration::from_millis(300));
+        // Long enough for a panic's backtrace (RUST_BACKTRACE=1) on a loaded machine:
+        // at 300 ms the panicking pair itself timed out under a parallel training run.
+        let mut m = Watched::new("moody", factory, Duration::from_secs(2));
         assert!(m.register(pair("a")).is_ok());
         let t0 = Instant::now();
         assert_eq!(
             m.register(pair("hang")).unwrap_err(),
-            MethodError::Timeout(Duration::from_millis(300))
+            MethodError::Timeout(Duration::from_secs(2))
         );
         let waited = t0.elapsed();
         assert!(waited < Duration::from_secs(5), "waited {waited:?}");

@@ -30,4 +30,4 @@ impl Progress for Silent {
 #[cfg(feature = "cli")]
 mod terminal;
 #[cfg(feature = "cli")]
-pub use terminal::{EVERY_S_VAR, bar, interval, line, show};
+pub use terminal::{EVERY_S_VAR, bar, interval, line, show, style};

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Result, bail};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use rgbd::Registry;
 use rgbd::cli::{at_least, positive_finite};
 
@@ -150,12 +150,9 @@ pub(crate) fn run_train(datasets: Option<&Path>, args: &TrainArgs) -> Result<()>
                     config.epochs
                 );
                 bar.set_length(((config.epochs - resumed_epochs) * steps_per_epoch) as u64);
-                bar.set_style(
-                    ProgressStyle::with_template(
-                        "{elapsed_precise} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})",
-                    )
-                    .expect("valid template"),
-                );
+                bar.set_style(rgbd::progress::style(
+                    "{elapsed_precise} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})",
+                ));
                 rgbd::progress::show(&bar, "f2m train", "steps");
             }
             Event::Step {

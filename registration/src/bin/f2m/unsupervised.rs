@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use rgbd::Registry;
 use rgbd::cli::at_least;
 use sha2::Digest as _;
@@ -262,12 +262,9 @@ fn show_event(bar: &ProgressBar, epochs: usize, event: TrainProgress) {
             );
             let per = (keyframes / subsequences.len().max(1)) as u64;
             bar.set_length(per * (subsequences.len() * epochs).saturating_sub(done) as u64);
-            bar.set_style(
-                ProgressStyle::with_template(
-                    "{elapsed_precise} [{bar:30}] {pos}/{len} keyframes {msg} (eta {eta})",
-                )
-                .expect("valid template"),
-            );
+            bar.set_style(rgbd::progress::style(
+                "{elapsed_precise} [{bar:30}] {pos}/{len} keyframes {msg} (eta {eta})",
+            ));
             rgbd::progress::show(bar, "f2m train", "keyframes");
         }
         TrainProgress::Keyframe {
