@@ -6,10 +6,12 @@
 //! `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
 //! `p <- p - lr (m / (1 - b1^t)) / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
 //!
-//! Steps are functional: a step returns new parameter tensors and never writes into the
-//! old ones, so a kept copy of a parameter (a frozen field, the last good state) stays
-//! what it was. The moments are host-readable ([`Adam::moments`]) so that a run can save
-//! and restore them.
+//! [`Adam::step`] is functional: it returns new parameter tensors and never writes into
+//! the old ones, so a kept copy of a parameter (a frozen field, the last good state)
+//! stays what it was; the field steps this way. [`Adam::step_in_place`] writes into the
+//! parameters and moments, as PyTorch's `Adam` does, for a model no one keeps an old
+//! copy of (the registration model's trainers). The moments are host-readable
+//! ([`Adam::moments`]) so that a run can save and restore them.
 
 use tch::Tensor;
 
@@ -129,6 +131,48 @@ impl Adam {
     }
 }
 
+impl Adam {
+    /// The same step as [`Adam::step`], written into the parameters and moments in
+    /// place, as PyTorch's `Adam` does: no new tensors but the square root's
+    /// denominator. Only for parameters no one keeps an old copy of (a model being
+    /// trained); a parameter without a gradient is left as it is.
+    pub fn step_in_place(&mut self, lr: f64, params: &[&Tensor], grads: &[Option<Tensor>]) {
+        assert_eq!(params.len(), grads.len(), "one gradient per parameter");
+        if self.state.len() < params.len() {
+            self.state.resize_with(params.len(), || None);
+        }
+        let c = self.config;
+        let _guard = tch::no_grad_guard();
+        for ((p, g), state) in params.iter().zip(grads).zip(&mut self.state) {
+            let Some(g) = g.as_ref().filter(|g| g.defined()) else {
+                continue;
+            };
+            let mut g = g.shallow_clone();
+            if c.weight_decay != 0.0 {
+                let _ = g.g_add_(&(p.detach() * c.weight_decay));
+            }
+            let s = state.get_or_insert_with(|| Moments {
+                step: 0,
+                m: g.zeros_like(),
+                v: g.zeros_like(),
+            });
+            s.step += 1;
+            let _ = s.m.lerp_(&g, 1.0 - c.beta_1);
+            let _ = s.v.g_mul_scalar_(c.beta_2);
+            let _ = s.v.addcmul_(&(&g * (1.0 - c.beta_2)), &g);
+            let t = f64::from(s.step);
+            let correction_1 = 1.0 - c.beta_1.powf(t);
+            let correction_2 = (1.0 - c.beta_2.powf(t)).sqrt();
+            let mut denominator = s.v.sqrt();
+            let _ = denominator.g_mul_scalar_(1.0 / correction_2);
+            let _ = denominator.g_add_scalar_(c.epsilon);
+            let _ = p
+                .detach()
+                .addcdiv_(&(&s.m * (-lr / correction_1)), &denominator);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -176,5 +220,45 @@ mod tests {
         assert!((x[0] - 1.0).abs() > 0.005);
         assert_eq!(adam.moments()[0].as_ref().map(|s| s.step), Some(3));
         assert!(adam.moments()[1].is_none());
+    }
+
+    /// The in-place step gives the functional step's values and moments, step after
+    /// step (with weight decay), and writes into the very tensor it was given.
+    #[test]
+    fn in_place_steps_equal_the_functional_steps() {
+        let config = AdamConfig {
+            weight_decay: 0.05,
+            ..AdamConfig::default()
+        };
+        let (mut functional, mut in_place) = (Adam::new(config), Adam::new(config));
+        let start = [0.3f32, -1.2, 2.0, 0.0];
+        let mut p = from_host(&start, &[4], Device::Cpu).set_requires_grad(true);
+        let q = from_host(&start, &[4], Device::Cpu).set_requires_grad(true);
+        let idle = from_host(&[7.0], &[1], Device::Cpu).set_requires_grad(true);
+        for k in 0..4 {
+            let g = [0.5f32 - k as f32, 1.5, -0.25 * k as f32, 3.0];
+            let g = || Some(from_host(&g, &[4], Device::Cpu));
+            p = functional.step(0.02, &[&p], &[g()]).remove(0);
+            in_place.step_in_place(0.02, &[&q, &idle], &[g(), None]);
+            let (want, got) = (to_host(&p), to_host(&q));
+            for (w, x) in want.iter().zip(&got) {
+                assert!((w - x).abs() < 1e-6, "step {k}: {got:?} vs {want:?}");
+            }
+            let (a, b) = (
+                functional.moments()[0].as_ref(),
+                in_place.moments()[0].as_ref(),
+            );
+            let (a, b) = (a.unwrap(), b.unwrap());
+            assert_eq!(a.step, b.step);
+            for (x, y) in to_host(&a.v).iter().zip(&to_host(&b.v)) {
+                assert!((x - y).abs() < 1e-7 * x.abs().max(1.0), "second moment");
+            }
+        }
+        // It moved (about lr per step), stayed a leaf that takes gradients, and left the
+        // parameter without a gradient alone.
+        assert!((to_host(&q)[3] - start[3]).abs() > 0.05);
+        assert!(q.requires_grad() && q.is_leaf());
+        assert_eq!(to_host(&idle), [7.0]);
+        assert!(in_place.moments()[1].is_none());
     }
 }

@@ -6,7 +6,8 @@
 //!
 //! `cargo bench -p registration --bench train_step -- unet [ITERS]` times LEARNING.md's
 //! U-Net step (b) built from the model's own visual blocks, the like-for-like partner of
-//! `registration/reference/unet_step.py` (PyTorch).
+//! `registration/reference/unet_step.py` (PyTorch): its upsampling (align_corners =
+//! False), its 1x1 head convolution, and Adam in place, as the trainers step it.
 //!
 //! `cargo bench -p registration --bench train_step -- network [paper|compact] [ITERS]
 //! [BATCH] [INPUT.safetensors]` times the network's own step on one fixed batch (forward,
@@ -49,7 +50,7 @@ struct UNet {
 
 fn unet_step(iters: usize, device: Device) {
     use registration::model::init::Init;
-    use registration::model::visual::{BasicBlock, ConvNormRelu, upsample2};
+    use registration::model::visual::{BasicBlock, ConvNormRelu};
     let mut init = Init::new(0, device);
     let model = UNet {
         stem: init.conv2d("stem", 3, 64, 7, 2),
@@ -70,14 +71,19 @@ fn unet_step(iters: usize, device: Device) {
             ConvNormRelu::new(&mut init, "up.0", 384, 128, 3, 32),
             ConvNormRelu::new(&mut init, "up.1", 192, 64, 3, 32),
         ],
-        // The 1x1 head convolution with its bias, as a linear layer over pixel rows.
+        // The 1x1 head convolution with its bias (`Linear::forward_pixels`).
         head: init.linear("head", 64, 32, true),
     };
-    let mut params: Params = init.finish();
+    let params: Params = init.finish();
     let mut optimizer = Adam::new(AdamConfig::default());
     let x = Tensor::randn([4, 3, 128, 128], (Kind::Float, device));
     let t = Tensor::randn([4, 32, 64, 64], (Kind::Float, device));
     let mut times = Vec::new();
+    // The reference's upsampling (align_corners = False; the model's own aligns them).
+    let up2 = |x: &Tensor| {
+        let (_, _, h, w) = x.size4().expect("an image batch");
+        x.upsample_bilinear2d([2 * h, 2 * w], false, None, None)
+    };
     for _ in 0..iters.max(2) {
         let t0 = Instant::now();
         let p = &params;
@@ -88,12 +94,9 @@ fn unet_step(iters: usize, device: Device) {
         let a = model.blocks[1].forward(p, &model.blocks[0].forward(p, &a));
         let b = model.blocks[3].forward(p, &model.blocks[2].forward(p, &a));
         let c = model.blocks[5].forward(p, &model.blocks[4].forward(p, &b));
-        let y = model.up[0].forward(p, &Tensor::cat(&[&upsample2(&c), &b], 1));
-        let y = model.up[1].forward(p, &Tensor::cat(&[&upsample2(&y), &a], 1));
-        let f = model
-            .head
-            .forward(p, &y.permute([0, 2, 3, 1]))
-            .permute([0, 3, 1, 2]);
+        let y = model.up[0].forward(p, &Tensor::cat(&[&up2(&c), &b], 1));
+        let y = model.up[1].forward(p, &Tensor::cat(&[&up2(&y), &a], 1));
+        let f = model.head.forward_pixels(p, &y);
         let norm = f
             .square()
             .sum_dim_intlist(Some([1i64].as_slice()), true, Kind::Float)
@@ -105,8 +108,8 @@ fn unet_step(iters: usize, device: Device) {
             .mean(Kind::Float);
         let trainable = params.trainable();
         let grads = gradients(&loss, &trainable);
-        let next = optimizer.step(1e-4, &trainable, &grads);
-        params.set_trainable(next);
+        // In place, as the trainers' optimiser and PyTorch's Adam step.
+        optimizer.step_in_place(1e-4, &trainable, &grads);
         times.push(t0.elapsed().as_secs_f64());
     }
     let first = times[0];

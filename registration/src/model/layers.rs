@@ -3,7 +3,9 @@
 //! batch, per channel, without affine terms or running statistics), LeakyReLU(0.1),
 //! unary blocks, and row gathers with a zero "shadow" row.
 
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
+
+use field::tensor::indices;
 
 use super::init::Init;
 use super::params::{Linear, Params};
@@ -34,17 +36,12 @@ fn point_norm_reference(x: &Tensor) -> Tensor {
     centred / (var + 1e-5).sqrt()
 }
 
-/// An index tensor on `device`.
-pub fn index_tensor(index: &[i64], device: Device) -> Tensor {
-    Tensor::from_slice(index).to_device(device)
-}
-
 /// Rows `index` of `x`, where index `x.rows()` (the shadow) gives a zero row.
 pub fn gather_rows(x: &Tensor, index: &[i64]) -> Tensor {
     let (n, c) = x.size2().expect("a matrix");
     debug_assert!(index.iter().all(|&i| i >= 0 && i <= n));
     let shadow = Tensor::zeros([1, c], (Kind::Float, x.device()));
-    Tensor::cat(&[x, &shadow], 0).index_select(0, &index_tensor(index, x.device()))
+    Tensor::cat(&[x, &shadow], 0).index_select(0, &indices(index, x.device()))
 }
 
 /// The maximum over each query's `k` neighbour rows of `x` (`index`: `queries * k`
@@ -63,7 +60,7 @@ pub fn max_rows(x: &Tensor, index: &[i64], k: usize) -> Tensor {
     let offsets = Tensor::arange_start_step(0, queries * k as i64, k as i64, (Kind::Int64, device));
     let (out, _, _, _) = Tensor::embedding_bag(
         &table,
-        &index_tensor(index, device),
+        &indices(index, device),
         &offsets,
         false,
         2,
@@ -112,6 +109,7 @@ impl Unary {
 mod tests {
     use super::*;
     use field::tensor::{from_host, gradients, to_host};
+    use tch::Device;
 
     /// The fused point norm equals the written-out formula, in value and gradient.
     #[test]

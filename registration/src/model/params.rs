@@ -161,6 +161,21 @@ impl Linear {
     pub fn forward(&self, p: &Params, x: &Tensor) -> Tensor {
         x.linear(p.get(self.weight), self.bias.map(|b| p.get(b)))
     }
+
+    /// The same map over the channels of every pixel, as a 1x1 convolution:
+    /// `[b, in, h, w] -> [b, out, h, w]` (no permutes, so no copies of the image).
+    pub fn forward_pixels(&self, p: &Params, x: &Tensor) -> Tensor {
+        let weight = p.get(self.weight);
+        let (out, input) = weight.size2().expect("a [out, in] weight");
+        x.conv2d(
+            &weight.view([out, input, 1, 1]),
+            self.bias.map(|b| p.get(b)),
+            [1, 1],
+            [0, 0],
+            [1, 1],
+            1,
+        )
+    }
 }
 
 /// `nn.Conv2d` with padding `k / 2` and no bias.

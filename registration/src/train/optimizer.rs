@@ -26,7 +26,8 @@ impl Optimizer {
         }
     }
 
-    /// One step at `lr` down the gradient of `loss` (a scalar in `model`'s graph). A
+    /// One step at `lr` down the gradient of `loss` (a scalar in `model`'s graph),
+    /// written into the model's tensors (and so into every clone of the model). A
     /// loss outside the graph (a batch whose pairs defined no loss term) leaves every
     /// parameter and moment as it is.
     pub fn step(&mut self, lr: f64, model: &mut RegistrationModel, loss: &Tensor) {
@@ -36,8 +37,9 @@ impl Optimizer {
         } else {
             params.iter().map(|_| None).collect()
         };
-        let next = self.adam.step(lr, &params, &grads);
-        model.params_mut().set_trainable(next);
+        // In place, as PyTorch's Adam: the model's tensors are only ever read through
+        // the model, and a step makes no copies of them.
+        self.adam.step_in_place(lr, &params, &grads);
     }
 
     /// Writes the moments of `model`'s parameters to `path` (safetensors).
