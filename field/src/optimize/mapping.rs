@@ -5,9 +5,8 @@ use rand_chacha::ChaCha8Rng;
 use rgbd::Pose;
 use tch::{Kind, Tensor};
 
-use super::objective::{
-    Accumulated, Batch, FieldOptimisers, Objective, adam, exposure_tensor, scalar,
-};
+use super::objective::{Accumulated, Batch, FieldOptimisers, Objective, exposure_tensor, scalar};
+use super::pose_steps::PoseSteps;
 use super::session::{FrameToModel, Mapped};
 use crate::exposure::{Affine, Exposure};
 use crate::model::Field;
@@ -29,7 +28,7 @@ impl FrameToModel {
         let mut deltas = PoseDeltas::identity(bases.len(), device);
         let starts: Vec<Affine> = batch[1..].iter().map(|&i| self.exposures[i]).collect();
         let mut exposure = Exposure::new(&starts, device);
-        let (mut opt_r, mut opt_t, mut opt_e) = (adam(), adam(), adam());
+        let mut pose_steps = PoseSteps::new(config.exposure);
         let mut pending = Accumulated::default();
         let mut out = Mapped {
             last: f64::NAN,
@@ -58,10 +57,7 @@ impl FrameToModel {
             out.last = value;
             let mut inputs: Vec<&Tensor> = field.parameters().to_vec();
             if !bases.is_empty() {
-                inputs.extend([&deltas.rotation, &deltas.translation]);
-                if config.exposure {
-                    inputs.push(&exposure.values);
-                }
+                inputs.extend(pose_steps.inputs(&deltas, &exposure));
             }
             let mut grads = gradients(&loss, &inputs);
             let pose_grads = grads.split_off(5);
@@ -69,39 +65,13 @@ impl FrameToModel {
             if !bases.is_empty() {
                 pending.add("rotation", pose_grads.next().flatten());
                 pending.add("translation", pose_grads.next().flatten());
-                if config.exposure {
-                    pending.add("exposure", pose_grads.next().flatten());
-                }
+                pending.add("exposure", pose_grads.next().flatten());
             }
             field = self.optimisers.step(config.lr_field, &field, grads);
             if !bases.is_empty() && ((it + 1) % config.mapping_pose_every == 0 || it + 1 == iters) {
-                deltas = PoseDeltas {
-                    rotation: opt_r
-                        .step(
-                            config.lr_rotation,
-                            &[&deltas.rotation],
-                            &[pending.take("rotation")],
-                        )
-                        .remove(0),
-                    translation: opt_t
-                        .step(
-                            config.lr_translation,
-                            &[&deltas.translation],
-                            &[pending.take("translation")],
-                        )
-                        .remove(0),
-                };
-                if config.exposure {
-                    exposure = Exposure {
-                        values: opt_e
-                            .step(
-                                config.lr_exposure,
-                                &[&exposure.values],
-                                &[pending.take("exposure")],
-                            )
-                            .remove(0),
-                    };
-                }
+                let accumulated = ["rotation", "translation", "exposure"].map(|k| pending.take(k));
+                (deltas, exposure) =
+                    pose_steps.step_with(&config, 1.0, accumulated, &deltas, &exposure);
             }
         }
         // The last step's result has no loss yet: check it is finite before keeping it.

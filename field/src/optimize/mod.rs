@@ -36,7 +36,8 @@
 //! recorded.
 //!
 //! Rooms: the configuration ([`config`]), the records and errors ([`records`]), the
-//! losses of a set of rays and the optimisers' set-up (`objective`), tracking one
+//! losses of a set of rays and the optimisers' set-up (`objective`), the pose
+//! optimisers of a round (`pose_steps`), tracking one
 //! keyframe (`tracking`), the keyframe-by-keyframe session ([`session`]) with its
 //! mapping round (`mapping`), and the one-shot entry ([`one_shot`]).
 
@@ -44,6 +45,7 @@ pub mod config;
 mod mapping;
 mod objective;
 pub mod one_shot;
+mod pose_steps;
 pub mod records;
 pub mod session;
 mod tracking;

@@ -5,12 +5,12 @@ use rand_chacha::ChaCha8Rng;
 use rgbd::Pose;
 
 use super::OptimizeConfig;
-use super::objective::{Batch, Objective, adam, exposure_tensor, scalar};
+use super::objective::{Batch, Objective, exposure_tensor, scalar};
+use super::pose_steps::PoseSteps;
 use crate::exposure::{Affine, Exposure};
 use crate::model::Field;
 use crate::pose::{PoseDeltas, pose_tensors};
 use crate::rays::KeyframePixels;
-use crate::tensor::gradients;
 /// Tracking's result.
 pub(super) struct Tracked {
     pub(super) pose: Pose,
@@ -81,63 +81,6 @@ pub(super) fn track(
         (deltas, exposure) = steps.step(config, decay, &loss, &deltas, &exposure);
     }
     out
-}
-
-/// Tracking's three optimisers (rotation, translation, exposure), each its own Adam.
-struct PoseSteps {
-    rotation: crate::optim::Adam,
-    translation: crate::optim::Adam,
-    exposure: Option<crate::optim::Adam>,
-}
-
-impl PoseSteps {
-    fn new(with_exposure: bool) -> Self {
-        PoseSteps {
-            rotation: adam(),
-            translation: adam(),
-            exposure: with_exposure.then(adam),
-        }
-    }
-
-    /// One step of each from the gradients of `loss`, learning rates times `decay`.
-    fn step(
-        &mut self,
-        config: &OptimizeConfig,
-        decay: f64,
-        loss: &tch::Tensor,
-        deltas: &PoseDeltas,
-        exposure: &Exposure,
-    ) -> (PoseDeltas, Exposure) {
-        let mut inputs = vec![&deltas.rotation, &deltas.translation];
-        if self.exposure.is_some() {
-            inputs.push(&exposure.values);
-        }
-        let mut g = gradients(loss, &inputs).into_iter();
-        let (gr, gt) = (g.next().flatten(), g.next().flatten());
-        let next = PoseDeltas {
-            rotation: self
-                .rotation
-                .step(config.lr_rotation * decay, &[&deltas.rotation], &[gr])
-                .remove(0),
-            translation: self
-                .translation
-                .step(config.lr_translation * decay, &[&deltas.translation], &[gt])
-                .remove(0),
-        };
-        let exposure = match &mut self.exposure {
-            Some(opt) => Exposure {
-                values: opt
-                    .step(
-                        config.lr_exposure * decay,
-                        &[&exposure.values],
-                        &[g.next().flatten()],
-                    )
-                    .remove(0),
-            },
-            None => exposure.shallow_clone(),
-        };
-        (next, exposure)
-    }
 }
 
 /// The tracking learning-rate factor at iteration `it` of `iters`: exponential from the
