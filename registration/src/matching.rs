@@ -123,45 +123,193 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// For every query, its best and second-best cosine similarity in `targets` and the
-/// best's index (exhaustive: blocks of 256 queries against all valid targets as one
-/// matrix product each, parallel over blocks). `valid` masks targets out.
-fn nearest_two(
-    queries: &Descriptors,
-    targets: &Descriptors,
-    valid: &[bool],
-) -> Vec<(usize, f32, f32)> {
-    let dim = queries.dim;
-    let kept: Vec<usize> = (0..targets.len()).filter(|&j| valid[j]).collect();
-    // Row j of `t` is kept target j.
-    let t = DMatrix::<f32>::from_fn(kept.len(), dim, |r, c| targets.row(kept[r])[c]);
-    const BLOCK: usize = 256;
-    let blocks: Vec<usize> = (0..queries.len()).step_by(BLOCK).collect();
-    blocks
-        .into_par_iter()
-        .flat_map_iter(|start| {
-            let end = (start + BLOCK).min(queries.len());
-            // Column i of `q` is query start + i; column i of `s` its similarities.
-            let q = DMatrix::<f32>::from_fn(dim, end - start, |r, c| queries.row(start + c)[r]);
-            let s = &t * &q;
-            (0..end - start)
-                .map(|i| {
-                    let (mut b1, mut s1, mut s2) =
-                        (usize::MAX, f32::NEG_INFINITY, f32::NEG_INFINITY);
-                    for (&v, &j) in s.column(i).iter().zip(&kept) {
-                        if v > s1 {
-                            s2 = s1;
-                            s1 = v;
-                            b1 = j;
-                        } else if v > s2 {
-                            s2 = v;
-                        }
-                    }
-                    (b1, s1, s2)
-                })
-                .collect::<Vec<_>>()
+/// One query's best and second-best cosine similarity, and the best's index
+/// (`usize::MAX`, and -inf similarities, when it met no valid target).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct NearestTwo {
+    best: usize,
+    s1: f32,
+    s2: f32,
+}
+
+impl NearestTwo {
+    const NONE: Self = NearestTwo {
+        best: usize::MAX,
+        s1: f32::NEG_INFINITY,
+        s2: f32::NEG_INFINITY,
+    };
+
+    /// Target `j` at similarity `v`. Targets come in increasing index, so of equal
+    /// similarities the first stays the best (and the tie is the second best).
+    #[inline]
+    fn offer(&mut self, j: usize, v: f32) {
+        if v > self.s1 {
+            self.s2 = self.s1;
+            self.s1 = v;
+            self.best = j;
+        } else if v > self.s2 {
+            self.s2 = v;
+        }
+    }
+
+    /// The nearest two over the targets of both (disjoint sets); a tie goes to the
+    /// lower index, as [`NearestTwo::offer`] over all of them in order gives.
+    fn merge(self, other: Self) -> Self {
+        let other_wins = other.s1 > self.s1 || (other.s1 == self.s1 && other.best < self.best);
+        let (win, lose) = if other_wins {
+            (other, self)
+        } else {
+            (self, other)
+        };
+        NearestTwo {
+            best: win.best,
+            s1: win.s1,
+            s2: win.s2.max(lose.s1),
+        }
+    }
+}
+
+/// [`NearestTwo`] of many queries at once, one array per field, so that offering one
+/// target to all of them is a loop without branches (vectorised).
+struct ColumnsNearestTwo {
+    best: Vec<usize>,
+    s1: Vec<f32>,
+    s2: Vec<f32>,
+}
+
+impl ColumnsNearestTwo {
+    fn new(n: usize) -> Self {
+        ColumnsNearestTwo {
+            best: vec![usize::MAX; n],
+            s1: vec![f32::NEG_INFINITY; n],
+            s2: vec![f32::NEG_INFINITY; n],
+        }
+    }
+
+    /// Target `j` to every query, at similarities `v` (one per query): the same as
+    /// [`NearestTwo::offer`] on each.
+    #[inline]
+    fn offer(&mut self, j: usize, v: &[f32]) {
+        let n = self.best.len();
+        let (best, s1, s2) = (&mut self.best[..n], &mut self.s1[..n], &mut self.s2[..n]);
+        for k in 0..n {
+            let (v, first) = (v[k], s1[k]);
+            let better = v > first;
+            s2[k] = if better {
+                first
+            } else if v > s2[k] {
+                v
+            } else {
+                s2[k]
+            };
+            s1[k] = if better { v } else { first };
+            best[k] = if better { j } else { best[k] };
+        }
+    }
+
+    fn get(&self, k: usize) -> NearestTwo {
+        NearestTwo {
+            best: self.best[k],
+            s1: self.s1[k],
+            s2: self.s2[k],
+        }
+    }
+}
+
+/// The nearest two of one query among similarities `v` (the index is a position in `v`),
+/// over 8 lanes without branches (vectorised), then the lanes merged.
+fn nearest_in(v: &[f32]) -> NearestTwo {
+    const LANES: usize = 8;
+    let mut best = [usize::MAX; LANES];
+    let mut s1 = [f32::NEG_INFINITY; LANES];
+    let mut s2 = [f32::NEG_INFINITY; LANES];
+    let chunks = v.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for (c, chunk) in chunks.enumerate() {
+        for k in 0..LANES {
+            let (x, first) = (chunk[k], s1[k]);
+            let better = x > first;
+            s2[k] = if better {
+                first
+            } else if x > s2[k] {
+                x
+            } else {
+                s2[k]
+            };
+            s1[k] = if better { x } else { first };
+            best[k] = if better { c * LANES + k } else { best[k] };
+        }
+    }
+    let mut nearest = NearestTwo::NONE;
+    for (k, &x) in tail.iter().enumerate() {
+        nearest.offer(v.len() - tail.len() + k, x);
+    }
+    (0..LANES).fold(nearest, |all, k| {
+        all.merge(NearestTwo {
+            best: best[k],
+            s1: s1[k],
+            s2: s2[k],
         })
-        .collect()
+    })
+}
+
+/// The nearest two of every valid descriptor of `a` among the valid ones of `b`, and of
+/// every valid one of `b` among the valid ones of `a` ([`NearestTwo::NONE`] for the
+/// invalid), exhaustively and from one set of similarities: blocks of 256 of `a` against
+/// all of `b` as one matrix product each, parallel over blocks, each product scanned
+/// once for both directions.
+fn nearest_two_both_ways(
+    a: &Descriptors,
+    a_valid: &[bool],
+    b: &Descriptors,
+    b_valid: &[bool],
+) -> (Vec<NearestTwo>, Vec<NearestTwo>) {
+    let dim = a.dim;
+    let kept_a: Vec<usize> = (0..a.len()).filter(|&i| a_valid[i]).collect();
+    let kept_b: Vec<usize> = (0..b.len()).filter(|&j| b_valid[j]).collect();
+    // Row r of `t` is descriptor kept_b[r] of `b`.
+    let t = DMatrix::<f32>::from_fn(kept_b.len(), dim, |r, c| b.row(kept_b[r])[c]);
+    const BLOCK: usize = 256;
+    let blocks: Vec<(Vec<NearestTwo>, ColumnsNearestTwo)> = kept_a
+        .par_chunks(BLOCK)
+        .map(|block| {
+            // Column c of `q` is descriptor block[c] of `a`; column c of `s` its
+            // similarities to every kept `b`.
+            let q = DMatrix::<f32>::from_fn(dim, block.len(), |r, c| a.row(block[c])[r]);
+            let s = &t * &q;
+            let mut of_b = ColumnsNearestTwo::new(kept_b.len());
+            let of_a = block
+                .iter()
+                .enumerate()
+                .map(|(c, &i)| {
+                    let column = s.column(c);
+                    let column = column.as_slice();
+                    of_b.offer(i, column);
+                    let nearest = nearest_in(column);
+                    NearestTwo {
+                        best: kept_b.get(nearest.best).copied().unwrap_or(usize::MAX),
+                        ..nearest
+                    }
+                })
+                .collect();
+            (of_a, of_b)
+        })
+        .collect();
+    let mut of_a = vec![NearestTwo::NONE; a.len()];
+    let mut of_kept_b = vec![NearestTwo::NONE; kept_b.len()];
+    for (block, (block_a, block_b)) in kept_a.chunks(BLOCK).zip(blocks) {
+        for (&i, nearest) in block.iter().zip(block_a) {
+            of_a[i] = nearest;
+        }
+        for (r, all) in of_kept_b.iter_mut().enumerate() {
+            *all = all.merge(block_b.get(r));
+        }
+    }
+    let mut of_b = vec![NearestTwo::NONE; b.len()];
+    for (&j, nearest) in kept_b.iter().zip(of_kept_b) {
+        of_b[j] = nearest;
+    }
+    (of_a, of_b)
 }
 
 fn weight_of(weighting: Weighting, s1: f32, s2: f32) -> f64 {
@@ -193,26 +341,19 @@ pub fn mutual_top_k(
     ref_valid: &[bool],
     config: &MatchConfig,
 ) -> Vec<Match> {
-    let one_way = |q: &Descriptors, qv: &[bool], t: &Descriptors, tv: &[bool], flip: bool| {
-        let nn = nearest_two(q, t, tv);
-        let mut m: Vec<Match> = nn
+    let (of_src, of_ref) = nearest_two_both_ways(src, src_valid, reference, ref_valid);
+    let one_way = |nearest: Vec<NearestTwo>, flip: bool| {
+        let mut m: Vec<Match> = nearest
             .into_iter()
             .enumerate()
-            .filter(|(i, (j, _, _))| qv[*i] && *j != usize::MAX)
-            .map(|(i, (j, s1, s2))| {
-                let weight = weight_of(config.weighting, s1, s2);
-                if flip {
-                    Match {
-                        src: j,
-                        reference: i,
-                        weight,
-                    }
-                } else {
-                    Match {
-                        src: i,
-                        reference: j,
-                        weight,
-                    }
+            .filter(|(_, n)| n.best != usize::MAX)
+            .map(|(i, n)| {
+                let weight = weight_of(config.weighting, n.s1, n.s2);
+                let (src, reference) = if flip { (n.best, i) } else { (i, n.best) };
+                Match {
+                    src,
+                    reference,
+                    weight,
                 }
             })
             .collect();
@@ -225,8 +366,8 @@ pub fn mutual_top_k(
         m.truncate(config.top_k);
         m
     };
-    let mut out = one_way(src, src_valid, reference, ref_valid, false);
-    out.extend(one_way(reference, ref_valid, src, src_valid, true));
+    let mut out = one_way(of_src, false);
+    out.extend(one_way(of_ref, true));
     out
 }
 
@@ -460,8 +601,11 @@ mod tests {
 mod nearest_tests {
     use super::*;
 
+    /// Both directions against brute force, with invalid descriptors on both sides, more
+    /// than one block of queries, and repeated descriptors (ties go to the lower index,
+    /// the tie is the second best).
     #[test]
-    fn blocked_nearest_two_equals_brute_force() {
+    fn nearest_two_both_ways_equals_brute_force() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let dim = 8;
         let mut unit = |n: usize| -> Vec<f32> {
@@ -473,18 +617,44 @@ mod nearest_tests {
                 })
                 .collect()
         };
-        let (qd, td) = (unit(600), unit(300));
-        let q = Descriptors { data: &qd, dim };
-        let t = Descriptors { data: &td, dim };
-        let valid: Vec<bool> = (0..300).map(|j| j % 7 != 3).collect();
-        for (i, (b, s1, s2)) in nearest_two(&q, &t, &valid).into_iter().enumerate() {
-            let mut sims: Vec<(f32, usize)> = (0..300)
-                .filter(|&j| valid[j])
-                .map(|j| (dot(q.row(i), t.row(j)), j))
-                .collect();
-            sims.sort_by(|a, b| b.0.total_cmp(&a.0));
-            assert_eq!(b, sims[0].1, "query {i}");
-            assert!((s1 - sims[0].0).abs() < 1e-5 && (s2 - sims[1].0).abs() < 1e-5);
+        let (mut ad, mut bd) = (unit(600), unit(300));
+        // Descriptor 5 of `b` repeated at 250, 17 of `a` at 530: exact ties.
+        let row = bd[5 * dim..6 * dim].to_vec();
+        bd[250 * dim..251 * dim].copy_from_slice(&row);
+        let row = ad[17 * dim..18 * dim].to_vec();
+        ad[530 * dim..531 * dim].copy_from_slice(&row);
+        let a = Descriptors { data: &ad, dim };
+        let b = Descriptors { data: &bd, dim };
+        let a_valid: Vec<bool> = (0..600).map(|i| i % 11 != 4).collect();
+        let b_valid: Vec<bool> = (0..300).map(|j| j % 7 != 3).collect();
+        let brute = |q: &[f32], t: &Descriptors, valid: &[bool]| {
+            let mut n = NearestTwo::NONE;
+            for j in (0..t.len()).filter(|&j| valid[j]) {
+                n.offer(j, dot(q, t.row(j)));
+            }
+            n
+        };
+        let (of_a, of_b) = nearest_two_both_ways(&a, &a_valid, &b, &b_valid);
+        let mut ties = 0;
+        for (queries, valid, targets, target_valid, got) in [
+            (&a, &a_valid, &b, &b_valid, &of_a),
+            (&b, &b_valid, &a, &a_valid, &of_b),
+        ] {
+            assert_eq!(got.len(), queries.len());
+            for (i, n) in got.iter().enumerate() {
+                if !valid[i] {
+                    assert_eq!(*n, NearestTwo::NONE, "invalid query {i}");
+                    continue;
+                }
+                let want = brute(queries.row(i), targets, target_valid);
+                assert_eq!(n.best, want.best, "query {i}");
+                assert!((n.s1 - want.s1).abs() < 1e-5 && (n.s2 - want.s2).abs() < 1e-5);
+                ties += usize::from(n.s1 == n.s2);
+            }
         }
+        // The repeated descriptors of `b` tie for some query of `a`, and of `a` for
+        // every query of `b` whose best is one of them.
+        assert!(ties > 0, "no tie exercised");
+        assert!(of_a.iter().any(|n| n.best == 5) && !of_a.iter().any(|n| n.best == 250));
     }
 }
