@@ -147,10 +147,12 @@ impl Adam {
             let Some(g) = g.as_ref().filter(|g| g.defined()) else {
                 continue;
             };
-            let mut g = g.shallow_clone();
-            if c.weight_decay != 0.0 {
-                let _ = g.g_add_(&(p.detach() * c.weight_decay));
-            }
+            // Out of place: autograd's gradient may be expanded or shared between leaves.
+            let g = if c.weight_decay != 0.0 {
+                g + p.detach() * c.weight_decay
+            } else {
+                g.shallow_clone()
+            };
             let s = state.get_or_insert_with(|| Moments {
                 step: 0,
                 m: g.zeros_like(),

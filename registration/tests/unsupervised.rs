@@ -325,6 +325,31 @@ fn frame_to_frame_and_the_ablations_share_the_loop_and_bad_input_is_recorded() {
     assert!(why.contains("registration of keyframe 3"), "{why}");
     assert!(r["steps"].as_array().unwrap().is_empty());
     assert_eq!(json(diverged.join("last/state.json"))["steps"], 0);
+    // The same from a checkpoint: the start is kept as a copy of its own, not a view
+    // of the model that stepped (steps write in place), so the weights saved are the
+    // start's, bit for bit.
+    let diverged_init = dir.path().join("diverged-init");
+    let start = f2f.to_str().unwrap();
+    let o = train(
+        &reg,
+        "f2f",
+        &diverged_init,
+        &[
+            "--lr",
+            "1e30",
+            "--subsequences",
+            "1",
+            "--init-checkpoint",
+            start,
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let r = json(diverged_init.join("subsequences/0000.json"));
+    assert!(r["skipped"].is_string(), "{r}");
+    assert_eq!(
+        bytes(diverged_init.join("last/model.safetensors")),
+        bytes(f2f.join("last/model.safetensors"))
+    );
     // A checkpoint of another model is refused by name as a start.
     let o = train(
         &reg,

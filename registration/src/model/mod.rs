@@ -125,8 +125,8 @@ pub enum ModelConfigError {
     PointBranch,
 }
 
-/// The model: its layers and the named tensors they read ([`params`]). A clone shares
-/// the tensors (see [`Params`]'s `Clone`).
+/// The model: its layers and the named tensors they read ([`params`]). A clone has its
+/// own copies of the tensors (see [`Params`]'s `Clone`).
 #[derive(Clone, Debug)]
 pub struct RegistrationModel {
     params: Params,

@@ -44,13 +44,18 @@ pub enum LoadError {
     },
 }
 
-/// A copy that shares the tensors' storage: no tensor of a model is ever written in
-/// place (an optimiser step makes new ones), so the copy keeps its values.
+/// An independent copy: new tensors with the same values (and whether they take
+/// gradients). The trainers step a model's tensors in place, so a copy kept to return
+/// to (the start of a run) must not share them.
 impl Clone for Params {
     fn clone(&self) -> Self {
         Params {
             names: self.names.clone(),
-            values: self.values.iter().map(Tensor::shallow_clone).collect(),
+            values: self
+                .values
+                .iter()
+                .map(|t| t.detach().copy().set_requires_grad(t.requires_grad()))
+                .collect(),
             trainable: self.trainable.clone(),
         }
     }
@@ -168,7 +173,7 @@ impl Linear {
         let weight = p.get(self.weight);
         let (out, input) = weight.size2().expect("a [out, in] weight");
         x.conv2d(
-            &weight.view([out, input, 1, 1]),
+            &weight.reshape([out, input, 1, 1]),
             self.bias.map(|b| p.get(b)),
             [1, 1],
             [0, 0],
@@ -218,5 +223,49 @@ impl GroupNorm {
             1e-5,
             true,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::init::Init;
+    use field::optim::{Adam, AdamConfig};
+    use field::tensor::{from_host, to_host};
+    use tch::Device;
+
+    /// A clone keeps its values when the original is stepped in place (as the trainers
+    /// step), and its tensors still take gradients; the 1x1 convolution over pixels is
+    /// the linear map over each pixel's channels.
+    #[test]
+    fn a_clone_is_independent_and_forward_pixels_is_the_linear_map() {
+        let mut init = Init::new(3, Device::Cpu);
+        let linear = init.linear("head", 3, 2, true);
+        let params = init.finish();
+        let copy = params.clone();
+        let before = to_host(copy.get(linear.weight));
+        let trainable = params.trainable();
+        let grads: Vec<_> = trainable.iter().map(|t| Some(t.ones_like())).collect();
+        Adam::new(AdamConfig::default()).step_in_place(0.1, &trainable, &grads);
+        let (stepped, kept) = (
+            to_host(params.get(linear.weight)),
+            to_host(copy.get(linear.weight)),
+        );
+        assert!(
+            stepped
+                .iter()
+                .zip(&before)
+                .all(|(a, b)| (a - b).abs() > 0.05)
+        );
+        assert_eq!(kept, before);
+        assert!(copy.get(linear.weight).requires_grad());
+        // [1, 3, 1, 2]: two pixels of three channels.
+        let x = from_host(&[1.0, -2.0, 0.5, 3.0, 0.0, 1.5], &[1, 3, 1, 2], Device::Cpu);
+        let by_conv = to_host(&linear.forward_pixels(&params, &x));
+        let rows = x.permute([0, 2, 3, 1]).reshape([2, 3]);
+        let by_rows = to_host(&linear.forward(&params, &rows).transpose(0, 1));
+        assert_eq!(by_conv.len(), 4);
+        for (a, b) in by_conv.iter().zip(&by_rows) {
+            assert!((a - b).abs() < 1e-6, "{by_conv:?} vs {by_rows:?}");
+        }
     }
 }
