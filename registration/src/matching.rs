@@ -207,6 +207,15 @@ impl ColumnsNearestTwo {
         }
     }
 
+    /// Query by query, [`NearestTwo::merge`] of both (over disjoint targets).
+    fn merge(mut self, other: &Self) -> Self {
+        for k in 0..self.best.len() {
+            let merged = self.get(k).merge(other.get(k));
+            (self.best[k], self.s1[k], self.s2[k]) = (merged.best, merged.s1, merged.s2);
+        }
+        self
+    }
+
     fn get(&self, k: usize) -> NearestTwo {
         NearestTwo {
             best: self.best[k],
@@ -257,7 +266,8 @@ fn nearest_in(v: &[f32]) -> NearestTwo {
 /// every valid one of `b` among the valid ones of `a` ([`NearestTwo::NONE`] for the
 /// invalid), exhaustively and from one set of similarities: blocks of 256 of `a` against
 /// all of `b` as one matrix product each, parallel over blocks, each product scanned
-/// once for both directions.
+/// for both directions. Memory: one block's product and one nearest-two of every `b`
+/// per worker.
 fn nearest_two_both_ways(
     a: &Descriptors,
     a_valid: &[bool],
@@ -270,44 +280,47 @@ fn nearest_two_both_ways(
     // Row r of `t` is descriptor kept_b[r] of `b`.
     let t = DMatrix::<f32>::from_fn(kept_b.len(), dim, |r, c| b.row(kept_b[r])[c]);
     const BLOCK: usize = 256;
-    let blocks: Vec<(Vec<NearestTwo>, ColumnsNearestTwo)> = kept_a
+    // Each worker folds its blocks (in order) into one nearest-two of every kept `b`;
+    // the merge breaks ties by index, so the result does not depend on the split.
+    let (blocks, of_kept_b) = kept_a
         .par_chunks(BLOCK)
-        .map(|block| {
-            // Column c of `q` is descriptor block[c] of `a`; column c of `s` its
-            // similarities to every kept `b`.
-            let q = DMatrix::<f32>::from_fn(dim, block.len(), |r, c| a.row(block[c])[r]);
-            let s = &t * &q;
-            let mut of_b = ColumnsNearestTwo::new(kept_b.len());
-            let of_a = block
-                .iter()
-                .enumerate()
-                .map(|(c, &i)| {
-                    let column = s.column(c);
-                    let column = column.as_slice();
-                    of_b.offer(i, column);
-                    let nearest = nearest_in(column);
-                    NearestTwo {
-                        best: kept_b.get(nearest.best).copied().unwrap_or(usize::MAX),
-                        ..nearest
-                    }
-                })
-                .collect();
-            (of_a, of_b)
-        })
-        .collect();
+        .fold(
+            || (Vec::new(), ColumnsNearestTwo::new(kept_b.len())),
+            |(mut blocks, mut of_b), block| {
+                // Column c of `q` is descriptor block[c] of `a`; column c of `s` its
+                // similarities to every kept `b`.
+                let q = DMatrix::<f32>::from_fn(dim, block.len(), |r, c| a.row(block[c])[r]);
+                let s = &t * &q;
+                let of_block: Vec<(usize, NearestTwo)> = block
+                    .iter()
+                    .enumerate()
+                    .map(|(c, &i)| {
+                        let column = s.column(c);
+                        let column = column.as_slice();
+                        of_b.offer(i, column);
+                        let nearest = nearest_in(column);
+                        let best = kept_b.get(nearest.best).copied().unwrap_or(usize::MAX);
+                        (i, NearestTwo { best, ..nearest })
+                    })
+                    .collect();
+                blocks.push(of_block);
+                (blocks, of_b)
+            },
+        )
+        .reduce(
+            || (Vec::new(), ColumnsNearestTwo::new(kept_b.len())),
+            |(mut blocks, of_b), (more, other)| {
+                blocks.extend(more);
+                (blocks, of_b.merge(&other))
+            },
+        );
     let mut of_a = vec![NearestTwo::NONE; a.len()];
-    let mut of_kept_b = vec![NearestTwo::NONE; kept_b.len()];
-    for (block, (block_a, block_b)) in kept_a.chunks(BLOCK).zip(blocks) {
-        for (&i, nearest) in block.iter().zip(block_a) {
-            of_a[i] = nearest;
-        }
-        for (r, all) in of_kept_b.iter_mut().enumerate() {
-            *all = all.merge(block_b.get(r));
-        }
+    for (i, nearest) in blocks.into_iter().flatten() {
+        of_a[i] = nearest;
     }
     let mut of_b = vec![NearestTwo::NONE; b.len()];
-    for (&j, nearest) in kept_b.iter().zip(of_kept_b) {
-        of_b[j] = nearest;
+    for (r, &j) in kept_b.iter().enumerate() {
+        of_b[j] = of_kept_b.get(r);
     }
     (of_a, of_b)
 }
