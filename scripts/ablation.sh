@@ -22,7 +22,8 @@ Usage: scripts/ablation.sh --preset tiny|cpu|paper --out DIR [options]
 Presets:
   tiny   CI-sized (minutes on 2 cores): 2 tiny scenes of each kind, 12-frame sequences,
          a few field and model iterations, frame spacings 2 and 4.
-  cpu    About two hours on 2 cores: the README's warm-up set (16 scenes, 192x144),
+  cpu    About two hours on 2 cores (measured with the model on burn, reports/ablation-cpu;
+         less on libtorch): the README's warm-up set (16 scenes, 192x144),
          5 sequences of 200 frames (3 train, 2 val), the compact model, the paper's
          field settings, fine-tuning on the first training subsequence with 4 Adam
          steps of F per batch, frame spacings 20 and 50 with
@@ -194,8 +195,8 @@ if [[ $dry_run -eq 1 ]]; then
     # steps per batch (about three batches a subsequence), seconds per warm-up step, per
     # keyframe of the field, per F inference, and bench pairs.
     if (p == "tiny")  { steps = 1;      subs = 1;  kf = 4;  k = 1; step = 5;    field = 6;  inf = 1;   pairs = 20 }
-    if (p == "cpu")   { steps = 288;    subs = 1;  kf = 10; k = 4; step = 7;    field = 63; inf = 1;   pairs = 100 }
-    if (p == "paper") { steps = 120000; subs = 60; kf = 10; k = 1; step = 27.4; field = 63; inf = 3.1; pairs = 6000 }
+    if (p == "cpu")   { steps = 288;    subs = 1;  kf = 10; k = 4; step = 2.7;  field = 63; inf = 0.5; pairs = 100 }
+    if (p == "paper") { steps = 120000; subs = 60; kf = 10; k = 1; step = 9;    field = 63; inf = 1.3; pairs = 6000 }
     s = 2 / c
     warm = steps * step * s
     f2m = subs * kf * (field + inf) * s + subs * 3 * k * step * s
@@ -207,8 +208,11 @@ if [[ $dry_run -eq 1 ]]; then
     printf "  bench (about %d pair x method runs of the learned models): %.1f h\n", pairs * 6, bench / 3600
     printf "  training and bench in all: %.1f h\n", (warm + 2 * f2m + 2 * f2f + bench) / 3600
   }'
-  echo "  (per-unit times: warm-up step 7 s compact / 27.4 s paper model, batch 4; field 63 s per"
-  echo "   keyframe at the paper's sizes, reports/pose-refinement; F inference 1 s / 3.1 s.)"
+  echo "  (per-unit times, the model on libtorch: warm-up step 2.7 s compact (288 steps in 783 s,"
+  echo "   reports/warmup-simtrain-libtorch) / 9 s paper model at batch 4 (reports/learning);"
+  echo "   F inference 0.5 s compact (train_step compact 3 3) / 1.3 s paper (reports/learning);"
+  echo "   field 63 s per keyframe at the paper's sizes, measured on burn (reports/pose-refinement;"
+  echo "   libtorch's iterations take 0.81-0.90x of burn's there).)"
   exit 0
 fi
 
