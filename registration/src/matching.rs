@@ -143,13 +143,7 @@ impl NearestTwo {
     /// similarities the first stays the best (and the tie is the second best).
     #[inline]
     fn offer(&mut self, j: usize, v: f32) {
-        if v > self.s1 {
-            self.s2 = self.s1;
-            self.s1 = v;
-            self.best = j;
-        } else if v > self.s2 {
-            self.s2 = v;
-        }
+        offer_to(&mut self.best, &mut self.s1, &mut self.s2, j, v);
     }
 
     /// The nearest two over the targets of both (disjoint sets); a tie goes to the
@@ -167,6 +161,23 @@ impl NearestTwo {
             s2: win.s2.max(lose.s1),
         }
     }
+}
+
+/// [`NearestTwo::offer`] on its three fields, written as selects so that loops over many
+/// queries or lanes vectorise.
+#[inline(always)]
+fn offer_to(best: &mut usize, s1: &mut f32, s2: &mut f32, j: usize, v: f32) {
+    let (first, second) = (*s1, *s2);
+    let better = v > first;
+    *s2 = if better {
+        first
+    } else if v > second {
+        v
+    } else {
+        second
+    };
+    *s1 = if better { v } else { first };
+    *best = if better { j } else { *best };
 }
 
 /// [`NearestTwo`] of many queries at once, one array per field, so that offering one
@@ -193,17 +204,7 @@ impl ColumnsNearestTwo {
         let n = self.best.len();
         let (best, s1, s2) = (&mut self.best[..n], &mut self.s1[..n], &mut self.s2[..n]);
         for k in 0..n {
-            let (v, first) = (v[k], s1[k]);
-            let better = v > first;
-            s2[k] = if better {
-                first
-            } else if v > s2[k] {
-                v
-            } else {
-                s2[k]
-            };
-            s1[k] = if better { v } else { first };
-            best[k] = if better { j } else { best[k] };
+            offer_to(&mut best[k], &mut s1[k], &mut s2[k], j, v[k]);
         }
     }
 
@@ -236,17 +237,13 @@ fn nearest_in(v: &[f32]) -> NearestTwo {
     let tail = chunks.remainder();
     for (c, chunk) in chunks.enumerate() {
         for k in 0..LANES {
-            let (x, first) = (chunk[k], s1[k]);
-            let better = x > first;
-            s2[k] = if better {
-                first
-            } else if x > s2[k] {
-                x
-            } else {
-                s2[k]
-            };
-            s1[k] = if better { x } else { first };
-            best[k] = if better { c * LANES + k } else { best[k] };
+            offer_to(
+                &mut best[k],
+                &mut s1[k],
+                &mut s2[k],
+                c * LANES + k,
+                chunk[k],
+            );
         }
     }
     let mut nearest = NearestTwo::NONE;
