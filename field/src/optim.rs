@@ -129,9 +129,7 @@ impl Adam {
             })
             .collect()
     }
-}
 
-impl Adam {
     /// The same step as [`Adam::step`], written into the parameters and moments in
     /// place, as PyTorch's `Adam` does: no new tensors but the square root's
     /// denominator. Only for parameters no one keeps an old copy of (a model being

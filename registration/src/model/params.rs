@@ -108,18 +108,6 @@ impl Params {
             .collect()
     }
 
-    /// Replaces the trainable tensors (in [`Params::trainable`] order), as an optimiser
-    /// step returns them.
-    pub fn set_trainable(&mut self, next: Vec<Tensor>) {
-        let mut next = next.into_iter();
-        for (v, t) in self.values.iter_mut().zip(&self.trainable) {
-            if *t {
-                *v = next.next().expect("one tensor per trainable parameter");
-            }
-        }
-        assert!(next.next().is_none(), "one tensor per trainable parameter");
-    }
-
     /// Number of trainable values.
     pub fn num_trainable(&self) -> i64 {
         self.trainable().iter().map(|t| t.numel() as i64).sum()
