@@ -22,12 +22,12 @@ Usage: scripts/ablation.sh --preset tiny|cpu|paper --out DIR [options]
 Presets:
   tiny   CI-sized (minutes on 2 cores): 2 tiny scenes of each kind, 12-frame sequences,
          a few field and model iterations, frame spacings 2 and 4.
-  cpu    About two hours on 2 cores (measured with the model on burn, reports/ablation-cpu;
-         less on libtorch): the README's warm-up set (16 scenes, 192x144),
-         5 sequences of 200 frames (3 train, 2 val), the compact model, the paper's
-         field settings, fine-tuning on the first training subsequence with 4 Adam
-         steps of F per batch, frame spacings 20 and 50 with
-         every 10th start frame (the strided protocol gives only 3 pairs a sequence at 50).
+  cpu    About two hours on 2 cores (--dry-run prints the estimate): the README's
+         warm-up set (16 scenes, 192x144), 6 sequences of 200 frames (3 train, 3 val),
+         the compact model, the paper's field settings, fine-tuning on the three
+         training subsequences with 4 Adam steps of F per batch, frame spacings 20 and
+         50 with every 10th start frame (the strided protocol gives only 3 pairs a
+         sequence at 50).
   paper  The paper's sizes (90 scenes, 640x480, 16 spp, the paper model, 20 warm-up
          epochs); use --dry-run for its cost on this machine.
 
@@ -88,14 +88,14 @@ case "$preset" in
   cpu)
     sim_pairs=(--scenes 16 --pairs-per-scene 24 --split 12,4 --width 192 --height 144
                --spp 4 --max-depth 4 --seed 1)
-    sim_seqs=(--mode sequence --scenes 5 --split 3,2 --sequence-frames 200 --width 192
+    sim_seqs=(--mode sequence --scenes 6 --split 3,3 --sequence-frames 200 --width 192
               --height 144 --spp 4 --max-depth 4 --seed 2)
     model=compact
     warmup=(--epochs 4 --lr 1e-3 --lr-decay 0.5)
-    # The field costs one to two minutes per keyframe here, so the stages fine-tune on the
-    # first training subsequence only (10 keyframes, three batches), with four Adam steps
-    # on each batch (the paper: one).
-    unsup=(--lr 1e-4 --steps-per-batch 4 --subsequences 1)
+    # The field costs about a minute per keyframe here, so the stages fine-tune on three
+    # subsequences (one per training sequence, 10 keyframes and three batches each), with
+    # four Adam steps on each batch (the paper: one, over thousands of subsequences).
+    unsup=(--lr 1e-4 --steps-per-batch 4 --subsequences 3)
     bench_pairs=(--protocol all --every 10)
     spacings=(20 50) ;;
   paper)
@@ -195,7 +195,7 @@ if [[ $dry_run -eq 1 ]]; then
     # steps per batch (about three batches a subsequence), seconds per warm-up step, per
     # keyframe of the field, per F inference, and bench pairs.
     if (p == "tiny")  { steps = 1;      subs = 1;  kf = 4;  k = 1; step = 5;    field = 6;  inf = 1;   pairs = 20 }
-    if (p == "cpu")   { steps = 288;    subs = 1;  kf = 10; k = 4; step = 2.7;  field = 63; inf = 0.5; pairs = 100 }
+    if (p == "cpu")   { steps = 288;    subs = 3;  kf = 10; k = 4; step = 2.7;  field = 63; inf = 0.5; pairs = 140 }
     if (p == "paper") { steps = 120000; subs = 60; kf = 10; k = 1; step = 9;    field = 63; inf = 1.3; pairs = 6000 }
     s = 2 / c
     warm = steps * step * s
