@@ -1,5 +1,5 @@
-//! Adam (Kingma and Ba), as burn 0.22 and PyTorch compute it, over parameters held as
-//! libtorch tensors.
+//! Adam (Kingma and Ba), as PyTorch's `torch.optim.Adam` computes it, over parameters
+//! held as libtorch tensors.
 //!
 //! Per parameter `p` with gradient `g` at step `t` (from 1):
 //! `g <- g + wd p` (L2 weight decay, PyTorch's `Adam(weight_decay=...)`),

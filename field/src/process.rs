@@ -3,17 +3,18 @@
 //! libtorch's idle OpenMP threads sleep.
 //!
 //! Both allocators give large freed blocks back at once by default: mimalloc after
-//! 10 ms (the Rust side: host lookups, burn's tensors), glibc as soon as a block above
-//! its mmap threshold is freed (libtorch's tensors, which c10 allocates through glibc).
+//! 10 ms (the Rust side: the field's host lookups, matching's buffers), glibc as soon
+//! as a block above its mmap threshold is freed (libtorch's tensors, which c10
+//! allocates through glibc).
 //! Every iteration then faults in fresh zeroed pages for its large, short-lived buffers.
 //! Measured with the field iteration benchmark (`cargo bench -p field --bench
 //! iteration`, 2 cores): a mapping iteration took 0.89-1.07 s with glibc's defaults and
 //! 0.67-0.80 s with [`GLIBC_TUNABLES`].
 //!
 //! libtorch's OpenMP threads spin after each operation by default, taking the cores
-//! from rayon's threads (the host-side lookups, burn's model): the frame-to-model
-//! trainer's tests (`registration/tests/unsupervised.rs`) took 155 s, and 108 s with
-//! `OMP_WAIT_POLICY=PASSIVE` (99 s with the field on burn).
+//! from rayon's threads (the host-side lookups, matching): when the field moved to
+//! libtorch, the frame-to-model trainer's tests (`registration/tests/unsupervised.rs`)
+//! took 155 s, and 108 s with `OMP_WAIT_POLICY=PASSIVE`.
 //!
 //! The settings are read at process start, so they are set by re-executing once with
 //! them in the environment; `.cargo/config.toml` sets the OpenMP one for the tests.
