@@ -12,8 +12,9 @@
 //! `build.rs` links libtorch (see `scripts/setup-torch`). What stays on the host: the
 //! hash grid's vertex indices, trilinear weights and, for a frozen table, its values and
 //! Jacobian; the one-blob encoding; masks and sample depths. The graph carries only what
-//! gradients need. Parameters are plain tensors that require a gradient, stepped by
-//! [`optim::Adam`] into new tensors (never in place), so a kept copy stays valid.
+//! gradients need. The field's parameters are plain tensors that require a gradient,
+//! stepped by [`optim::Adam::step`] into new tensors (never in place), so a kept copy
+//! stays valid.
 //!
 //! Modules, in dependency order: [`tensor`] (host values in and out), [`optim`] (Adam),
 //! [`encoding`] (tiny-cuda-nn's hash grid, as a direct

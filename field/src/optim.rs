@@ -131,8 +131,9 @@ impl Adam {
     }
 
     /// The same step as [`Adam::step`], written into the parameters and moments in
-    /// place, as PyTorch's `Adam` does: no new tensors but the square root's
-    /// denominator. Only for parameters no one keeps an old copy of (a model being
+    /// place, as PyTorch's `Adam` does: no new parameter or moment tensors, only
+    /// temporaries (the decayed gradient, the squared gradient, the denominator, the
+    /// update). Only for parameters no one keeps an old copy of (a model being
     /// trained); a parameter without a gradient is left as it is.
     pub fn step_in_place(&mut self, lr: f64, params: &[&Tensor], grads: &[Option<Tensor>]) {
         assert_eq!(params.len(), grads.len(), "one gradient per parameter");

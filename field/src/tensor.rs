@@ -46,8 +46,9 @@ pub fn delta(t: &Tensor) -> Tensor {
 }
 
 /// A leaf parameter with `t`'s values (sharing its storage) that gradients are computed
-/// for. Parameters are never changed in place (the optimiser makes new tensors), so the
-/// storage can be shared.
+/// for. The field's parameters are never changed in place ([`crate::optim::Adam::step`]
+/// makes new tensors), so the storage can be shared; a parameter stepped with
+/// [`crate::optim::Adam::step_in_place`] must not share storage that is kept elsewhere.
 pub fn leaf(t: &Tensor) -> Tensor {
     t.detach().set_requires_grad(true)
 }

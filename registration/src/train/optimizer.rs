@@ -27,8 +27,8 @@ impl Optimizer {
     }
 
     /// One step at `lr` down the gradient of `loss` (a scalar in `model`'s graph),
-    /// written into the model's tensors (and so into every clone of the model). A
-    /// loss outside the graph (a batch whose pairs defined no loss term) leaves every
+    /// written into the model's tensors (a clone made before keeps its values: it
+    /// copied them, [`crate::model::Params`]'s `Clone`). A loss outside the graph (a batch whose pairs defined no loss term) leaves every
     /// parameter and moment as it is.
     pub fn step(&mut self, lr: f64, model: &mut RegistrationModel, loss: &Tensor) {
         let params = model.params().trainable();
