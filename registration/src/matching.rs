@@ -203,6 +203,7 @@ impl ColumnsNearestTwo {
     fn offer(&mut self, j: usize, v: &[f32]) {
         let n = self.best.len();
         let (best, s1, s2) = (&mut self.best[..n], &mut self.s1[..n], &mut self.s2[..n]);
+        let v = &v[..n];
         for k in 0..n {
             offer_to(&mut best[k], &mut s1[k], &mut s2[k], j, v[k]);
         }
@@ -264,7 +265,7 @@ fn nearest_in(v: &[f32]) -> NearestTwo {
 /// invalid), exhaustively and from one set of similarities: blocks of 256 of `a` against
 /// all of `b` as one matrix product each, parallel over blocks, each product scanned
 /// for both directions. Memory: one block's product and one nearest-two of every `b`
-/// per worker.
+/// per piece of rayon's split (a few per worker).
 fn nearest_two_both_ways(
     a: &Descriptors,
     a_valid: &[bool],
@@ -277,7 +278,8 @@ fn nearest_two_both_ways(
     // Row r of `t` is descriptor kept_b[r] of `b`.
     let t = DMatrix::<f32>::from_fn(kept_b.len(), dim, |r, c| b.row(kept_b[r])[c]);
     const BLOCK: usize = 256;
-    // Each worker folds its blocks (in order) into one nearest-two of every kept `b`;
+    // Each piece of rayon's split folds its blocks (in order) into one nearest-two of
+    // every kept `b`;
     // the merge breaks ties by index, so the result does not depend on the split.
     let (blocks, of_kept_b) = kept_a
         .par_chunks(BLOCK)
@@ -628,21 +630,37 @@ mod nearest_tests {
                 .collect()
         };
         let (mut ad, mut bd) = (unit(600), unit(300));
-        // Descriptor 5 of `b` repeated at 250, 17 of `a` at 530: exact ties.
-        let row = bd[5 * dim..6 * dim].to_vec();
-        bd[250 * dim..251 * dim].copy_from_slice(&row);
-        let row = ad[17 * dim..18 * dim].to_vec();
-        ad[530 * dim..531 * dim].copy_from_slice(&row);
-        let a = Descriptors { data: &ad, dim };
-        let b = Descriptors { data: &bd, dim };
         let a_valid: Vec<bool> = (0..600).map(|i| i % 11 != 4).collect();
         let b_valid: Vec<bool> = (0..300).map(|j| j % 7 != 3).collect();
+        // Exact ties, each scan's own and the merges': descriptor 5 of `b` repeated in
+        // the same lane of `nearest_in` (8 valid targets later) and in another (250);
+        // 17 of `a`, made equal to `b`'s first (so that it is that query's nearest),
+        // repeated in the same block of 256 queries (30) and in another (530).
+        let kept_b: Vec<usize> = (0..300).filter(|&j| b_valid[j]).collect();
+        let b_same_lane = kept_b[kept_b.iter().position(|&j| j == 5).unwrap() + 8];
+        let row = bd[5 * dim..6 * dim].to_vec();
+        for j in [b_same_lane, 250] {
+            bd[j * dim..(j + 1) * dim].copy_from_slice(&row);
+        }
+        let row = bd[..dim].to_vec();
+        for i in [17, 30, 530] {
+            ad[i * dim..(i + 1) * dim].copy_from_slice(&row);
+        }
+        let a = Descriptors { data: &ad, dim };
+        let b = Descriptors { data: &bd, dim };
+        // Independent of `offer_to`: every valid target, sorted by similarity (highest
+        // first, then lowest index); the first is the best, the second's score is `s2`.
         let brute = |q: &[f32], t: &Descriptors, valid: &[bool]| {
-            let mut n = NearestTwo::NONE;
-            for j in (0..t.len()).filter(|&j| valid[j]) {
-                n.offer(j, dot(q, t.row(j)));
+            let mut all: Vec<(usize, f32)> = (0..t.len())
+                .filter(|&j| valid[j])
+                .map(|j| (j, dot(q, t.row(j))))
+                .collect();
+            all.sort_by(|x, y| y.1.total_cmp(&x.1).then(x.0.cmp(&y.0)));
+            NearestTwo {
+                best: all[0].0,
+                s1: all[0].1,
+                s2: all[1].1,
             }
-            n
         };
         let (of_a, of_b) = nearest_two_both_ways(&a, &a_valid, &b, &b_valid);
         let mut ties = 0;
@@ -662,9 +680,11 @@ mod nearest_tests {
                 ties += usize::from(n.s1 == n.s2);
             }
         }
-        // The repeated descriptors of `b` tie for some query of `a`, and of `a` for
-        // every query of `b` whose best is one of them.
+        // The repeated descriptors tie for some queries, and the lowest index wins.
         assert!(ties > 0, "no tie exercised");
-        assert!(of_a.iter().any(|n| n.best == 5) && !of_a.iter().any(|n| n.best == 250));
+        assert!(of_a.iter().any(|n| n.best == 5));
+        assert!(!of_a.iter().any(|n| n.best == b_same_lane || n.best == 250));
+        assert_eq!(of_b[0].best, 17);
+        assert!(!of_b.iter().any(|n| n.best == 30 || n.best == 530));
     }
 }
