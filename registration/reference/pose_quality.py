@@ -9,10 +9,13 @@ the rotation error (degrees) and the translation error (cm) of a_from_b, for all
 and for those whose ground-truth rotation exceeds 20 deg, for each recorded pose set
 (untracked, tracked, mapped; frame-to-frame: chained). The pooled mean / median are
 compared with CKPT/pose_quality.csv: a count that differs, or a value further apart
-than the CSV's rounding (4 decimals), fails the script. One sequence per run: the
-checkpoint's subsequences must come from the sequence whose poses are given.
+than the CSV's rounding (4 decimals), fails the script. With --poses, the
+checkpoint's subsequences must all come from the sequence whose poses are given; with
+--root, each record's sequence (a folder under the dataset's root) has its own
+`poses.txt`.
 
     python3 pose_quality.py CKPT_DIR --poses ../shared/data/NAME/poses.txt
+    python3 pose_quality.py CKPT_DIR --root DATASET_ROOT
 """
 
 import argparse
@@ -47,9 +50,18 @@ def rotation_deg(r):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint")
-    ap.add_argument("--poses", required=True, help="the sequence's poses.txt (line n = frame n)")
+    which = ap.add_mutually_exclusive_group(required=True)
+    which.add_argument("--poses", help="the sequence's poses.txt (line n = frame n)")
+    which.add_argument("--root", help="the dataset's root: ROOT/SEQUENCE/poses.txt per record")
     args = ap.parse_args()
-    gt = reference_poses(args.poses)
+    tables = {}
+
+    def poses_of(sequence):
+        if sequence not in tables:
+            path = args.poses or os.path.join(args.root, sequence, "poses.txt")
+            tables[sequence] = reference_poses(path)
+        return tables[sequence]
+
     pooled = {}
     sequences = set()
     for path in sorted(glob.glob(os.path.join(args.checkpoint, "subsequences", "*.json"))):
@@ -57,10 +69,11 @@ def main():
         if rec["skipped"] is not None:
             continue
         sequences.add(rec["sequence"])
-        if len(sequences) > 1:
-            sys.exit(f"pose_quality.py: {args.checkpoint} trained on several sequences {sorted(sequences)}; give one poses file per sequence")
+        if args.poses and len(sequences) > 1:
+            sys.exit(f"pose_quality.py: {args.checkpoint} trained on several sequences {sorted(sequences)}; use --root")
         kinds = ["untracked", "tracked", "mapped"] if rec["stage"] == "f2m" else ["chained"]
         frames = rec["keyframes"]
+        gt = poses_of(rec["sequence"])
         for kind in kinds:
             poses = [np.array(p, float) for p in rec["mapped" if kind == "chained" else kind]]
             for a in range(len(frames)):
