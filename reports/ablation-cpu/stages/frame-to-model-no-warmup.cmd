@@ -1,1 +1,1 @@
-/work/runs/s32/bin/f2m --datasets /work/runs/s32/ablation-cpu/datasets.toml train --stage f2m --dataset simseq --split train --model compact --lr 1e-4 --steps-per-batch 4 --subsequences 1 --out /work/runs/s32/ablation-cpu/checkpoints/frame-to-model-no-warmup
+/work/ablbin/f2m --datasets target/ablation-cpu/datasets.toml train --stage f2m --dataset simseq --split train --model compact --lr 1e-4 --steps-per-batch 4 --subsequences 3 --out target/ablation-cpu/checkpoints/frame-to-model-no-warmup

@@ -1,1 +1,1 @@
-/work/runs/s32/bin/simgen --scenes 16 --pairs-per-scene 24 --split 12,4 --width 192 --height 144 --spp 4 --max-depth 4 --seed 1 --out /work/runs/s32/ablation-cpu/simtrain --register --datasets /work/runs/s32/ablation-cpu/datasets.toml --name simtrain
+/work/ablbin/simgen --scenes 16 --pairs-per-scene 24 --split 12,4 --width 192 --height 144 --spp 4 --max-depth 4 --seed 1 --out target/ablation-cpu/simtrain --register --datasets target/ablation-cpu/datasets.toml --name simtrain

@@ -1,0 +1,1 @@
+/work/runs/s32/bin/f2m --datasets /work/runs/s32/ablation-cpu/datasets.toml train --stage f2m --dataset simseq --split train --init-checkpoint /work/runs/s32/ablation-cpu/checkpoints/warmup-only --lr 1e-4 --steps-per-batch 4 --subsequences 1 --out /work/runs/s32/ablation-cpu/checkpoints/frame-to-model

@@ -1,0 +1,1 @@
+/work/runs/s32/bin/simgen --mode sequence --scenes 5 --split 3,2 --sequence-frames 200 --width 192 --height 144 --spp 4 --max-depth 4 --seed 2 --out /work/runs/s32/ablation-cpu/simseq --register --datasets /work/runs/s32/ablation-cpu/datasets.toml --name simseq

@@ -1,0 +1,1 @@
+/work/runs/s32/bin/f2m --datasets /work/runs/s32/ablation-cpu/datasets.toml train --stage warmup --dataset simtrain --model compact --epochs 4 --lr 1e-3 --lr-decay 0.5 --out /work/runs/s32/ablation-cpu/checkpoints/warmup-only
