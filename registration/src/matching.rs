@@ -279,8 +279,8 @@ fn nearest_two_both_ways(
     let t = DMatrix::<f32>::from_fn(kept_b.len(), dim, |r, c| b.row(kept_b[r])[c]);
     const BLOCK: usize = 256;
     // Each piece of rayon's split folds its blocks (in order) into one nearest-two of
-    // every kept `b`;
-    // the merge breaks ties by index, so the result does not depend on the split.
+    // every kept `b`; the merge breaks ties by index, so the result does not depend on
+    // the split.
     let (blocks, of_kept_b) = kept_a
         .par_chunks(BLOCK)
         .fold(
