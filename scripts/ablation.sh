@@ -219,4 +219,5 @@ fi
 python3 "$(dirname "$0")/ablation_table.py" --out "$out" --spacings "${spacings[@]}" \
   --datasets "$seq_name" ${extra[@]+"${extra[@]}"} --preset "$preset" \
   --command "$(quote "${argv[@]}")"
-echo "== wrote $out/ablation.md, $out/ablation.csv, $out/ablation.tex, $out/pose_quality.md and $out/SETUP.md"
+python3 "$(dirname "$0")/paired_table.py" "$out"
+echo "== wrote $out/ablation.md, $out/ablation.csv, $out/ablation.tex, $out/pose_quality.md, $out/paired.md and $out/SETUP.md"

@@ -1,0 +1,134 @@
+#!/usr/bin/env python3
+"""Paired comparisons of an ablation's methods on the same pairs: is a difference in
+rotation accuracy more than the pairs it rests on?
+
+For every bench table of a finished scripts/ablation.sh folder
+(OUT/bench/<dataset>-<spacing>/<protocol>/errors.csv, one row per method and pair) and
+every comparison below, counts the pairs that only the first method registers within
+5 deg, those that only the second does, and gives the exact two-sided McNemar p-value
+(the binomial test of the discordant pairs at 1/2). A failed pair counts as a miss, as
+in the ablation table. Writes OUT/paired.md and OUT/paired.csv; standard library only.
+Fails, naming the file, when a method or a pair is missing.
+
+    scripts/paired_table.py OUT
+"""
+
+import argparse
+import csv
+import datetime
+import os
+import subprocess
+import sys
+from math import comb
+
+THRESHOLD_DEG = 5.0
+# (first, second) bench method names: each trained checkpoint against warm-up only, and
+# frame-to-model against frame-to-frame, with and without warm-up.
+COMPARISONS = [
+    ("f2m-frame-to-model", "f2m-warmup-only"),
+    ("f2m-frame-to-frame", "f2m-warmup-only"),
+    ("f2m-frame-to-model", "f2m-frame-to-frame"),
+    ("f2m-frame-to-model-no-warmup", "f2m-frame-to-frame-no-warmup"),
+]
+
+
+def fail(msg):
+    sys.exit(f"paired_table.py: {msg}")
+
+
+def mcnemar_exact(only_first, only_second):
+    """Two-sided exact McNemar p-value: twice the smaller binomial tail at 1/2, at most 1."""
+    n = only_first + only_second
+    if n == 0:
+        return 1.0
+    k = min(only_first, only_second)
+    tail = sum(comb(n, i) for i in range(k + 1)) / 2**n
+    return min(1.0, 2.0 * tail)
+
+
+def hits(path):
+    """{method: {pair_id: within THRESHOLD_DEG}} of one errors.csv."""
+    out = {}
+    with open(path, newline="") as f:
+        for line, r in enumerate(csv.DictReader(f), start=2):
+            try:
+                ok = r["status"] == "ok" and float(r["rre_deg"]) < THRESHOLD_DEG
+            except (KeyError, ValueError) as e:
+                fail(f"{path}:{line}: no usable status / rre_deg ({e})")
+            out.setdefault(r["method"], {})[r["pair_id"]] = ok
+    return out
+
+
+def tables(out):
+    """(dataset-spacing, errors.csv path) of every bench table under OUT/bench, sorted."""
+    found = []
+    bench = os.path.join(out, "bench")
+    if not os.path.isdir(bench):
+        fail(f"{bench}: no bench folder")
+    for name in sorted(os.listdir(bench)):
+        for root, _, files in sorted(os.walk(os.path.join(bench, name))):
+            if "errors.csv" in files:
+                found.append((name, os.path.join(root, "errors.csv")))
+    if not found:
+        fail(f"{bench}: no errors.csv")
+    return found
+
+
+def revision():
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
+                                  cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return None
+
+    rev = git("rev-parse", "HEAD") or "unknown"
+    if git("status", "--porcelain", "--untracked-files=no"):
+        rev += "-dirty"
+    return rev
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out", help="a finished scripts/ablation.sh folder")
+    a = ap.parse_args()
+
+    header = ["table", "first", "second", "pairs", "first within 5 deg", "second within 5 deg",
+              "only first", "only second", "McNemar p"]
+    rows = []
+    for name, path in tables(a.out):
+        h = hits(path)
+        for first, second in COMPARISONS:
+            for m in (first, second):
+                if m not in h:
+                    fail(f"{path}: no rows for method {m}")
+            if set(h[first]) != set(h[second]):
+                fail(f"{path}: {first} and {second} were run on different pairs")
+            pairs = sorted(h[first])
+            only_first = sum(1 for p in pairs if h[first][p] and not h[second][p])
+            only_second = sum(1 for p in pairs if h[second][p] and not h[first][p])
+            rows.append([name, first, second, len(pairs), sum(h[first][p] for p in pairs),
+                         sum(h[second][p] for p in pairs), only_first, only_second,
+                         mcnemar_exact(only_first, only_second)])
+
+    command = " ".join(["scripts/paired_table.py", a.out])
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
+    md = ["# Paired comparisons at 5 deg (same pairs, exact McNemar test)", "",
+          f"Revision {revision()}, {stamp} UTC: `{command}`. For each bench table, the pairs "
+          "that only the first method registers within 5 deg, those that only the second "
+          "does, and the two-sided exact McNemar p-value of that split (failed pairs are "
+          "misses). A small p says the difference is more than the pairs it rests on.", "",
+          "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        md.append("| " + " | ".join(str(x) for x in r[:8]) + f" | {r[8]:.3f} |")
+    for fname, write in [("paired.md", lambda f: f.write("\n".join(md) + "\n")),
+                         ("paired.csv", lambda f: (csv.writer(f).writerow(header),
+                                                   csv.writer(f).writerows(r[:8] + [f"{r[8]:.6f}"] for r in rows)))]:
+        tmp = os.path.join(a.out, f".{fname}.tmp")
+        with open(tmp, "w", newline="") as f:
+            write(f)
+        os.replace(tmp, os.path.join(a.out, fname))
+
+
+if __name__ == "__main__":
+    main()
