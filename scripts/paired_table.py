@@ -6,9 +6,10 @@ For every bench table of a finished scripts/ablation.sh folder
 (OUT/bench/<dataset>-<spacing>/<protocol>/errors.csv, one row per method and pair) and
 every comparison below, counts the pairs that only the first method registers within
 5 deg, those that only the second does, and gives the exact two-sided McNemar p-value
-(the binomial test of the discordant pairs at 1/2). A failed pair counts as a miss, as
-in the ablation table. Writes OUT/paired.md and OUT/paired.csv; standard library only.
-Fails, naming the file, when a method or a pair is missing.
+(the binomial test of the discordant pairs at 1/2). A pair is registered when its
+rotation error is at most 5 deg, and a failed pair is a miss, as in the bench's
+accuracies. Writes OUT/paired.md and OUT/paired.csv; standard library only. Fails,
+naming the file (and line), when a table, a method, a pair or a column is missing.
 
     scripts/paired_table.py OUT
 """
@@ -16,14 +17,15 @@ Fails, naming the file, when a method or a pair is missing.
 import argparse
 import csv
 import datetime
+import io
 import os
 import subprocess
 import sys
 from math import comb
 
 THRESHOLD_DEG = 5.0
-# (first, second) bench method names: each trained checkpoint against warm-up only, and
-# frame-to-model against frame-to-frame, with and without warm-up.
+# (first, second) bench method names: each checkpoint fine-tuned from the warm-up against
+# warm-up only, and frame-to-model against frame-to-frame, with and without warm-up.
 COMPARISONS = [
     ("f2m-frame-to-model", "f2m-warmup-only"),
     ("f2m-frame-to-frame", "f2m-warmup-only"),
@@ -52,26 +54,47 @@ def hits(path):
     with open(path, newline="") as f:
         for line, r in enumerate(csv.DictReader(f), start=2):
             try:
-                ok = r["status"] == "ok" and float(r["rre_deg"]) < THRESHOLD_DEG
-            except (KeyError, ValueError) as e:
-                fail(f"{path}:{line}: no usable status / rre_deg ({e})")
-            out.setdefault(r["method"], {})[r["pair_id"]] = ok
+                method, pair = r["method"], r["pair_id"]
+                ok = r["status"] == "ok" and float(r["rre_deg"]) <= THRESHOLD_DEG
+            except (KeyError, TypeError, ValueError) as e:
+                fail(f"{path}:{line}: no usable method / pair_id / status / rre_deg ({e!r})")
+            if pair in out.setdefault(method, {}):
+                fail(f"{path}:{line}: a second row for {method} on {pair}")
+            out[method][pair] = ok
     return out
 
 
 def tables(out):
-    """(dataset-spacing, errors.csv path) of every bench table under OUT/bench, sorted."""
+    """(table folder name, its one errors.csv) of every bench table under OUT/bench, sorted."""
     found = []
     bench = os.path.join(out, "bench")
     if not os.path.isdir(bench):
         fail(f"{bench}: no bench folder")
     for name in sorted(os.listdir(bench)):
-        for root, _, files in sorted(os.walk(os.path.join(bench, name))):
-            if "errors.csv" in files:
-                found.append((name, os.path.join(root, "errors.csv")))
+        folder = os.path.join(bench, name)
+        if not os.path.isdir(folder):
+            continue
+        paths = sorted(os.path.join(root, "errors.csv") for root, _, files in os.walk(folder) if "errors.csv" in files)
+        if len(paths) != 1:
+            fail(f"{folder}: expected one errors.csv, found {len(paths)}")
+        found.append((name, paths[0]))
     if not found:
-        fail(f"{bench}: no errors.csv")
+        fail(f"{bench}: no bench tables")
     return found
+
+
+def write_atomic(path, text):
+    """Writes text to path through a synced temporary file in the same folder."""
+    tmp = os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.tmp")
+    try:
+        with open(tmp, "w", newline="") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def revision():
@@ -117,17 +140,17 @@ def main():
           f"Revision {revision()}, {stamp} UTC: `{command}`. For each bench table, the pairs "
           "that only the first method registers within 5 deg, those that only the second "
           "does, and the two-sided exact McNemar p-value of that split (failed pairs are "
-          "misses). A small p says the difference is more than the pairs it rests on.", "",
+          "misses). The p-value depends on the split pairs only: p < 0.05 needs a split "
+          "of at least 6-0, 8-1, 10-2 or 12-3.", "",
           "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in rows:
         md.append("| " + " | ".join(str(x) for x in r[:8]) + f" | {r[8]:.3f} |")
-    for fname, write in [("paired.md", lambda f: f.write("\n".join(md) + "\n")),
-                         ("paired.csv", lambda f: (csv.writer(f).writerow(header),
-                                                   csv.writer(f).writerows(r[:8] + [f"{r[8]:.6f}"] for r in rows)))]:
-        tmp = os.path.join(a.out, f".{fname}.tmp")
-        with open(tmp, "w", newline="") as f:
-            write(f)
-        os.replace(tmp, os.path.join(a.out, fname))
+    write_atomic(os.path.join(a.out, "paired.md"), "\n".join(md) + "\n")
+    table = io.StringIO()
+    w = csv.writer(table)
+    w.writerow(header)
+    w.writerows(r[:8] + [f"{r[8]:.6f}"] for r in rows)
+    write_atomic(os.path.join(a.out, "paired.csv"), table.getvalue())
 
 
 if __name__ == "__main__":

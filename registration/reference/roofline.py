@@ -1,18 +1,22 @@
-"""How fast the registration model's step can be on this machine: its floating-point
-work, counted independently of the Rust code, over the throughput the machine reaches
-on that work in libtorch's own kernels (MKL GEMM, oneDNN convolution).
+"""How fast the registration model's network step (forward + backward) can be on this
+machine: its floating-point work, counted independently of the Rust code, over the
+throughput the machine reaches on such work in libtorch's own kernels (MKL GEMM,
+oneDNN convolution).
 
 The count is PyTorch's FlopCounterMode over load_checkpoint.py's plain module (the
 toolkit's architecture) on the input that `cargo bench -p registration --bench
 train_step -- network paper 1 4 INPUT` writes: the matrix products and convolutions of
 the forward pass and of forward + backward. Everything else the step does (norms,
-activations, gathers, max pooling, Adam) is left out, so the figure is a lower bound.
+activations, gathers, max pooling, Adam) is left out.
 
 The rates are the best of ITERS timed runs of one convolution at the U-Net's stage-0
-shape (forward + backward, 3x3, 64 -> 64 channels at 128x128 over the batch's views)
-and of one matrix product at the point branch's typical shape (the rows of layer 0 by
-256 by 128, forward and both backward products); the second bound puts all the work at
-the best rate measured, a 2048-square product included (the machine's GEMM peak).
+shape (forward and both gradients, 3x3, 64 -> 64 channels at 128x128 over the batch's
+views), of one matrix product at the point branch's typical shape (the rows of layer 0
+by 256 by 128, forward and both gradients) and of a 2048-square product (the machine's
+GEMM peak). Two figures follow:
+- an estimate: the convolutions at the first rate, the products at the second (other
+  shapes of the model may run faster or slower than these two);
+- a lower bound: all the counted work at the best of the three rates.
 
     python registration/reference/roofline.py INPUT.safetensors [ITERS]
 """
@@ -68,16 +72,27 @@ def main():
     def product_flops(c):
         return sum(n for op, n in c.items() if op in ("mm", "bmm", "addmm"))
 
+    # Gradients by torch.autograd.grad of a random output gradient: nothing accumulates
+    # into .grad and no expanded (stride-0) gradient reaches the kernels.
     x = torch.randn(views, 64, side, side, requires_grad=True)
     kernel = torch.randn(64, 64, 3, 3, requires_grad=True)
-    conv_seconds = best_seconds(lambda: F.conv2d(x, kernel, padding=1).sum().backward(), iters)
-    conv_rate = 3 * 2 * views * side * side * 64 * 64 * 9 / conv_seconds
+    g_conv = torch.randn(views, 64, side, side)
+
+    def conv_step():
+        torch.autograd.grad(F.conv2d(x, kernel, padding=1), (x, kernel), g_conv)
+
+    conv_rate = 3 * 2 * views * side * side * 64 * 64 * 9 / best_seconds(conv_step, iters)
     a = torch.randn(points, 256, requires_grad=True)
     b = torch.randn(256, 128, requires_grad=True)
-    mm_seconds = best_seconds(lambda: (a @ b).sum().backward(), iters)
-    mm_rate = 3 * 2 * points * 256 * 128 / mm_seconds
+    g_mm = torch.randn(points, 128)
+
+    def mm_step():
+        torch.autograd.grad(a @ b, (a, b), g_mm)
+
+    mm_rate = 3 * 2 * points * 256 * 128 / best_seconds(mm_step, iters)
     square = torch.randn(2048, 2048)
     peak_rate = 2 * 2048**3 / best_seconds(lambda: square @ square, iters)
+    best_rate = max(conv_rate, mm_rate, peak_rate)
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; {views} views of {side}x{side}, "
           f"{points} points at layer 0; best of {iters} runs")
@@ -86,11 +101,11 @@ def main():
     print(f"matrix product 2048x2048 by 2048x2048 (the machine's GEMM peak): {peak_rate / 1e9:.1f} GFLOP/s")
     for what, c in counts.items():
         conv, prod = conv_flops(c), product_flops(c)
-        bound = conv / conv_rate + prod / mm_rate
-        at_peak = (conv + prod) / max(peak_rate, conv_rate)
+        estimate = conv / conv_rate + prod / mm_rate
+        bound = (conv + prod) / best_rate
         detail = ", ".join(f"{op} {n / 1e9:.1f}" for op, n in sorted(c.items()))
         print(f"{what}: convolutions {conv / 1e9:.1f} + products {prod / 1e9:.1f} GFLOP ({detail}); "
-              f"at least {bound:.2f} s at the two shapes' rates, {at_peak:.2f} s all at the best rate")
+              f"about {estimate:.2f} s at the two shapes' rates, at least {bound:.2f} s at the best rate")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The registration model on libtorch against the burn model it replaced, and both against
 # PyTorch, in one run on one machine (issue 23's must-reach table). Alternates the
-# programs for ROUNDS rounds, then prints the lower bound of the step's time on this
-# machine (roofline.py); prints everything to stdout.
+# programs for ROUNDS rounds (0: none, only the bound), then prints what the network
+# step's products and convolutions cost on this machine at least (roofline.py); prints
+# everything to stdout. The bound reads the input that a round's `network` run writes.
 #
 # The burn side is `cargo bench -p registration --bench train_step` built at 5eb0af9 (the
 # last revision with the model on burn), e.g. in a worktree sharing this target folder:
@@ -41,6 +42,6 @@ for r in $(seq 1 "$rounds"); do
   run "$tch" network paper 4 4 "$input"
   run "$python" registration/reference/model_step.py "$input" paper 4
 done
-# What the machine allows at all: the step's matrix products and convolutions, counted in
-# PyTorch, over the rates this machine reaches on them (registration/reference/roofline.py).
+# What the machine allows at all: the network step's matrix products and convolutions,
+# counted in PyTorch, over the rates this machine reaches on them (roofline.py).
 run "$python" registration/reference/roofline.py "$input" 5
