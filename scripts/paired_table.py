@@ -19,6 +19,7 @@ import csv
 import datetime
 import io
 import os
+import shlex
 import subprocess
 import sys
 from math import comb
@@ -134,7 +135,7 @@ def main():
                          sum(h[second][p] for p in pairs), only_first, only_second,
                          mcnemar_exact(only_first, only_second)])
 
-    command = " ".join(["scripts/paired_table.py", a.out])
+    command = shlex.join(["scripts/paired_table.py", a.out])
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
     md = ["# Paired comparisons at 5 deg (same pairs, exact McNemar test)", "",
           f"Revision {revision()}, {stamp} UTC: `{command}`. For each bench table, the pairs "
