@@ -52,6 +52,21 @@ def bench_table(folder):
     return found[0], rows
 
 
+def revision():
+    """The checkout's commit, with "-dirty" when tracked files differ from it."""
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
+                                  cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return None
+
+    rev = git("rev-parse", "HEAD") or "unknown"
+    if git("status", "--porcelain", "--untracked-files=no"):
+        rev += "-dirty"
+    return rev
+
+
 def read_csv(path):
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
@@ -126,16 +141,7 @@ def main():
                           f"{pair('rotation_mean_deg', 'rotation_median_deg')} | "
                           f"{pair('translation_mean_cm', 'translation_median_cm')} |")
 
-    def git(*args):
-        try:
-            return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
-                                  cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
-        except (OSError, subprocess.CalledProcessError):
-            return None
-
-    rev = git("rev-parse", "HEAD") or "unknown"
-    if git("status", "--porcelain", "--untracked-files=no"):
-        rev += "-dirty"
+    rev = revision()
     cpu = "unknown CPU"
     try:
         with open("/proc/cpuinfo") as f:

@@ -20,9 +20,10 @@ import datetime
 import io
 import os
 import shlex
-import subprocess
 import sys
 from math import comb
+
+from ablation_table import revision
 
 THRESHOLD_DEG = 5.0
 # (first, second) bench method names: each checkpoint fine-tuned from the warm-up against
@@ -96,20 +97,6 @@ def write_atomic(path, text):
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
-
-
-def revision():
-    def git(*args):
-        try:
-            return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
-                                  cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
-        except (OSError, subprocess.CalledProcessError):
-            return None
-
-    rev = git("rev-parse", "HEAD") or "unknown"
-    if git("status", "--porcelain", "--untracked-files=no"):
-        rev += "-dirty"
-    return rev
 
 
 def main():
